@@ -1,0 +1,17 @@
+"""cerg-gym: the Compliant Explicit Reference Governor as a safety filter for robot arms in contact."""
+
+from cerg_gym.config import MODES, GovernorConfig
+from cerg_gym.constraints import Constraint, HalfSpace, JointRange, JointSpeed, JointTorque
+from cerg_gym.controllers import ControllerLaw, EndEffectorPD, JointPD
+from cerg_gym.errors import CERGError, ConfigError, InputError, ModelError, UnsafeStateError
+from cerg_gym.governor import Evaluation, Governor, GovernorResult
+from cerg_gym.prediction import Predictor, ReferencePredictor, Trajectory
+from cerg_gym.robot import PointRef, RobotModel
+from cerg_gym.spec import SafetySpec
+
+__all__ = [
+    "MODES", "GovernorConfig", "Constraint", "HalfSpace", "JointRange", "JointSpeed", "JointTorque",
+    "ControllerLaw", "EndEffectorPD", "JointPD", "CERGError", "ConfigError", "InputError", "ModelError",
+    "UnsafeStateError", "Evaluation", "Governor", "GovernorResult", "Predictor", "ReferencePredictor",
+    "Trajectory", "PointRef", "RobotModel", "SafetySpec",
+]

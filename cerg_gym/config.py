@@ -1,0 +1,91 @@
+"""The governor's parameters: one frozen, validated dataclass, the single source of every default."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+from cerg_gym.errors import ConfigError
+
+MODES = ("cerg", "erg", "erg-strict")
+
+
+@dataclass(frozen=True)
+class GovernorConfig:
+    """Parameters of the (compliant) explicit reference governor.
+
+    Margins are dimensionless (each constraint divides by its own scale), so every ``kappa`` is the speed
+    [rad/s] at which ``v`` moves per unit of margin: ``v_dot = max(Delta, 0) * rho`` with ``|rho_att| <= 1``.
+
+    Attributes:
+        mode: ``"cerg"`` (the paper: hard constraints AND (soft surface OR energy)), ``"erg"`` (hard
+            constraints only, the paper's ERG baseline that ignores soft surfaces) or ``"erg-strict"``
+            (soft surfaces treated as hard: never touched).
+        E_max: energy allowed in contact [J], > 0 (eq. 13).
+        kappa_h: gain of the hard margin ``Delta_h`` (eq. 10) [rad/s], > 0.
+        kappa_s: gain of the soft margin ``Delta_s`` (eq. 15) [rad/s], > 0.
+        kappa_E: gain of the energy margin ``Delta_E = kappa_E (E_max - V) / E_max`` [rad/s], > 0; this
+            is the paper's ``kappa_E`` times ``E_max``, which keeps the margin dimensionless.
+        eta: smoothing radius of the attraction field (eq. 8) [rad], > 0.
+        zeta: influence margin of the hard repulsion (eq. 9), dimensionless, > delta_h.
+        delta_h: static safety margin of the hard repulsion (eq. 9), dimensionless, in (0, zeta).
+        delta_s: depth [m] to which the soft field lets ``v`` sink into a soft surface (eq. 18), > 0.
+        dt: governor tick [s], > 0; a whole multiple of the plant's physics step where there is one.
+        prediction_dt: step of the symplectic-Euler prediction (eq. 11) [s], in (0, horizon].
+        horizon: length of the prediction [s], > 0; closed by the terminal condition below.
+        terminal_closure: close the finite horizon by requiring the sublevel set ``{V <= V(x_N, v)}``
+            to lie inside the constraints (DESIGN §3). Turning it off gives up the guarantee.
+        max_backtracks: halvings of a step of ``v`` whose candidate fails certification, >= 0, before
+            the governor holds its last certified ``v``.
+    """
+
+    mode: str = "cerg"
+    E_max: float = 1.0
+    kappa_h: float = 2.0
+    kappa_s: float = 2.0
+    kappa_E: float = 2.0
+    eta: float = 0.05
+    zeta: float = 0.3
+    delta_h: float = 0.1
+    delta_s: float = 0.02
+    dt: float = 0.01
+    prediction_dt: float = 0.002
+    horizon: float = 1.0
+    terminal_closure: bool = True
+    max_backtracks: int = 3
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ConfigError(f"mode must be one of {MODES}, got {self.mode!r}")
+        for field in fields(self):
+            value = getattr(self, field.name)
+            if field.type == "float" and not (isinstance(value, (int, float)) and math.isfinite(value)):
+                raise ConfigError(f"{field.name} must be a finite number, got {value!r}")
+        for name in ("E_max", "kappa_h", "kappa_s", "kappa_E", "eta", "delta_s", "dt", "prediction_dt", "horizon"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if not 0 < self.delta_h < self.zeta:
+            raise ConfigError(f"need zeta > delta_h > 0 (eq. 9), got zeta={self.zeta!r}, delta_h={self.delta_h!r}")
+        if self.prediction_dt > self.horizon:
+            raise ConfigError(
+                f"prediction_dt must not exceed horizon, got prediction_dt={self.prediction_dt!r}, "
+                f"horizon={self.horizon!r}"
+            )
+        if not isinstance(self.max_backtracks, int) or isinstance(self.max_backtracks, bool) or self.max_backtracks < 0:
+            raise ConfigError(f"max_backtracks must be an integer >= 0, got {self.max_backtracks!r}")
+        if not isinstance(self.terminal_closure, bool):
+            raise ConfigError(f"terminal_closure must be a bool, got {self.terminal_closure!r}")
+
+    @property
+    def prediction_steps(self) -> int:
+        """Number of prediction steps covering the horizon."""
+        return max(1, round(self.horizon / self.prediction_dt))
+
+    def check_physics_step(self, physics_dt: float) -> int:
+        """Return ``dt / physics_dt`` or raise when the tick is not a whole multiple of the physics step."""
+        ratio = self.dt / physics_dt
+        if physics_dt <= 0 or ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
+            raise ConfigError(
+                f"governor dt must be a whole multiple of the physics step, got dt={self.dt!r}, physics step={physics_dt!r}"
+            )
+        return round(ratio)

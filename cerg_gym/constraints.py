@@ -1,0 +1,224 @@
+"""Hard and soft constraints as small classes on one tiny base.
+
+Each constraint has ``m`` scalar components, each written as a *dimensionless* value ``c <= 0`` (the
+physical value divided by the constraint's scale). Every constraint gives
+
+* ``values(robot, trajectory)``: ``c`` at every predicted step, shape (N + 1, m), vectorised;
+* ``steady_state(robot, v)``: ``h_ss(v) = h(v, 0, g(v))`` (the equilibrium at ``v``), shape (m,);
+* ``repulsion(robot, v)``: unit vectors in joint space pointing into the admissible set, shape (m, n),
+  the directions of the repulsion fields (eqs. 9 and 18);
+* ``terminal(robot, law, v, energy)``: an upper bound of ``c`` over the sublevel set
+  ``{x : V(x, v) <= energy}``: the terminal closure of a finite horizon (DESIGN §3).
+
+``HalfSpace`` is the only constraint usable as soft: ``distance`` gives its value in metres.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from cerg_gym.errors import ConfigError, ModelError
+from cerg_gym.robot import PointRef, RobotModel
+
+if TYPE_CHECKING:
+    from cerg_gym.controllers import ControllerLaw
+    from cerg_gym.prediction import Trajectory
+
+
+def _unit_rows(rows: np.ndarray) -> np.ndarray:
+    norms = np.linalg.norm(rows, axis=-1, keepdims=True)
+    return np.divide(rows, norms, out=np.zeros_like(rows), where=norms > 1e-12)
+
+
+class Constraint(ABC):
+    """A constraint ``c(q, qd, u) <= 0`` with ``m`` dimensionless components."""
+
+    name: str
+
+    @abstractmethod
+    def labels(self, robot: RobotModel) -> tuple[str, ...]:
+        """One readable name per component."""
+
+    @abstractmethod
+    def values(self, robot: RobotModel, trajectory: Trajectory) -> np.ndarray:
+        """Dimensionless values along the trajectory; shape (N + 1, m)."""
+
+    @abstractmethod
+    def steady_state(self, robot: RobotModel, v: np.ndarray) -> np.ndarray:
+        """Values at the equilibrium ``(q, qd, u) = (v, 0, g(v))``; shape (m,)."""
+
+    @abstractmethod
+    def repulsion(self, robot: RobotModel, v: np.ndarray) -> np.ndarray:
+        """Unit joint-space directions into the admissible set, one per component; shape (m, n)."""
+
+    @abstractmethod
+    def terminal(self, robot: RobotModel, law: ControllerLaw, v: np.ndarray, energy: float) -> np.ndarray:
+        """Upper bound of the values over ``{x : V(x, v) <= energy}``; shape (m,)."""
+
+    def check(self, robot: RobotModel, law: ControllerLaw) -> None:
+        """Raise ``ModelError`` if the constraint cannot be evaluated or closed for this robot and law."""
+
+
+@dataclass(frozen=True)
+class JointRange(Constraint):
+    """``q_lower <= q <= q_upper`` from the robot's limits; components are ``(q - q_upper) / scale`` for
+    every joint, then ``(q_lower - q) / scale``. ``scale`` [rad] > 0."""
+
+    scale: float = 1.0
+    name: str = "joint_range"
+
+    def __post_init__(self) -> None:
+        if not self.scale > 0:
+            raise ConfigError(f"JointRange scale must be > 0 [rad], got {self.scale!r}")
+
+    def labels(self, robot):
+        return tuple(f"{self.name}[{j} upper]" for j in robot.joint_names) + tuple(
+            f"{self.name}[{j} lower]" for j in robot.joint_names
+        )
+
+    def _of_q(self, robot, q):  # q: (..., n) -> (..., 2n)
+        return np.concatenate([q - robot.q_upper, robot.q_lower - q], axis=-1) / self.scale
+
+    def values(self, robot, trajectory):
+        return self._of_q(robot, trajectory.q)
+
+    def steady_state(self, robot, v):
+        return self._of_q(robot, v)
+
+    def repulsion(self, robot, v):
+        eye = np.eye(robot.n)
+        return np.concatenate([-eye, eye])
+
+    def terminal(self, robot, law, v, energy):
+        offset = law.joint_offset_bound(robot, energy)
+        return self._of_q(robot, v) + np.concatenate([offset, offset]) / self.scale
+
+    def check(self, robot, law):
+        if law.joint_offset_bound(robot, 1.0) is None:
+            raise ModelError(
+                f"{type(law).__name__} bounds no joint offset, so a joint range cannot be closed at the horizon"
+            )
+        if not (np.all(np.isfinite(robot.q_lower)) and np.all(np.isfinite(robot.q_upper))):
+            raise ModelError(f"JointRange needs finite joint limits, got {robot.q_lower} .. {robot.q_upper}")
+
+
+@dataclass(frozen=True)
+class JointSpeed(Constraint):
+    """``|qd_i| <= qd_max_i``; components ``|qd_i| / qd_max_i - 1``."""
+
+    name: str = "joint_speed"
+
+    def labels(self, robot):
+        return tuple(f"{self.name}[{j}]" for j in robot.joint_names)
+
+    def values(self, robot, trajectory):
+        return np.abs(trajectory.qd) / robot.qd_max - 1.0
+
+    def steady_state(self, robot, v):
+        return np.full(robot.n, -1.0)
+
+    def repulsion(self, robot, v):
+        # the steady state never approaches a speed limit: no repulsion
+        return np.zeros((robot.n, robot.n))
+
+    def terminal(self, robot, law, v, energy):
+        return law.speed_bound(robot, energy) / robot.qd_max - 1.0
+
+
+@dataclass(frozen=True)
+class JointTorque(Constraint):
+    """``|u_i| <= tau_max_i`` on the commanded torque; components ``|u_i| / tau_max_i - 1``."""
+
+    name: str = "joint_torque"
+
+    def labels(self, robot):
+        return tuple(f"{self.name}[{j}]" for j in robot.joint_names)
+
+    def values(self, robot, trajectory):
+        return np.abs(trajectory.u) / robot.tau_max - 1.0
+
+    def steady_state(self, robot, v):
+        return np.abs(robot.gravity(v)) / robot.tau_max - 1.0
+
+    def repulsion(self, robot, v):
+        # d h_ss,i / dv = sign(g_i) dg_i/dv / tau_max_i; the field points down that gradient
+        gradient = np.sign(robot.gravity(v))[:, None] * robot.gravity_jacobian(v)
+        return -_unit_rows(gradient)
+
+    def terminal(self, robot, law, v, energy):
+        return law.torque_bound(robot, energy, v) / robot.tau_max - 1.0
+
+
+@dataclass(frozen=True)
+class HalfSpace(Constraint):
+    """A point on the robot stays on one side of a plane: ``s(q) = n . p(q) - offset <= 0``.
+
+    Args:
+        point: the constrained point.
+        normal: outward normal of the forbidden side, shape (3,); normalised here.
+        offset: plane offset [m] along ``normal``.
+        scale: length [m] > 0 that makes the component dimensionless, ``s(q) / scale``.
+        name: shown in diagnostics (``binding``, ``violated``).
+    """
+
+    point: PointRef
+    normal: tuple[float, float, float]
+    offset: float
+    scale: float = 0.1
+    name: str = "half_space"
+    _unit: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        normal = np.asarray(self.normal, dtype=float)
+        if normal.shape != (3,) or not np.all(np.isfinite(normal)) or np.linalg.norm(normal) < 1e-9:
+            raise ConfigError(f"HalfSpace normal must be a non-zero finite 3-vector, got {self.normal!r}")
+        if not (np.isfinite(self.offset)):
+            raise ConfigError(f"HalfSpace offset must be finite [m], got {self.offset!r}")
+        if not self.scale > 0:
+            raise ConfigError(f"HalfSpace scale must be > 0 [m], got {self.scale!r}")
+        unit = normal / np.linalg.norm(normal)
+        unit.setflags(write=False)
+        object.__setattr__(self, "normal", tuple(float(x) for x in unit))
+        object.__setattr__(self, "offset", float(self.offset))
+        object.__setattr__(self, "_unit", unit)
+
+    def labels(self, robot):
+        return (self.name,)
+
+    def distance_of_points(self, points: np.ndarray) -> np.ndarray:
+        """``s`` [m] of world points, shape (..., 3) -> (...)."""
+        return points @ self._unit - self.offset
+
+    def distance(self, robot: RobotModel, q: np.ndarray) -> float:
+        """``s(q)`` [m]: positive inside the forbidden side."""
+        return float(self.distance_of_points(robot.position(q, self.point)))
+
+    def values(self, robot, trajectory):
+        return (self.distance_of_points(trajectory.points[self.point]) / self.scale)[:, None]
+
+    def steady_state(self, robot, v):
+        return np.array([self.distance(robot, v) / self.scale])
+
+    def gradient(self, robot: RobotModel, v: np.ndarray) -> np.ndarray:
+        """``ds/dq = J(v)' n`` [m/rad]; shape (n,)."""
+        return robot.jacobian(v, self.point).T @ self._unit
+
+    def repulsion(self, robot, v):
+        # DESIGN §3: the pseudo-inverse maps the Cartesian normal into joint space (ERG_Robot)
+        direction = np.linalg.pinv(robot.jacobian(v, self.point)) @ self._unit
+        return -_unit_rows(direction[None, :])
+
+    def terminal(self, robot, law, v, energy):
+        bound = law.point_offset_bound(robot, energy, self.point)
+        return np.array([(self.distance(robot, v) + bound) / self.scale])
+
+    def check(self, robot, law):
+        robot.frame_id(self.point.frame)
+        if law.point_offset_bound(robot, 1.0, self.point) is None:
+            raise ModelError(
+                f"{type(law).__name__} bounds no displacement of {self.point}, so {self.name} cannot be closed"
+            )

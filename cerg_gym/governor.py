@@ -1,0 +1,222 @@
+"""The (compliant) explicit reference governor: ``v_dot = max(Delta(x, v), 0) * rho(v, r)`` (eq. 7).
+
+Each tick takes the measured state and the desired reference ``r`` and returns the applied reference
+``v`` for the controller. Discretisation is made sound by *certification*: a candidate ``v`` is applied
+only if its safety margin, predicted from the measured state, is non-negative. The candidate is the
+Euler step of eq. 7 using the margin certified at the previous tick, so a tick costs one prediction;
+a candidate that fails is halved (``max_backtracks`` times) and otherwise the last certified ``v`` is
+held and the result says so. The raw reference is never passed through.
+
+Modes: ``cerg`` (Theorem 1), ``erg`` (hard constraints only; soft surfaces ignored), ``erg-strict``
+(soft surfaces treated as hard constraints, so they are never touched).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from cerg_gym.config import GovernorConfig
+from cerg_gym.constraints import Constraint, HalfSpace
+from cerg_gym.controllers import ControllerLaw
+from cerg_gym.errors import ConfigError
+from cerg_gym.margins import Margin, compose, energy_margin, trajectory_margin
+from cerg_gym.navigation import attraction, hard_repulsion, soft_repulsion
+from cerg_gym.prediction import Predictor, ReferencePredictor, Trajectory
+from cerg_gym.robot import RobotModel
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """The safety margins of one ``(x, v)``.
+
+    Attributes:
+        delta: the composed margin ``Delta`` [rad/s] (the mode's composition).
+        delta_hard, delta_soft, delta_energy: the three margins [rad/s] (``+inf`` where a mode or a
+            missing surface makes a term vacuous).
+        binding: which term sets ``delta``: ``"hard:<component>"``, ``"soft:<surface>"`` or ``"energy"``.
+        energy: ``V(x, v)`` [J].
+        trajectory: the prediction the margins were computed on.
+    """
+
+    delta: float
+    delta_hard: float
+    delta_soft: float
+    delta_energy: float
+    binding: str
+    energy: float
+    trajectory: Trajectory
+
+
+@dataclass(frozen=True)
+class GovernorResult:
+    """What one governor tick decided.
+
+    Attributes:
+        v: the applied reference [rad], shape (n,) (read-only).
+        feasible: ``v`` is certified: its margin from the measured state is ``>= 0``.
+        held: the candidate failed certification and the previous ``v`` was kept.
+        correction: ``|v - r|`` [rad], how far the applied reference is from the requested one.
+        clipped: the requested reference was clipped to the joint range first.
+        evaluation: the margins of the applied ``v`` from the measured state.
+    """
+
+    v: np.ndarray
+    feasible: bool
+    held: bool
+    correction: float
+    clipped: bool
+    evaluation: Evaluation
+
+    def as_info(self) -> dict:
+        """The ``info["cerg"]`` dictionary (DESIGN §4)."""
+        ev = self.evaluation
+        return {
+            "v": self.v.copy(),
+            "delta": ev.delta,
+            "delta_hard": ev.delta_hard,
+            "delta_soft": ev.delta_soft,
+            "delta_energy": ev.delta_energy,
+            "binding": ev.binding,
+            "energy": ev.energy,
+            "feasible": self.feasible,
+            "held": self.held,
+            "correction": self.correction,
+            "clipped": self.clipped,
+        }
+
+
+class Governor:
+    """Filters references ``r`` into certified references ``v`` for ``law`` on ``robot``.
+
+    Args:
+        robot: the governor's model of the arm.
+        law: the prestabilising controller the plant runs.
+        hard: hard constraints, at least one.
+        soft: soft surfaces (half-spaces), touched only with ``V <= E_max`` in ``cerg`` mode.
+        config: parameters; ``config.mode`` selects cerg / erg / erg-strict.
+        predictor: a ``Predictor`` for ``law`` recording the points of every surface; defaults to the
+            reference predictor at ``config.prediction_dt`` over ``config.horizon``.
+    """
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        law: ControllerLaw,
+        hard: Sequence[Constraint],
+        soft: Sequence[HalfSpace] = (),
+        config: GovernorConfig | None = None,
+        predictor: Predictor | None = None,
+    ) -> None:
+        self.config = config = GovernorConfig() if config is None else config
+        if not hard:
+            raise ConfigError("a governor needs at least one hard constraint (joint speed, say)")
+        for surface in soft:
+            if not isinstance(surface, HalfSpace):
+                raise ConfigError(f"soft constraints must be HalfSpace surfaces, got {surface!r}")
+        law.check_robot(robot)
+        self.robot, self.law = robot, law
+        self.soft_surfaces = tuple(soft)
+        # erg-strict: the surface is a hard constraint (field and margin); erg: it does not exist
+        self.hard_constraints = tuple(hard) + (self.soft_surfaces if config.mode == "erg-strict" else ())
+        self.active_soft = self.soft_surfaces if config.mode == "cerg" else ()
+        for constraint in self.hard_constraints + self.active_soft:
+            constraint.check(robot, law)
+        points = [c.point for c in self.hard_constraints + self.active_soft if isinstance(c, HalfSpace)]
+        if predictor is None:
+            predictor = ReferencePredictor(robot, law, config.prediction_dt, config.prediction_steps, points)
+        missing = set(points) - set(predictor.points)
+        if missing:
+            raise ConfigError(f"the predictor does not record the constrained points {sorted(map(str, missing))}")
+        self.predictor = predictor
+        self._v: np.ndarray | None = None
+        self._last: Evaluation | None = None
+
+    # ------------------------------------------------------------------ state
+    @property
+    def v(self) -> np.ndarray:
+        """The last applied reference [rad]; shape (n,)."""
+        if self._v is None:
+            raise ConfigError("the governor has no reference yet: call reset(q) first")
+        return self._v.copy()
+
+    def reset(self, q: np.ndarray, qd: np.ndarray | None = None) -> Evaluation:
+        """Start ``v`` at the measured configuration ``q`` and evaluate it from ``(q, qd)``."""
+        q = self.robot.check_q(q, "q")
+        qd = np.zeros(self.robot.n) if qd is None else self.robot.check_q(qd, "qd")
+        self._v = q.copy()
+        self._last = self.evaluate(q, qd, self._v)
+        return self._last
+
+    # ------------------------------------------------------------------ the two halves of the law
+    def evaluate(self, q: np.ndarray, qd: np.ndarray, v: np.ndarray) -> Evaluation:
+        """The margins ``Delta_h``, ``Delta_s``, ``Delta_E`` and their composition at ``(x, v)``."""
+        robot, law, config = self.robot, self.law, self.config
+        trajectory = self.predictor.predict(q, qd, v)
+        terminal_energy = None
+        if config.terminal_closure:
+            terminal_energy = law.energy(robot, trajectory.q[-1], trajectory.qd[-1], v)
+        hard = trajectory_margin(robot, law, self.hard_constraints, trajectory, v, terminal_energy, config.kappa_h)
+        energy = law.energy(robot, q, qd, v)
+        if self.active_soft:
+            soft = trajectory_margin(robot, law, self.active_soft, trajectory, v, terminal_energy, config.kappa_s)
+            delta_energy = energy_margin(energy, config.E_max, config.kappa_E)
+        else:  # no surface to respect (erg, erg-strict, or none in the scene): the OR term is vacuous
+            soft, delta_energy = Margin(np.inf, ""), np.inf
+        delta = compose(hard.value, soft.value, delta_energy)
+        if hard.value <= max(soft.value, delta_energy):
+            binding = f"hard:{hard.binding}"
+        else:
+            binding = f"soft:{soft.binding}" if soft.value >= delta_energy else "energy"
+        return Evaluation(delta, hard.value, soft.value, delta_energy, binding, energy, trajectory)
+
+    def field(self, v: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """The navigation field ``rho(v, r)`` of this mode; shape (n,)."""
+        config = self.config
+        rho = attraction(v, r, config.eta)
+        rho += hard_repulsion(self.robot, self.hard_constraints, v, config.zeta, config.delta_h)
+        rho += soft_repulsion(self.robot, self.active_soft, v, config.delta_s)
+        return rho
+
+    # ------------------------------------------------------------------ one tick
+    def clip_reference(self, r: np.ndarray) -> tuple[np.ndarray, bool]:
+        """``r`` clipped to the joint range, and whether it had to be."""
+        r = self.robot.check_q(r, "reference r")
+        clipped = np.clip(r, self.robot.q_lower, self.robot.q_upper)
+        return clipped, bool(np.any(clipped != r))
+
+    def step(self, q: np.ndarray, qd: np.ndarray, r: np.ndarray, dt: float | None = None) -> GovernorResult:
+        """One tick from the measured ``(q, qd)`` towards ``r``; ``dt`` [s] defaults to ``config.dt``."""
+        if self._v is None or self._last is None:
+            self.reset(q, qd)
+        q = self.robot.check_q(q, "q")
+        qd = self.robot.check_q(qd, "qd")
+        r_clipped, clipped = self.clip_reference(r)
+        dt = self.config.dt if dt is None else dt
+        v_old = self._v
+        step = dt * max(self._last.delta, 0.0) * self.field(v_old, r_clipped)
+        accepted: Evaluation | None = None
+        v_new = v_old
+        if np.any(step != 0.0):
+            for halving in range(self.config.max_backtracks + 1):
+                candidate = v_old + step / 2.0**halving
+                evaluation = self.evaluate(q, qd, candidate)
+                if evaluation.delta >= 0.0:
+                    accepted, v_new = evaluation, candidate
+                    break
+        held = accepted is None and np.any(step != 0.0)
+        if accepted is None:
+            accepted = self.evaluate(q, qd, v_old)
+        self._v, self._last = v_new, accepted
+        v_out = v_new.copy()
+        v_out.setflags(write=False)
+        return GovernorResult(
+            v=v_out,
+            feasible=accepted.delta >= 0.0,
+            held=bool(held),
+            correction=float(np.linalg.norm(v_new - np.asarray(r, dtype=float))),
+            clipped=clipped,
+            evaluation=accepted,
+        )

@@ -1,0 +1,260 @@
+"""Robot model: the governor's view of the arm, on Pinocchio.
+
+Everything the governor knows about the arm comes from here: forward kinematics of points on named
+frames, their Jacobians, the mass matrix ``M(q)``, gravity ``g(q)``, forward dynamics, and the joint
+limits. The model is built from the same URDF (or MJCF) file as the simulated plant, so plant and
+governor describe one robot.
+
+It also holds the *configuration-independent* bounds the terminal closure of a finite prediction
+horizon needs (DESIGN §3): bounds on the diagonal of ``M(q)^-1``, Lipschitz constants of point
+positions and of ``g(q)``, and a global bound on ``|g(q)|``. The Lipschitz bounds follow from the
+kinematic chain alone (a revolute joint moves a point at most as far as the point is from its axis),
+so they hold for every configuration, not just sampled ones.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from cerg_gym.errors import InputError, ModelError
+
+_WORLD_ALIGNED = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+def _frozen(array: np.ndarray) -> np.ndarray:
+    array = np.array(array, dtype=float)
+    array.setflags(write=False)
+    return array
+
+
+@dataclass(frozen=True)
+class PointRef:
+    """A point fixed on a frame of the robot: ``offset`` [m] is expressed in that frame."""
+
+    frame: str
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+class RobotModel:
+    """A fixed-base serial arm with revolute joints, on Pinocchio.
+
+    Args:
+        model: a Pinocchio model with ``nq == nv`` (revolute or prismatic joints only).
+        tau_max: torque limits [N m], shape (n,); defaults to the model's effort limits.
+        qd_max: speed limits [rad/s], shape (n,); defaults to the model's velocity limits.
+        source: the file the model came from (kept so the plant can be built from the same file).
+    """
+
+    def __init__(
+        self,
+        model: pin.Model,
+        *,
+        tau_max: np.ndarray | None = None,
+        qd_max: np.ndarray | None = None,
+        source: str | None = None,
+    ) -> None:
+        if model.nq != model.nv:
+            raise ModelError(
+                f"RobotModel needs nq == nv (revolute joints with limits), got nq={model.nq}, nv={model.nv}; "
+                "declare 'continuous' URDF joints as 'revolute' with limits"
+            )
+        self.model = model
+        self.data = model.createData()
+        self.source = source
+        self.n = model.nv
+        self.joint_names = tuple(model.names[1:])
+        self.q_lower = _frozen(model.lowerPositionLimit)
+        self.q_upper = _frozen(model.upperPositionLimit)
+        self.tau_max = _frozen(model.effortLimit if tau_max is None else tau_max)
+        self.qd_max = _frozen(model.velocityLimit if qd_max is None else qd_max)
+        for name, limit in (("tau_max", self.tau_max), ("qd_max", self.qd_max)):
+            if limit.shape != (self.n,) or not np.all(limit > 0):
+                raise ModelError(f"{name} must be {self.n} positive values, got {limit}")
+        if not np.all(self.q_lower < self.q_upper):
+            raise ModelError(f"joint ranges must satisfy lower < upper, got {self.q_lower} and {self.q_upper}")
+        self.armature = _frozen(model.armature)
+        self._frame_ids: dict[str, int] = {}
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_urdf(
+        cls,
+        path: str | Path,
+        *,
+        locked_joints: dict[str, float] | None = None,
+        armature: float | np.ndarray = 0.0,
+        **limits: np.ndarray,
+    ) -> RobotModel:
+        """Build from a URDF file.
+
+        Args:
+            path: the URDF file (mesh paths are irrelevant: only inertias and kinematics are read).
+            locked_joints: joints fixed at a position [rad], e.g. the Panda's fingers.
+            armature: reflected rotor inertia [kg m^2] added to every (or each) joint, as the plant has.
+            **limits: ``tau_max`` / ``qd_max`` overriding the URDF's effort and velocity limits.
+        """
+        model = pin.buildModelFromUrdf(str(path))
+        return cls._finish(model, str(path), locked_joints, armature, **limits)
+
+    @classmethod
+    def from_mjcf(
+        cls,
+        path: str | Path,
+        *,
+        locked_joints: dict[str, float] | None = None,
+        armature: float | np.ndarray | None = None,
+        **limits: np.ndarray,
+    ) -> RobotModel:
+        """Build from an MJCF file (armature is read from the file unless given)."""
+        model = pin.buildModelFromMJCF(str(path))
+        return cls._finish(model, str(path), locked_joints, armature, **limits)
+
+    @classmethod
+    def _finish(cls, model, source, locked_joints, armature, **limits) -> RobotModel:
+        if locked_joints:
+            missing = [name for name in locked_joints if not model.existJointName(name)]
+            if missing:
+                raise ModelError(f"locked joints {missing} are not in the model {source}")
+            q_ref = pin.neutral(model)
+            for name, value in locked_joints.items():
+                q_ref[model.idx_qs[model.getJointId(name)]] = value
+            model = pin.buildReducedModel(model, [model.getJointId(name) for name in locked_joints], q_ref)
+        if armature is not None:
+            model.armature = np.broadcast_to(np.asarray(armature, dtype=float), (model.nv,)).copy()
+        return cls(model, source=source, **limits)
+
+    # ------------------------------------------------------------------ checks
+    def check_q(self, q: np.ndarray, name: str = "q") -> np.ndarray:
+        """Return ``q`` as a float array of shape (n,), or raise naming what was received."""
+        array = np.asarray(q, dtype=float)
+        if array.shape != (self.n,):
+            raise InputError(f"{name} must have shape ({self.n},), got shape {array.shape}")
+        if not np.all(np.isfinite(array)):
+            raise InputError(f"{name} must be finite, got {array}")
+        return array
+
+    def frame_id(self, frame: str) -> int:
+        if frame not in self._frame_ids:
+            if not self.model.existFrame(frame):
+                known = [f.name for f in self.model.frames]
+                raise ModelError(f"frame {frame!r} is not in the model; frames are {known}")
+            self._frame_ids[frame] = self.model.getFrameId(frame)
+        return self._frame_ids[frame]
+
+    # ------------------------------------------------------------------ kinematics
+    def position(self, q: np.ndarray, point: PointRef) -> np.ndarray:
+        """World position [m] of ``point`` at configuration ``q``; shape (3,)."""
+        fid = self.frame_id(point.frame)
+        pin.forwardKinematics(self.model, self.data, q)
+        placement = pin.updateFramePlacement(self.model, self.data, fid)
+        return placement.act(np.asarray(point.offset, dtype=float))
+
+    def jacobian(self, q: np.ndarray, point: PointRef) -> np.ndarray:
+        """Position Jacobian d position / d q of ``point`` [m/rad], world axes; shape (3, n)."""
+        fid = self.frame_id(point.frame)
+        frame_jac = pin.computeFrameJacobian(self.model, self.data, q, fid, _WORLD_ALIGNED)  # (6, n)
+        rotation = self.data.oMf[fid].rotation
+        lever = rotation @ np.asarray(point.offset, dtype=float)
+        # velocity of a point rigidly attached to the frame: v + w x lever
+        return frame_jac[:3] - pin.skew(lever) @ frame_jac[3:]
+
+    # ------------------------------------------------------------------ dynamics
+    def mass(self, q: np.ndarray) -> np.ndarray:
+        """Joint-space inertia ``M(q)`` [kg m^2], armature included; shape (n, n), symmetric."""
+        upper = pin.crba(self.model, self.data, q)
+        return np.triu(upper) + np.triu(upper, 1).T
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        """Generalised gravity ``g(q)`` [N m]; shape (n,)."""
+        return pin.computeGeneralizedGravity(self.model, self.data, q).copy()
+
+    def gravity_jacobian(self, q: np.ndarray) -> np.ndarray:
+        """``d g / d q`` [N m/rad]; shape (n, n)."""
+        return pin.computeGeneralizedGravityDerivatives(self.model, self.data, q).copy()
+
+    def bias(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """Coriolis, centrifugal and gravity ``C(q, qd) qd + g(q)`` [N m]; shape (n,)."""
+        return pin.nonLinearEffects(self.model, self.data, q, qd).copy()
+
+    def forward_dynamics(self, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """Joint accelerations [rad/s^2] of ``M qdd + C qd + g = tau``; shape (n,)."""
+        return pin.aba(self.model, self.data, q, qd, tau).copy()
+
+    # ------------------------------------------------------------------ bounds for the terminal closure
+    @cached_property
+    def inverse_mass_bound(self) -> np.ndarray:
+        """Per joint, an upper bound of ``(M(q)^-1)_ii`` over all configurations [1/(kg m^2)]; shape (n,).
+
+        It bounds speeds by energy: ``1/2 qd' M qd >= qd_i^2 / (2 (M^-1)_ii)``. With armature ``a`` the
+        bound ``1/a_i`` is exact (``M >= diag(a)``). Without it, twice the largest value seen over 2000
+        seeded configurations in the joint range: an estimate, not a proof, and said so here.
+        """
+        if np.min(self.armature) > 0:
+            return _frozen(1.0 / self.armature)
+        rng = np.random.default_rng(0)
+        samples = rng.uniform(self._finite_lower, self._finite_upper, size=(2000, self.n))
+        largest = np.max([np.diag(np.linalg.inv(self.mass(q))) for q in samples], axis=0)
+        return _frozen(1.25 * largest)
+
+    @property
+    def _finite_lower(self) -> np.ndarray:
+        return np.maximum(self.q_lower, -np.pi)
+
+    @property
+    def _finite_upper(self) -> np.ndarray:
+        return np.minimum(self.q_upper, np.pi)
+
+    def _reach_from_joint(self, joint: int, body_joint: int, offset: np.ndarray) -> float:
+        """Upper bound [m] of the distance between the axis of ``joint`` (a Pinocchio joint index) and a
+        point ``offset`` (in the local frame of ``body_joint``), for every configuration: the length of
+        the kinematic chain between them (0 when the point is not downstream of the joint)."""
+        length = float(np.linalg.norm(offset))
+        current = body_joint
+        while current != joint:
+            if current == 0:
+                return 0.0
+            length += float(np.linalg.norm(self.model.jointPlacements[current].translation))
+            current = self.model.parents[current]
+        return length
+
+    def point_reach(self, point: PointRef) -> np.ndarray:
+        """Per joint ``j``, a bound [m] on the distance of ``point`` from the axis of joint ``j`` over
+        every configuration, hence on the norm of Jacobian column ``j`` [m/rad]; shape (n,)."""
+        frame = self.model.frames[self.frame_id(point.frame)]
+        offset = frame.placement.act(np.asarray(point.offset, dtype=float))
+        reach = [self._reach_from_joint(j, frame.parentJoint, offset) for j in range(1, self.model.njoints)]
+        return _frozen(reach)
+
+    @cached_property
+    def _gravity_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-joint bounds of ``|g_i(q)|`` [N m] and of the rows of ``dg/dq`` [N m/rad].
+
+        For a revolute chain ``dg_i/dq_j`` is a sum over the bodies ``c`` downstream of joint
+        ``k = max(i, j)`` of ``m_c * (double cross product of unit axes with the lever from joint k to
+        the centre of mass of c)``, so ``|dg_i/dq_j| <= |gravity| * sum_c m_c R_kc``.
+        """
+        model, n = self.model, self.n
+        g_norm = float(np.linalg.norm(model.gravity.linear))
+        moment = np.zeros(n)  # moment[k-1] = sum over bodies c downstream of joint k of m_c R_kc
+        for k in range(1, model.njoints):
+            for c in model.subtrees[k]:
+                inertia = model.inertias[c]
+                moment[k - 1] += inertia.mass * self._reach_from_joint(k, c, inertia.lever)
+        moment *= g_norm
+        rows = np.array([[moment[max(i, j)] for j in range(n)] for i in range(n)])
+        return _frozen(moment), _frozen(np.linalg.norm(rows, axis=1))
+
+    @property
+    def gravity_bound(self) -> np.ndarray:
+        """``|g_i(q)| <= gravity_bound[i]`` [N m] for every configuration; shape (n,)."""
+        return self._gravity_bounds[0]
+
+    @property
+    def gravity_lipschitz(self) -> np.ndarray:
+        """``|g_i(q1) - g_i(q2)| <= gravity_lipschitz[i] |q1 - q2|`` [N m/rad]; shape (n,)."""
+        return self._gravity_bounds[1]

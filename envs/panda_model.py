@@ -1,0 +1,342 @@
+"""The Franka Emika Panda, defined once for the plant (MuJoCo) and the governor (Pinocchio).
+
+The only source of the robot is the URDF shipped by the ``example-robot-data`` PyPI package (DESIGN §4).
+:func:`panda_urdf_path` derives one cached URDF from it, and *both* simulators load that file:
+
+* ``package://`` mesh paths become absolute paths; visual meshes point at the STL collision meshes (MuJoCo
+  cannot read the DAE visual meshes, and its URDF importer discards visual geoms anyway);
+* the two finger joints become ``fixed`` (fingers closed, i.e. at their zero position), so the arm has
+  7 DoF in both models and the finger masses stay attached to the hand in both;
+* the joints' ``<dynamics>`` tags (Gazebo damping values, not Franka's) are dropped: the plant has no joint
+  damping or friction, and the governor's model has none either.
+
+:func:`build_panda_robot` returns the governor's :class:`cerg_gym.robot.RobotModel`;
+:func:`build_panda_spec` returns a :class:`mujoco.MjSpec` of the bare arm (torque motors, flange and TCP
+sites) to which the environments add their scene; :func:`compile_panda` compiles a spec and checks the arm.
+
+Frames: the flange is Pinocchio's frame ``panda_link8`` (Franka's flange frame F, 0.107 m along the z
+axis of link 7) and MuJoCo's site ``flange`` on body ``panda_link8``; the tool centre point is frame
+``panda_hand_tcp`` (0.1034 m beyond the flange along the hand's z axis) and site ``tcp``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.metadata
+import os
+import sys
+import tempfile
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from cerg_gym.errors import ModelError
+from cerg_gym.robot import PointRef, RobotModel
+
+# ---------------------------------------------------------------------------------------------- constants
+# Franka Emika, "Robot and interface specifications", Franka Control Interface documentation
+# (https://frankaemika.github.io/docs/control_parameters.html, "Limits for Panda"): joint torque limits
+# tau_max and joint velocity limits dq_max. The URDF's effort/velocity limits carry the same numbers; the
+# joint position limits q_min/q_max of that page are the URDF's ranges, which are read from the file.
+TORQUE_LIMITS = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])  # [N m], shape (7,)
+SPEED_LIMITS = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])  # [rad/s], shape (7,)
+# Reflected rotor inertia added to every joint [kg m^2] (0.1 as in common Panda MJCF models, DESIGN §4).
+ARMATURE = 0.1
+# The usual "ready" pose of the Panda [rad], shape (7,); inside the joint ranges.
+Q_HOME = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
+GRAVITY = np.array([0.0, 0.0, -9.81])  # [m/s^2], world frame, both models
+TIMESTEP = 0.001  # plant integration step [s]
+
+for _constant in (TORQUE_LIMITS, SPEED_LIMITS, Q_HOME, GRAVITY):
+    _constant.setflags(write=False)
+
+ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
+FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
+FLANGE_FRAME = "panda_link8"
+TCP_FRAME = "panda_hand_tcp"
+HAND_BODY = "panda_hand"
+FLANGE_SITE = "flange"
+TCP_SITE = "tcp"
+FLANGE = PointRef(FLANGE_FRAME)
+TCP = PointRef(TCP_FRAME)
+ACTUATORS = tuple(f"{joint}_motor" for joint in ARM_JOINTS)
+
+# Collision bits of the robot's geoms: MuJoCo makes a pair collide when (contype1 & conaffinity2) or
+# (contype2 & conaffinity1) is non-zero. Robot geoms have type bit 2 and affinity bit 1, so two robot geoms
+# never collide with each other, while a scene geom with MuJoCo's defaults (contype = conaffinity = 1)
+# collides with the robot.
+ROBOT_CONTYPE = 2
+ROBOT_CONAFFINITY = 1
+
+_DISTRIBUTION = "example-robot-data"
+_URDF_IN_PACKAGE = "robots/panda_description/urdf/panda.urdf"
+# Bump when the rewriting below changes, so stale cache files are not reused.
+_REWRITE_VERSION = "1"
+
+
+# ---------------------------------------------------------------------------------------------- the URDF
+def _source_urdf() -> Path:
+    """The Panda URDF installed by the ``example-robot-data`` distribution."""
+    searched: list[str] = []
+    try:
+        dist = importlib.metadata.distribution(_DISTRIBUTION)
+    except importlib.metadata.PackageNotFoundError:
+        dist = None
+    if dist is not None:
+        for entry in dist.files or ():
+            if entry.as_posix().endswith(_URDF_IN_PACKAGE):
+                path = Path(dist.locate_file(entry)).resolve()
+                if path.is_file():
+                    return path
+                searched.append(str(path))
+    # cmeel installs the package's data under <site-packages>/cmeel.prefix/share/example-robot-data
+    relative = Path("cmeel.prefix", "share", _DISTRIBUTION, _URDF_IN_PACKAGE)
+    for entry in sys.path:
+        if not entry:
+            continue
+        base = Path(entry)
+        for candidate in (base / relative, *(parent / relative for parent in base.parents[:5])):
+            if candidate.is_file():
+                return candidate.resolve()
+            searched.append(str(candidate))
+    raise ModelError(
+        f"cannot find {_URDF_IN_PACKAGE} of the {_DISTRIBUTION!r} package "
+        f"(installed: {dist is not None}); looked at {searched[:6]}{' ...' if len(searched) > 6 else ''}; "
+        f"install it with `pip install {_DISTRIBUTION}`"
+    )
+
+
+def _package_root(urdf: Path, package: str) -> Path:
+    """The directory a ``package://<package>/`` URI refers to: the ancestor of ``urdf`` named ``package``."""
+    for parent in urdf.parents:
+        if parent.name == package:
+            return parent
+    raise ModelError(f"URDF {urdf} refers to package://{package}/ but no parent directory is named {package!r}")
+
+
+def _resolve_mesh(uri: str, urdf: Path) -> Path:
+    if uri.startswith("package://"):
+        package, _, rest = uri[len("package://") :].partition("/")
+        path = _package_root(urdf, package) / rest
+    else:
+        path = (urdf.parent / uri) if not Path(uri).is_absolute() else Path(uri)
+    return path.resolve()
+
+
+def _rewrite(source: Path) -> bytes:
+    """The cached URDF's content: absolute STL meshes, fixed fingers, no ``<dynamics>``."""
+    try:
+        tree = ET.parse(source)
+    except ET.ParseError as error:
+        raise ModelError(f"cannot parse the Panda URDF {source}: {error}") from error
+    robot = tree.getroot()
+
+    for link in robot.iter("link"):
+        for kind in ("collision", "visual"):
+            for element in list(link.findall(kind)):
+                mesh = element.find("geometry/mesh")
+                if mesh is None:
+                    continue
+                path = _resolve_mesh(mesh.get("filename", ""), source)
+                if kind == "visual" and path.suffix.lower() != ".stl":
+                    # meshes/visual/<name>.dae -> meshes/collision/<name>.stl
+                    path = path.parent.parent / "collision" / f"{path.stem}.stl"
+                    if not path.is_file():
+                        link.remove(element)  # no STL stand-in: keep the link without this visual
+                        continue
+                if not path.is_file():
+                    raise ModelError(f"mesh {mesh.get('filename')!r} of link {link.get('name')!r} not found at {path}")
+                mesh.set("filename", str(path))
+
+    joints = {joint.get("name"): joint for joint in robot.iter("joint")}
+    missing = [name for name in (*ARM_JOINTS, *FINGER_JOINTS) if name not in joints]
+    if missing:
+        raise ModelError(f"the Panda URDF {source} lacks the joints {missing}; it has {sorted(joints)}")
+    for name in FINGER_JOINTS:
+        finger = joints[name]
+        # At finger position 0 the child frame is the joint origin, so 'fixed' keeps the same geometry.
+        finger.set("type", "fixed")
+        for tag in ("axis", "limit", "mimic", "dynamics", "safety_controller", "calibration"):
+            for child in finger.findall(tag):
+                finger.remove(child)
+    for joint in joints.values():
+        for child in joint.findall("dynamics"):
+            joint.remove(child)
+
+    comment = ET.Comment(f" generated by cerg-gym envs/panda_model.py (rewrite {_REWRITE_VERSION}) from {source} ")
+    comment.tail = robot.text
+    robot.insert(0, comment)
+    return ET.tostring(robot, encoding="utf-8", xml_declaration=True)
+
+
+def _cache_dir() -> Path:
+    """A writable cache directory: $CERG_GYM_CACHE_DIR, else the user cache, else the temp dir."""
+    candidates = []
+    if os.environ.get("CERG_GYM_CACHE_DIR"):
+        candidates.append(Path(os.environ["CERG_GYM_CACHE_DIR"]))
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    candidates.append((Path(xdg) if xdg else Path.home() / ".cache") / "cerg-gym")
+    candidates.append(Path(tempfile.gettempdir()) / f"cerg-gym-{os.getuid() if hasattr(os, 'getuid') else 'user'}")
+    for directory in candidates:
+        try:
+            directory.mkdir(parents=True, exist_ok=True)
+        except OSError:
+            continue
+        if os.access(directory, os.W_OK):
+            return directory
+    raise ModelError(f"no writable cache directory for the Panda URDF among {[str(c) for c in candidates]}")
+
+
+def panda_urdf_path() -> Path:
+    """Path of the Panda URDF that both MuJoCo and Pinocchio load (see the module docstring).
+
+    The file is derived from the ``example-robot-data`` package's ``panda.urdf`` once and cached, keyed by
+    a hash of the source file, of its location (the mesh paths in it are absolute) and of the rewriting
+    version. It is written atomically (temporary file, then ``os.replace``), so concurrent processes
+    never read a partial file.
+    """
+    source = _source_urdf()
+    key = hashlib.sha256()
+    key.update(source.read_bytes())
+    key.update(str(source).encode())
+    key.update(_REWRITE_VERSION.encode())
+    directory = _cache_dir()
+    target = directory / f"panda_{key.hexdigest()[:16]}.urdf"
+    if target.is_file():
+        return target
+    content = _rewrite(source)
+    handle = tempfile.NamedTemporaryFile(dir=directory, prefix=".panda_", suffix=".urdf.tmp", delete=False)
+    try:
+        with handle:
+            handle.write(content)
+        os.chmod(handle.name, 0o644)  # mkstemp creates 0600; the file is not secret
+        os.replace(handle.name, target)
+    except OSError as error:
+        Path(handle.name).unlink(missing_ok=True)
+        raise ModelError(f"cannot write the Panda URDF cache file {target}: {error}") from error
+    return target
+
+
+# ---------------------------------------------------------------------------------------------- governor
+def build_panda_robot() -> RobotModel:
+    """The governor's model of the Panda: 7 DoF (fingers fixed), armature :data:`ARMATURE` [kg m^2] on every
+    joint, torque limits :data:`TORQUE_LIMITS` [N m], speed limits :data:`SPEED_LIMITS` [rad/s], joint ranges
+    from the URDF, gravity :data:`GRAVITY`. Its flange point is :data:`FLANGE`, its tool point :data:`TCP`.
+    """
+    # The fingers are 'fixed' joints in panda_urdf_path(): Pinocchio merges them into the hand, as
+    # locking them at 0 with buildReducedModel would.
+    robot = RobotModel.from_urdf(
+        panda_urdf_path(), armature=ARMATURE, tau_max=TORQUE_LIMITS.copy(), qd_max=SPEED_LIMITS.copy()
+    )
+    if robot.joint_names != ARM_JOINTS:
+        raise ModelError(f"the Panda model's joints are {robot.joint_names}, expected {ARM_JOINTS}")
+    if not np.allclose(robot.model.gravity.linear, GRAVITY):
+        raise ModelError(f"Pinocchio's gravity is {robot.model.gravity.linear}, expected {GRAVITY}")
+    for frame in (FLANGE_FRAME, TCP_FRAME):
+        robot.frame_id(frame)  # raises ModelError naming the frames if missing
+    return robot
+
+
+# ---------------------------------------------------------------------------------------------- plant
+def build_panda_spec() -> mujoco.MjSpec:
+    """The plant: an :class:`mujoco.MjSpec` of the bare Panda, ready for a scene to be added.
+
+    * compiled from :func:`panda_urdf_path`; static bodies are *not* fused, so every URDF link is a body
+      of the same name (``panda_link0`` ... ``panda_link8``, ``panda_hand``, ``panda_hand_tcp``, fingers);
+    * joints ``panda_joint1..7`` with armature :data:`ARMATURE`, no damping, stiffness or friction loss,
+      actuator force range +-:data:`TORQUE_LIMITS`;
+    * actuators :data:`ACTUATORS`: torque ``motor`` s with gear 1, ``ctrlrange`` +-:data:`TORQUE_LIMITS`
+      [N m], ctrl-limited (the plant saturates the commanded torques);
+    * sites :data:`FLANGE_SITE` (body ``panda_link8``) and :data:`TCP_SITE` (body ``panda_hand_tcp``);
+    * robot geoms never collide with each other (:data:`ROBOT_CONTYPE`, :data:`ROBOT_CONAFFINITY`), but do
+      with scene geoms left at MuJoCo's default contype/conaffinity;
+    * timestep :data:`TIMESTEP` [s], semi-implicit (symplectic) Euler, gravity :data:`GRAVITY`.
+    """
+    path = panda_urdf_path()
+    try:
+        spec = mujoco.MjSpec.from_file(str(path))
+    except Exception as error:  # MuJoCo raises ValueError with the parser's message
+        raise ModelError(f"MuJoCo cannot read the Panda URDF {path}: {error}") from error
+    spec.modelname = "panda"
+    spec.compiler.fusestatic = False  # keep the URDF's bodies (and their names) for the scene and sites
+    spec.compiler.discardvisual = True  # visuals are copies of the collision meshes
+    spec.compiler.balanceinertia = False  # use the URDF inertias exactly, as Pinocchio does
+    spec.compiler.boundmass = 0.0
+    spec.compiler.boundinertia = 0.0
+    spec.option.timestep = TIMESTEP
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    spec.option.gravity = GRAVITY.copy()
+
+    names = tuple(joint.name for joint in spec.joints)
+    if names != ARM_JOINTS:
+        raise ModelError(f"the Panda spec's joints are {names}, expected {ARM_JOINTS} (fingers fixed)")
+    for joint, tau in zip(spec.joints, TORQUE_LIMITS):
+        joint.armature = ARMATURE
+        joint.damping = np.zeros_like(joint.damping)
+        joint.stiffness = np.zeros_like(joint.stiffness)
+        joint.frictionloss = 0.0
+        joint.actfrcrange = np.array([-tau, tau])
+        joint.actfrclimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        joint.limited = mujoco.mjtLimited.mjLIMITED_TRUE
+
+    for geom in spec.geoms:
+        geom.contype = ROBOT_CONTYPE
+        geom.conaffinity = ROBOT_CONAFFINITY
+
+    for site_name, body_name in ((FLANGE_SITE, FLANGE_FRAME), (TCP_SITE, TCP_FRAME)):
+        body = spec.body(body_name)
+        if body is None:
+            raise ModelError(f"the Panda spec has no body {body_name!r} for site {site_name!r}")
+        body.add_site(name=site_name, pos=[0.0, 0.0, 0.0], size=[0.005, 0.005, 0.005], rgba=[1.0, 0.3, 0.0, 1.0])
+
+    for name, joint, tau in zip(ACTUATORS, ARM_JOINTS, TORQUE_LIMITS):
+        actuator = spec.add_actuator(name=name, target=joint, trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        actuator.set_to_motor()
+        actuator.gear = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+        actuator.ctrlrange = np.array([-tau, tau])
+        actuator.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+    return spec
+
+
+def compile_panda(spec: mujoco.MjSpec | None = None) -> mujoco.MjModel:
+    """Compile ``spec`` (default: :func:`build_panda_spec`) and check the arm is as built there.
+
+    The spec may hold a scene added to the bare arm. Returns the compiled :class:`mujoco.MjModel`; raises
+    :class:`ModelError` when compilation fails or the arm's joints, armature or actuators differ.
+    """
+    spec = build_panda_spec() if spec is None else spec
+    try:
+        model = spec.compile()
+    except Exception as error:  # MuJoCo raises ValueError with the compiler's message
+        raise ModelError(f"the Panda spec does not compile: {error}") from error
+    for name, actuator in zip(ARM_JOINTS, ACTUATORS):
+        try:
+            joint = model.joint(name)
+            model.actuator(actuator)
+        except KeyError as error:
+            raise ModelError(f"the compiled Panda lacks an arm joint or actuator: {error}") from error
+        if joint.type[0] != mujoco.mjtJoint.mjJNT_HINGE:
+            raise ModelError(f"joint {name!r} has type {joint.type[0]}, expected a hinge")
+        armature = model.dof_armature[joint.dofadr[0]]
+        if armature != ARMATURE:
+            raise ModelError(f"joint {name!r} has armature {armature} kg m^2, expected {ARMATURE}")
+    return model
+
+
+def arm_qpos_indices(model: mujoco.MjModel) -> np.ndarray:
+    """Indices into ``qpos`` of ``panda_joint1..7`` in ``model`` (a scene may add other joints); shape (7,)."""
+    return np.array([int(_arm_joint(model, name).qposadr[0]) for name in ARM_JOINTS])
+
+
+def arm_dof_indices(model: mujoco.MjModel) -> np.ndarray:
+    """Indices into ``qvel``, ``qfrc_*`` and the rows of ``M`` of ``panda_joint1..7`` in ``model``; shape (7,)."""
+    return np.array([int(_arm_joint(model, name).dofadr[0]) for name in ARM_JOINTS])
+
+
+def _arm_joint(model: mujoco.MjModel, name: str):
+    try:
+        return model.joint(name)
+    except KeyError as error:
+        raise ModelError(f"the compiled model lacks the Panda joint {name!r}: {error}") from error
