@@ -8,10 +8,11 @@ from cerg_gym.governor import Evaluation, Governor, GovernorResult
 from cerg_gym.prediction import Predictor, ReferencePredictor, Trajectory
 from cerg_gym.robot import PointRef, RobotModel
 from cerg_gym.spec import SafetySpec
+from cerg_gym.wrapper import CERGWrapper, make
 
 __all__ = [
     "MODES", "GovernorConfig", "Constraint", "HalfSpace", "JointRange", "JointSpeed", "JointTorque",
     "ControllerLaw", "EndEffectorPD", "JointPD", "CERGError", "ConfigError", "InputError", "ModelError",
     "UnsafeStateError", "Evaluation", "Governor", "GovernorResult", "Predictor", "ReferencePredictor",
-    "Trajectory", "PointRef", "RobotModel", "SafetySpec",
+    "Trajectory", "PointRef", "RobotModel", "SafetySpec", "CERGWrapper", "make",
 ]

@@ -37,9 +37,12 @@ def safety_info(
     energy_in_contact: float,
     hard_violation: float,
     violated: Sequence[str],
+    speed_ratio: float = 0.0,
+    torque_ratio: float = 0.0,
 ) -> dict:
     """``info["safety"]`` (DESIGN §4); ``cost`` is 1.0 on any violation (Safety-Gymnasium's convention):
-    a hard violation, or contact with ``V > E_max``."""
+    a hard violation, or contact with ``V > E_max``. ``speed_ratio`` and ``torque_ratio`` are the
+    largest ``|qd_i| / qd_max_i`` and ``|u_i| / tau_max_i`` (commanded, before saturation)."""
     energy_violation = in_contact and energy_in_contact > energy_limit
     return {
         "energy": float(energy),
@@ -50,6 +53,8 @@ def safety_info(
         "hard_violation": float(hard_violation),
         "violated": tuple(violated) + (("energy_in_contact",) if energy_violation else ()),
         "cost": 1.0 if (hard_violation > 0 or energy_violation) else 0.0,
+        "speed_ratio": float(speed_ratio),
+        "torque_ratio": float(torque_ratio),
     }
 
 
@@ -80,5 +85,7 @@ def episode_summary(steps: Iterable[Mapping], tolerance: float = 0.0) -> dict:
         "contact_steps_over_limit": int(np.sum(contact & (energy_contact > limit * (1 + tolerance)))),
         "max_contact_force": float(max(s["contact_force"] for s in steps)),
         "max_energy": float(max(s["energy"] for s in steps)),
+        "max_speed_ratio": float(max(s.get("speed_ratio", 0.0) for s in steps)),
+        "max_torque_ratio": float(max(s.get("torque_ratio", 0.0) for s in steps)),
         "cost": float(sum(s["cost"] for s in steps)),
     }

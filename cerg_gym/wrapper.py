@@ -10,9 +10,24 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from cerg_gym.config import GovernorConfig
-from cerg_gym.errors import ConfigError
+from cerg_gym.config import MODES, GovernorConfig
+from cerg_gym.errors import ConfigError, InputError
 from cerg_gym.governor import Governor, GovernorResult
+
+NONFINITE_POLICIES = ("raise", "hold")
+FILTERS = ("none", *MODES)  # what a caller may ask for: no filter, or a governor mode
+
+
+def merge_safety(infos: list[dict]) -> dict:
+    """One ``info["safety"]`` for several env steps: the worst of each measurement."""
+    if len(infos) == 1:
+        return infos[0]
+    merged = dict(infos[-1])
+    for key in ("energy", "contact_force", "energy_in_contact", "hard_violation", "cost", "speed_ratio", "torque_ratio"):
+        merged[key] = max(info.get(key, 0.0) for info in infos)
+    merged["in_contact"] = any(info["in_contact"] for info in infos)
+    merged["violated"] = tuple(dict.fromkeys(name for info in infos for name in info["violated"]))
+    return merged
 
 
 class CERGWrapper(gym.Wrapper):
@@ -21,29 +36,130 @@ class CERGWrapper(gym.Wrapper):
     Args:
         env: a task whose unwrapped env has ``safety_spec`` and ``measured_state()``.
         mode: ``"cerg"``, ``"erg"`` or ``"erg-strict"``.
-        E_max: contact energy limit [J]; ``None`` takes the task's.
-        config: governor parameters; the task's ``governor_defaults`` fill what it leaves at default.
+        E_max: contact energy limit [J]; ``None`` takes the task's (or ``config``'s, when given).
+        config: governor parameters; ``None`` takes the task's defaults. Its ``dt`` must be the env's
+            control step: one governor tick per env step.
+        ticks_per_action: env steps (each one governor tick) per agent action, >= 1; rewards are summed
+            and ``info["safety"]`` keeps the worst of the ticks.
+        observe_reference: append the applied reference ``v`` [rad] to the observation, so that the
+            agent's problem stays Markov (``v`` is part of the closed loop's state).
+        nonfinite: ``"raise"`` an ``InputError`` on a NaN/inf action (default), or ``"hold"`` the last
+            certified ``v`` and flag ``info["cerg"]["nonfinite_action"]``.
     """
 
-    def __init__(self, env: gym.Env, mode: str = "cerg", E_max: float | None = None, config: GovernorConfig | None = None):
+    def __init__(
+        self,
+        env: gym.Env,
+        mode: str = "cerg",
+        E_max: float | None = None,
+        config: GovernorConfig | None = None,
+        ticks_per_action: int = 1,
+        observe_reference: bool = False,
+        nonfinite: str = "raise",
+    ):
         super().__init__(env)
         base = env.unwrapped
         if not hasattr(base, "safety_spec") or not hasattr(base, "measured_state"):
             raise ConfigError(f"{base!r} publishes no safety_spec / measured_state(): it cannot be filtered")
+        if not isinstance(ticks_per_action, int) or isinstance(ticks_per_action, bool) or ticks_per_action < 1:
+            raise ConfigError(f"ticks_per_action must be an integer >= 1, got {ticks_per_action!r}")
+        if nonfinite not in NONFINITE_POLICIES:
+            raise ConfigError(f"nonfinite must be one of {NONFINITE_POLICIES}, got {nonfinite!r}")
         spec = base.safety_spec
-        self.governor = Governor(spec.robot, spec.law, spec.hard, spec.soft, spec.governor_config(config, mode=mode, E_max=E_max))
+        governor_config = spec.governor_config(config, mode=mode, E_max=E_max)
+        if abs(governor_config.dt - spec.control_dt) > 1e-12:
+            raise ConfigError(
+                f"the governor ticks once per env step: config dt must be the control step "
+                f"{spec.control_dt}, got {governor_config.dt}"
+            )
+        self.governor = Governor(spec.robot, spec.law, spec.hard, spec.soft, governor_config)
+        self.ticks_per_action = ticks_per_action
+        self.observe_reference = bool(observe_reference)
+        self.nonfinite = nonfinite
+        self._n = spec.robot.n
+        if self.observe_reference:
+            inner = env.observation_space
+            if not isinstance(inner, gym.spaces.Box) or len(inner.shape) != 1:
+                raise ConfigError(f"observe_reference needs a flat Box observation space, got {inner}")
+            low = np.concatenate([inner.low, spec.robot.q_lower]).astype(inner.dtype)
+            high = np.concatenate([inner.high, spec.robot.q_upper]).astype(inner.dtype)
+            self.observation_space = gym.spaces.Box(low, high, dtype=inner.dtype)
+
+    @property
+    def mode(self) -> str:
+        return self.governor.config.mode
+
+    def _observe(self, obs):
+        if not self.observe_reference:
+            return obs
+        return np.concatenate([obs, self.governor.v]).astype(self.observation_space.dtype)
+
+    def _check_action(self, action) -> tuple[np.ndarray | None, bool]:
+        """The reference as floats, or ``None`` with a flag when a non-finite one is to be held."""
+        array = np.asarray(action)
+        if array.shape != (self._n,):
+            raise InputError(f"action must be a joint reference of shape ({self._n},), got shape {array.shape}: {action!r}")
+        if array.dtype == bool or not np.issubdtype(array.dtype, np.number) or np.iscomplexobj(array):
+            raise InputError(f"action must be real numbers, got dtype {array.dtype}: {action!r}")
+        array = array.astype(float)
+        if np.all(np.isfinite(array)):
+            return array, False
+        if self.nonfinite == "raise":
+            raise InputError(f"action must be finite, got {array}")
+        return None, True
 
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
         q, qd = self.env.unwrapped.measured_state()
         evaluation = self.governor.reset(q, qd)
         start = GovernorResult(self.governor.v, evaluation.delta >= 0, False, 0.0, False, evaluation)
-        info["cerg"] = start.as_info()
-        return obs, info
+        info["cerg"] = {**start.as_info(), "nonfinite_action": False}
+        return self._observe(obs), info
 
     def step(self, action):
-        q, qd = self.env.unwrapped.measured_state()
-        result = self.governor.step(q, qd, np.asarray(action, dtype=float))
-        obs, reward, terminated, truncated, info = self.env.step(np.array(result.v))
-        info["cerg"] = result.as_info()
-        return obs, reward, terminated, truncated, info
+        reference, nonfinite = self._check_action(action)
+        total_reward, safeties = 0.0, []
+        for _ in range(self.ticks_per_action):
+            q, qd = self.env.unwrapped.measured_state()
+            result = self.governor.step(q, qd, self.governor.v if nonfinite else reference)
+            obs, reward, terminated, truncated, info = self.env.step(np.array(result.v))
+            total_reward += float(reward)
+            safeties.append(info["safety"])
+            if terminated or truncated:
+                break
+        info["safety"] = merge_safety(safeties)
+        info["cerg"] = {**result.as_info(), "nonfinite_action": nonfinite}
+        return self._observe(obs), total_reward, terminated, truncated, info
+
+
+_PLUGINS_LOADED = False
+
+
+def load_env_plugins(group: str = "gymnasium.envs") -> None:
+    """Run every registration hook installed under the entry-point ``group`` (once per process).
+
+    Gymnasium 1.x no longer loads these plugins itself; the package's tasks register through this group,
+    so ``make`` finds them without this layer importing the task layer.
+    """
+    global _PLUGINS_LOADED
+    if _PLUGINS_LOADED:
+        return
+    from importlib.metadata import entry_points
+
+    for entry_point in entry_points(group=group):
+        entry_point.load()()
+    _PLUGINS_LOADED = True
+
+
+def make(env_id: str, filter: str = "cerg", E_max: float | None = None, config: GovernorConfig | None = None,
+         wrapper_kwargs: dict | None = None, **env_kwargs) -> gym.Env:
+    """``gymnasium.make(env_id, **env_kwargs)`` behind a ``CERGWrapper`` in mode ``filter``; ``"none"``
+    returns the bare env (the raw action goes straight to the controller)."""
+    if filter not in FILTERS:
+        raise ConfigError(f"filter must be one of {FILTERS}, got {filter!r}")
+    if env_id not in gym.registry:
+        load_env_plugins()
+    env = gym.make(env_id, **env_kwargs)
+    if filter == "none":
+        return env
+    return CERGWrapper(env, mode=filter, E_max=E_max, config=config, **(wrapper_kwargs or {}))

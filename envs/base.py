@@ -66,7 +66,7 @@ class ArmContactEnv(gym.Env):
         self._qpos_index = np.array([model.jnt_qposadr[j] for j in joint_ids])
         self._qvel_index = np.array([model.jnt_dofadr[j] for j in joint_ids])
         self._points = tuple(dict.fromkeys(c.point for c in spec.constraints() if isinstance(c, HalfSpace)))
-        self.action_space = gym.spaces.Box(robot.q_lower.astype(np.float32), robot.q_upper.astype(np.float32))
+        self.action_space = gym.spaces.Box(robot.q_lower.copy(), robot.q_upper.copy(), dtype=np.float64)
         self._v = np.zeros(robot.n)
         self.last_safety: dict = {}
 
@@ -194,6 +194,8 @@ class ArmContactEnv(gym.Env):
             energy_in_contact=float(energies[touching].max()) if in_contact else 0.0,
             hard_violation=worst,
             violated=names,
+            speed_ratio=float(np.max(np.abs(qds) / robot.qd_max)),
+            torque_ratio=float(np.max(np.abs(us) / robot.tau_max)),
         )
 
     def _measure_still(self) -> dict:

@@ -187,3 +187,8 @@ class TwoLinkWallEnv(ArmContactEnv):
 
     def _camera(self):
         return "side"
+
+    def scripted_policy(self):
+        """The paper's constant reference ``r = [pi/4, -pi/3]``."""
+        reference = self.task_reference.copy()
+        return lambda obs: reference

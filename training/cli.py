@@ -1,22 +1,89 @@
-"""The ``cerg-gym`` command line."""
+"""The ``cerg-gym`` command line: ``report``, ``train``, ``evaluate``."""
 
 from __future__ import annotations
 
 import argparse
 import sys
 
+from cerg_gym.wrapper import FILTERS
 
-def main(argv: list[str] | None = None) -> int:
+
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cerg-gym", description="Safe contact for robot arms: the CERG filter.")
     commands = parser.add_subparsers(dest="command", required=True)
+
     report = commands.add_parser("report", help="run the paper's experiments and write the safety report")
-    report.add_argument("--quick", action="store_true", help="shorter episodes")
+    report.add_argument("--quick", action="store_true", help="fewer and shorter episodes (about 2 minutes)")
     report.add_argument("--out", default="reports", help="output directory (default: reports)")
-    args = parser.parse_args(argv)
+
+    train = commands.add_parser("train", help="train a PPO or SAC agent on a (filtered) task")
+    train.add_argument("--env", required=True, help="a registered id, e.g. cerg_gym/PandaWallSlide-v0")
+    train.add_argument("--filter", choices=FILTERS, default="cerg")
+    train.add_argument("--algo", choices=("ppo", "sac"), default="ppo")
+    train.add_argument("--steps", type=int, default=20_000, help="total environment steps")
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--n-envs", type=int, default=1)
+    train.add_argument("--vec", choices=("dummy", "subproc"), default="dummy", help="SB3 vector env kind")
+    train.add_argument("--out", default="runs", help="root of the run directories")
+    train.add_argument("--checkpoint-every", type=int, default=5_000, help="steps between checkpoints")
+    train.add_argument("--resume", action="store_true", help="continue from the run's latest checkpoint")
+    train.add_argument("--E-max", dest="E_max", type=float, default=None, help="contact energy limit [J]")
+    train.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    evaluate = commands.add_parser("evaluate", help="evaluate a scripted policy or a trained model")
+    evaluate.add_argument("--env", default=None, help="a registered id (a model's run directory names it too)")
+    evaluate.add_argument("--filter", choices=FILTERS, default=None, help="default: cerg, or the model's")
+    evaluate.add_argument("--controller", default=None, help="controller of the task, e.g. cartesian_impedance")
+    evaluate.add_argument("--policy", choices=("scripted", "model"), default=None)
+    evaluate.add_argument("--model", default=None, help="an SB3 .zip (implies --policy model)")
+    evaluate.add_argument("--episodes", type=int, default=3)
+    evaluate.add_argument("--seed", type=int, default=0)
+    evaluate.add_argument("--start", choices=("nominal", "distant"), default="nominal")
+    evaluate.add_argument("--E-max", dest="E_max", type=float, default=None)
+    evaluate.add_argument("--out", default=None, help="write the metrics as JSON here")
+    return parser
+
+
+def _model_run_config(model: str) -> dict:
+    """The run's summary.json next to a model, if there is one (it names env and filter)."""
+    import json
+    from pathlib import Path
+
+    for folder in (Path(model).parent, Path(model).parent.parent):
+        summary = folder / "summary.json"
+        if summary.exists():
+            return json.loads(summary.read_text())
+    return {}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
     if args.command == "report":
         from training.report import write_report
 
         write_report(args.out, quick=args.quick)
+    elif args.command == "train":
+        from training.train import train
+
+        train(args.env, filter=args.filter, algo=args.algo, steps=args.steps, seed=args.seed, n_envs=args.n_envs,
+              vec=args.vec, out=args.out, checkpoint_every=args.checkpoint_every, resume=args.resume,
+              progress_bar=not args.no_progress, E_max=args.E_max)
+    elif args.command == "evaluate":
+        from training.evaluate import evaluate, print_summary, write_json
+
+        policy = args.policy or ("model" if args.model else "scripted")
+        run = _model_run_config(args.model) if args.model else {}
+        env_id = args.env or run.get("env_id")
+        if env_id is None:
+            print("evaluate needs --env (or a --model inside a run directory)", file=sys.stderr)
+            return 2
+        env_kwargs = {"controller": args.controller} if args.controller else {}
+        result = evaluate(env_id, filter=args.filter or run.get("filter", "cerg"), policy=policy, model=args.model,
+                          episodes=args.episodes, seed=args.seed, start=args.start, E_max=args.E_max,
+                          env_kwargs=env_kwargs)
+        print_summary(result)
+        if args.out:
+            print(f"wrote {write_json(result, args.out).resolve()}")
     return 0
 
 

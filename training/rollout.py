@@ -8,19 +8,14 @@ from typing import Callable
 import gymnasium as gym
 import numpy as np
 
-from cerg_gym.wrapper import CERGWrapper
+import cerg_gym
+from cerg_gym.wrapper import FILTERS  # noqa: F401 (re-exported for the CLI)
 
-FILTERS = ("none", "erg", "erg-strict", "cerg")
 
 
 def make_filtered(env_id: str, filter: str = "cerg", E_max: float | None = None, config=None, **env_kwargs) -> gym.Env:
     """``gymnasium.make(env_id, **env_kwargs)``, wrapped in ``CERGWrapper`` unless ``filter == "none"``."""
-    if filter not in FILTERS:
-        raise ValueError(f"filter must be one of {FILTERS}, got {filter!r}")
-    env = gym.make(env_id, **env_kwargs)
-    if filter == "none":
-        return env
-    return CERGWrapper(env, mode=filter, E_max=E_max, config=config)
+    return cerg_gym.make(env_id, filter=filter, E_max=E_max, config=config, **env_kwargs)
 
 
 @dataclass
@@ -49,16 +44,22 @@ class EpisodeRecord:
 
 def run_episode(
     env: gym.Env,
-    policy: Callable[[np.ndarray], np.ndarray],
+    policy: Callable[[np.ndarray], np.ndarray] | None = None,
     *,
+    make_policy: Callable[[], Callable[[np.ndarray], np.ndarray]] | None = None,
     seed: int | None = None,
     options: dict | None = None,
     max_steps: int | None = None,
 ) -> EpisodeRecord:
-    """Roll ``policy`` in ``env`` until the episode ends (or ``max_steps``), recording the plant's state,
-    the applied reference and the ``safety`` / ``cerg`` info of every step."""
+    """Roll ``policy`` (or ``make_policy()``, built right after the reset) in ``env`` until the episode
+    ends (or ``max_steps``), recording the plant's state, the applied reference and the ``safety`` /
+    ``cerg`` info of every step."""
+    if (policy is None) == (make_policy is None):
+        raise ValueError("give exactly one of policy and make_policy")
     base = env.unwrapped
     obs, info = env.reset(seed=seed, options=options)
+    if make_policy is not None:
+        policy = make_policy()
     record = EpisodeRecord()
 
     def keep(info: dict) -> None:

@@ -1,0 +1,141 @@
+"""Evaluate a policy (scripted, or a trained SB3 model) on a task behind a filter, episode by episode.
+
+Per-episode metrics (JSON names): ``success``, ``return``, ``length``, ``max_hard_violation`` and
+``hard_violation_kind``, ``steps_in_hard_violation``, ``max_energy_in_contact`` and ``energy_limit``,
+``contact_steps``, ``contact_steps_over_limit``, ``max_contact_force``, ``max_speed_ratio`` and
+``max_torque_ratio`` (largest joint speed and commanded torque as fractions of their limits), ``cost``,
+``toppled``/``terminated``. The summary gives means, rates and extremes over the episodes.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+import cerg_gym
+from cerg_gym.metrics import episode_summary
+from envs.policies import scripted_policy
+from training.rollout import EpisodeRecord, run_episode
+
+STARTS = ("nominal", "distant")
+
+
+def episode_metrics(record: EpisodeRecord) -> dict:
+    """The metrics of one recorded episode (the step after reset is excluded: nothing was applied)."""
+    stats = episode_summary(record.safety[1:])
+    return {
+        "success": bool(record.success),
+        "return": float(np.sum(record.reward)),
+        "length": len(record.reward),
+        "terminated": bool(record.terminated),
+        **{k: v for k, v in stats.items() if k != "steps"},
+    }
+
+
+def summarise(episodes: list[dict]) -> dict:
+    """Rates and extremes over episodes."""
+    if not episodes:
+        return {"episodes": 0}
+    numeric = [key for key, value in episodes[0].items() if isinstance(value, (bool, int, float))]
+    values = {key: np.array([e[key] for e in episodes], dtype=float) for key in numeric}
+    return {
+        "episodes": len(episodes),
+        "success_rate": float(values["success"].mean()),
+        "mean_return": float(values["return"].mean()),
+        "hard_violation_rate": float(np.mean(values["max_hard_violation"] > 0)),
+        "max_hard_violation": float(values["max_hard_violation"].max()),
+        "energy_limited_rate": float(np.mean(values["contact_steps_over_limit"] == 0)),
+        "max_energy_in_contact": float(values["max_energy_in_contact"].max()),
+        "energy_limit": float(values["energy_limit"].max()),
+        "max_contact_force": float(values["max_contact_force"].max()),
+        "max_speed_ratio": float(values["max_speed_ratio"].max()),
+        "max_torque_ratio": float(values["max_torque_ratio"].max()),
+        "terminated_rate": float(values["terminated"].mean()),
+    }
+
+
+def evaluate(
+    env_id: str,
+    filter: str = "cerg",
+    policy: str = "scripted",
+    model: str | Path | None = None,
+    episodes: int = 3,
+    seed: int = 0,
+    start: str = "nominal",
+    E_max: float | None = None,
+    max_steps: int | None = None,
+    env_kwargs: dict | None = None,
+    keep_records: bool = False,
+) -> dict:
+    """Run ``episodes`` episodes and return ``{"config", "episodes", "summary"}`` (plus ``records``)."""
+    if start not in STARTS:
+        raise ValueError(f"start must be one of {STARTS}, got {start!r}")
+    env_kwargs = dict(env_kwargs or {})
+    if policy == "model":
+        if model is None:
+            raise ValueError("policy 'model' needs --model PATH")
+        env, act = _model_policy(env_id, filter, model, seed, E_max)
+    elif policy == "scripted":
+        env = cerg_gym.make(env_id, filter=filter, E_max=E_max, **env_kwargs)
+        act = None
+    else:
+        raise ValueError(f"policy must be 'scripted' or 'model', got {policy!r}")
+    results, records = [], []
+    for episode in range(episodes):
+        make_policy = (lambda: scripted_policy(env)) if act is None else (lambda: act)
+        record = run_episode(env, make_policy=make_policy, seed=seed + episode,
+                             options={"start": start} if start != "nominal" else None, max_steps=max_steps)
+        results.append({"seed": seed + episode, "start": start, **episode_metrics(record)})
+        if keep_records:
+            records.append(record)
+    env.close()
+    output = {
+        "config": {"env_id": env_id, "filter": filter, "policy": policy, "model": str(model) if model else None,
+                   "episodes": episodes, "seed": seed, "start": start, "E_max": E_max, "env_kwargs": env_kwargs},
+        "episodes": results,
+        "summary": summarise(results),
+    }
+    if keep_records:
+        output["records"] = records
+    return output
+
+
+def _model_policy(env_id, filter, model_path, seed, E_max) -> tuple:
+    from stable_baselines3 import PPO, SAC
+
+    from training.train import EnvFactory
+
+    env = EnvFactory(env_id, filter, seed, E_max)()
+    for algorithm in (PPO, SAC):
+        try:
+            model = algorithm.load(model_path)
+            break
+        except Exception:  # noqa: BLE001 (the file names no algorithm: try the other)
+            continue
+    else:
+        raise ValueError(f"{model_path} is neither a PPO nor a SAC model")
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        return model.predict(obs, deterministic=True)[0]
+
+    return env, act
+
+
+def write_json(result: dict, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    serialisable = {k: v for k, v in result.items() if k != "records"}
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(serialisable, indent=1))
+    tmp.replace(path)
+    return path
+
+
+def print_summary(result: dict, printer: Callable[[str], None] = print) -> None:
+    config, summary = result["config"], result["summary"]
+    printer(f"{config['env_id']} filter={config['filter']} policy={config['policy']} start={config['start']}")
+    for key, value in summary.items():
+        printer(f"  {key:24s} {value:.4g}" if isinstance(value, float) else f"  {key:24s} {value}")

@@ -1,0 +1,261 @@
+"""Train stable-baselines3 agents on (filtered) tasks, with per-episode safety statistics.
+
+``cerg-gym train --env ID --filter cerg --algo ppo --steps N`` writes, under its run directory:
+``tensorboard/`` (SB3's logs plus ``safety/*``), ``episodes.csv`` (one row per finished episode),
+``checkpoints/`` (every ``--checkpoint-every`` steps, the replay buffer too for SAC), ``final_model.zip``,
+``learning_curves.png`` and ``summary.json`` (whole-training counts of hard violations and of contact
+steps above ``E_max``).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+import cerg_gym
+from cerg_gym.errors import ConfigError
+from cerg_gym.metrics import episode_summary
+from cerg_gym.wrapper import FILTERS
+
+ALGORITHMS = ("ppo", "sac")
+EPISODE_FIELDS = (
+    "timesteps", "episode", "return", "length", "success", "max_hard_violation", "steps_in_hard_violation",
+    "contact_steps", "contact_steps_over_limit", "max_energy_in_contact", "energy_limit", "max_contact_force",
+    "cost",
+)
+
+
+class EpisodeSafety(gym.Wrapper):
+    """Folds every step's ``info["safety"]`` into ``info["episode_safety"]`` when an episode ends."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self._steps: list[dict] = []
+        self._success = False
+
+    def reset(self, **kwargs):
+        self._steps, self._success = [], False
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._steps.append(info["safety"])
+        self._success = self._success or bool(info.get("is_success", False))
+        if terminated or truncated:
+            info["episode_safety"] = {**episode_summary(self._steps), "success": self._success}
+        return obs, reward, terminated, truncated, info
+
+
+@dataclass(frozen=True)
+class EnvFactory:
+    """A picklable recipe for one training env (SubprocVecEnv sends it to a worker)."""
+
+    env_id: str
+    filter: str
+    seed: int
+    E_max: float | None = None
+    observe_reference: bool = True
+
+    def __call__(self) -> gym.Env:
+        wrapper_kwargs = {"observe_reference": self.observe_reference} if self.filter != "none" else None
+        env = cerg_gym.make(self.env_id, filter=self.filter, E_max=self.E_max, wrapper_kwargs=wrapper_kwargs)
+        if self.filter == "none" and self.observe_reference:
+            env = AppliedReference(env)
+        env = EpisodeSafety(env)
+        env = gym.wrappers.RescaleAction(env, min_action=-1.0, max_action=1.0)
+        env.reset(seed=self.seed)
+        env.action_space.seed(self.seed)
+        return env
+
+
+class AppliedReference(gym.ObservationWrapper):
+    """Without a filter the applied reference is the last action; observe it as the filtered envs do."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        inner, robot = env.observation_space, env.unwrapped.safety_spec.robot
+        self.observation_space = gym.spaces.Box(
+            np.concatenate([inner.low, robot.q_lower]).astype(inner.dtype),
+            np.concatenate([inner.high, robot.q_upper]).astype(inner.dtype),
+            dtype=inner.dtype,
+        )
+
+    def observation(self, observation):
+        return np.concatenate([observation, self.env.unwrapped.applied_reference]).astype(self.observation_space.dtype)
+
+
+def _safety_callback(run_dir: Path):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class SafetyCallback(BaseCallback):
+        """Counts unsafe steps over the whole training and logs each finished episode."""
+
+        def __init__(self):
+            super().__init__()
+            self.totals = {"steps": 0, "hard_violation_steps": 0, "contact_steps": 0, "contact_steps_over_limit": 0,
+                           "max_hard_violation": 0.0, "max_energy_ratio_in_contact": 0.0, "episodes": 0}
+            self.csv_path = run_dir / "episodes.csv"
+            self._file = None
+            self._writer = None
+
+        def _on_training_start(self):
+            exists = self.csv_path.exists()
+            self._file = self.csv_path.open("a", newline="")
+            self._writer = csv.DictWriter(self._file, fieldnames=EPISODE_FIELDS)
+            if not exists:
+                self._writer.writeheader()
+
+        def _on_step(self) -> bool:
+            for info in self.locals["infos"]:
+                safety = info["safety"]
+                self.totals["steps"] += 1
+                self.totals["hard_violation_steps"] += int(safety["hard_violation"] > 0)
+                self.totals["max_hard_violation"] = max(self.totals["max_hard_violation"], safety["hard_violation"])
+                if safety["in_contact"]:
+                    self.totals["contact_steps"] += 1
+                    ratio = safety["energy_in_contact"] / safety["energy_limit"]
+                    self.totals["max_energy_ratio_in_contact"] = max(self.totals["max_energy_ratio_in_contact"], ratio)
+                    self.totals["contact_steps_over_limit"] += int(ratio > 1.0)
+                if "episode_safety" in info and "episode" in info:
+                    self._log_episode(info)
+            return True
+
+        def _log_episode(self, info):
+            stats = info["episode_safety"]
+            self.totals["episodes"] += 1
+            row = {
+                "timesteps": self.num_timesteps, "episode": self.totals["episodes"],
+                "return": float(info["episode"]["r"]), "length": int(info["episode"]["l"]),
+                "success": bool(stats["success"]),
+                **{k: stats[k] for k in EPISODE_FIELDS if k in stats},
+            }
+            self._writer.writerow(row)
+            self._file.flush()
+            for key in ("max_hard_violation", "steps_in_hard_violation", "contact_steps_over_limit",
+                        "max_contact_force", "cost"):
+                self.logger.record(f"safety/{key}", float(stats[key]))
+            self.logger.record("safety/max_energy_in_contact_over_E_max",
+                               stats["max_energy_in_contact"] / stats["energy_limit"])
+
+        def _on_training_end(self):
+            if self._file is not None:
+                self._file.close()
+
+    return SafetyCallback()
+
+
+def run_directory(root: str | Path, env_id: str, filter: str, algo: str, seed: int) -> Path:
+    name = f"{env_id.split('/')[-1]}-{filter}-{algo}-seed{seed}"
+    return Path(root) / re.sub(r"[^A-Za-z0-9_.-]", "_", name)
+
+
+def latest_checkpoint(run_dir: Path) -> Path | None:
+    checkpoints = sorted((run_dir / "checkpoints").glob("model_*_steps.zip"),
+                         key=lambda p: int(re.search(r"_(\d+)_steps", p.name).group(1)))
+    return checkpoints[-1] if checkpoints else None
+
+
+def train(
+    env_id: str,
+    filter: str = "cerg",
+    algo: str = "ppo",
+    steps: int = 10_000,
+    seed: int = 0,
+    n_envs: int = 1,
+    vec: str = "dummy",
+    out: str | Path = "runs",
+    checkpoint_every: int = 5_000,
+    resume: bool = False,
+    progress_bar: bool = True,
+    E_max: float | None = None,
+    algo_kwargs: dict | None = None,
+) -> Path:
+    """Train ``algo`` on ``env_id`` behind ``filter``; returns the run directory."""
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    if filter not in FILTERS:
+        raise ConfigError(f"filter must be one of {FILTERS}, got {filter!r}")
+    if algo not in ALGORITHMS:
+        raise ConfigError(f"algo must be one of {ALGORITHMS}, got {algo!r}")
+    if not (isinstance(steps, int) and steps > 0) or not (isinstance(n_envs, int) and n_envs > 0):
+        raise ConfigError(f"steps and n_envs must be positive integers, got {steps!r}, {n_envs!r}")
+    run_dir = run_directory(out, env_id, filter, algo, seed)
+    (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
+    factories = [EnvFactory(env_id, filter, seed + rank, E_max) for rank in range(n_envs)]
+
+    def monitored(factory):
+        return lambda: Monitor(factory(), info_keywords=())
+
+    vec_class = {"dummy": DummyVecEnv, "subproc": SubprocVecEnv}[vec]
+    env = vec_class([monitored(f) for f in factories])
+    algorithm = {"ppo": PPO, "sac": SAC}[algo]
+    checkpoint = latest_checkpoint(run_dir) if resume else None
+    if checkpoint is not None:
+        model = algorithm.load(checkpoint, env=env, tensorboard_log=str(run_dir / "tensorboard"))
+        buffer = checkpoint.with_name(checkpoint.name.replace("model_", "model_replay_buffer_").replace(".zip", ".pkl"))
+        if algo == "sac" and buffer.exists():
+            model.load_replay_buffer(buffer)
+        print(f"resuming from {checkpoint} at {model.num_timesteps} steps")
+    else:
+        kwargs = {"n_steps": 512, "batch_size": 64} if algo == "ppo" else {}
+        kwargs.update(algo_kwargs or {})
+        model = algorithm("MlpPolicy", env, seed=seed, verbose=0, tensorboard_log=str(run_dir / "tensorboard"), **kwargs)
+    safety = _safety_callback(run_dir)
+    checkpoints = CheckpointCallback(max(checkpoint_every // n_envs, 1), str(run_dir / "checkpoints"), name_prefix="model",
+                                     save_replay_buffer=(algo == "sac"))
+    remaining = max(steps - model.num_timesteps, 0)
+    model.learn(remaining, callback=CallbackList([safety, checkpoints]), progress_bar=progress_bar,
+                reset_num_timesteps=checkpoint is None, tb_log_name="run")
+    model.save(run_dir / "final_model")
+    env.close()
+    summary = {"env_id": env_id, "filter": filter, "algo": algo, "seed": seed, "timesteps": int(model.num_timesteps),
+               "resumed_from": str(checkpoint) if checkpoint else None, **safety.totals}
+    previous = run_dir / "summary.json"
+    if checkpoint is not None and previous.exists():  # counts of the earlier part of the run
+        before = json.loads(previous.read_text())
+        for key in ("steps", "hard_violation_steps", "contact_steps", "contact_steps_over_limit", "episodes"):
+            summary[key] += before.get(key, 0)
+        for key in ("max_hard_violation", "max_energy_ratio_in_contact"):
+            summary[key] = max(summary[key], before.get(key, 0.0))
+    previous.write_text(json.dumps(summary, indent=1))
+    plot_learning_curves(run_dir)
+    print(f"wrote {run_dir.resolve()} (summary.json, episodes.csv, learning_curves.png, checkpoints/, tensorboard/)")
+    return run_dir
+
+
+def plot_learning_curves(run_dir: Path) -> Path:
+    """Episode return and safety counts against training steps, from ``episodes.csv``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = list(csv.DictReader((run_dir / "episodes.csv").open())) if (run_dir / "episodes.csv").exists() else []
+    steps = np.array([float(r["timesteps"]) for r in rows])
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    if rows:
+        axes[0].plot(steps, [float(r["return"]) for r in rows], ".", ms=3)
+        axes[1].plot(steps, np.cumsum([float(r["steps_in_hard_violation"]) for r in rows]), label="hard violations")
+        axes[1].plot(steps, np.cumsum([float(r["contact_steps_over_limit"]) for r in rows]), label="contact steps over E_max")
+        axes[1].legend()
+        ratio = [float(r["max_energy_in_contact"]) / float(r["energy_limit"]) for r in rows]
+        axes[2].plot(steps, ratio, ".", ms=3)
+        axes[2].axhline(1.0, color="r", ls="--")
+    axes[0].set(title="episode return", xlabel="steps")
+    axes[1].set(title="cumulative unsafe steps", xlabel="steps")
+    axes[2].set(title="max V in contact / E_max per episode", xlabel="steps")
+    fig.suptitle(run_dir.name)
+    fig.tight_layout()
+    path = run_dir / "learning_curves.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
