@@ -8,6 +8,7 @@ from dataclasses import dataclass, fields
 from cerg_gym.errors import ConfigError
 
 MODES = ("cerg", "erg", "erg-strict")
+PREDICTORS = ("auto", "rollout", "reference")
 
 
 @dataclass(frozen=True)
@@ -37,6 +38,8 @@ class GovernorConfig:
             to lie inside the constraints (DESIGN §3). Turning it off gives up the guarantee.
         max_backtracks: halvings of a step of ``v`` whose candidate fails certification, >= 0, before
             the governor holds its last certified ``v``.
+        predictor: ``"rollout"`` (native ``mujoco.rollout``, JointPD only), ``"reference"`` (the Python
+            oracle on Pinocchio) or ``"auto"``: rollout where the law supports it.
     """
 
     mode: str = "cerg"
@@ -53,6 +56,7 @@ class GovernorConfig:
     horizon: float = 1.0
     terminal_closure: bool = True
     max_backtracks: int = 3
+    predictor: str = "auto"
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -73,6 +77,8 @@ class GovernorConfig:
             )
         if not isinstance(self.max_backtracks, int) or isinstance(self.max_backtracks, bool) or self.max_backtracks < 0:
             raise ConfigError(f"max_backtracks must be an integer >= 0, got {self.max_backtracks!r}")
+        if self.predictor not in PREDICTORS:
+            raise ConfigError(f"predictor must be one of {PREDICTORS}, got {self.predictor!r}")
         if not isinstance(self.terminal_closure, bool):
             raise ConfigError(f"terminal_closure must be a bool, got {self.terminal_closure!r}")
 

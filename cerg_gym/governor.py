@@ -20,8 +20,9 @@ import numpy as np
 
 from cerg_gym.config import GovernorConfig
 from cerg_gym.constraints import Constraint, HalfSpace
-from cerg_gym.controllers import ControllerLaw
+from cerg_gym.controllers import ControllerLaw, JointPD
 from cerg_gym.errors import ConfigError
+from cerg_gym.fast_prediction import RolloutPredictor
 from cerg_gym.margins import Margin, compose, energy_margin, trajectory_margin
 from cerg_gym.navigation import attraction, hard_repulsion, soft_repulsion
 from cerg_gym.prediction import Predictor, ReferencePredictor, Trajectory
@@ -88,6 +89,17 @@ class GovernorResult:
         }
 
 
+def default_predictor(robot: RobotModel, law: ControllerLaw, config: GovernorConfig, points) -> Predictor:
+    """The predictor ``config.predictor`` asks for: the native rollout where the law has a native form
+    (JointPD on a robot built from a file), else the reference predictor."""
+    native = isinstance(law, JointPD) and robot.source is not None
+    if config.predictor == "rollout" and not native:
+        raise ConfigError(f"the rollout predictor needs a JointPD law on a robot built from a file, got {law!r}")
+    if config.predictor == "rollout" or (config.predictor == "auto" and native):
+        return RolloutPredictor(robot, law, config.prediction_dt, config.prediction_steps, points, nthread=1)
+    return ReferencePredictor(robot, law, config.prediction_dt, config.prediction_steps, points)
+
+
 class Governor:
     """Filters references ``r`` into certified references ``v`` for ``law`` on ``robot``.
 
@@ -97,8 +109,8 @@ class Governor:
         hard: hard constraints, at least one.
         soft: soft surfaces (half-spaces), touched only with ``V <= E_max`` in ``cerg`` mode.
         config: parameters; ``config.mode`` selects cerg / erg / erg-strict.
-        predictor: a ``Predictor`` for ``law`` recording the points of every surface; defaults to the
-            reference predictor at ``config.prediction_dt`` over ``config.horizon``.
+        predictor: a ``Predictor`` for ``law`` recording the points of every surface; defaults to
+            ``default_predictor`` (``config.predictor``) at ``config.prediction_dt`` over ``config.horizon``.
     """
 
     def __init__(
@@ -126,7 +138,7 @@ class Governor:
             constraint.check(robot, law)
         points = [c.point for c in self.hard_constraints + self.active_soft if isinstance(c, HalfSpace)]
         if predictor is None:
-            predictor = ReferencePredictor(robot, law, config.prediction_dt, config.prediction_steps, points)
+            predictor = default_predictor(robot, law, config, points)
         missing = set(points) - set(predictor.points)
         if missing:
             raise ConfigError(f"the predictor does not record the constrained points {sorted(map(str, missing))}")

@@ -49,13 +49,16 @@ def trajectory_margin(
     """
     best, label, terminal = np.inf, "", False
     for constraint in constraints:
-        along = -np.max(constraint.values(robot, trajectory), axis=0)  # (m,): worst sample
+        values = constraint.values(robot, trajectory)
+        # a diverged prediction certifies nothing: NaN or inf counts as the worst violation
+        along = np.where(np.all(np.isfinite(values), axis=0), -np.max(values, axis=0), -np.inf)  # (m,)
         candidates = [(along, False)]
         if terminal_energy is not None:
             candidates.append((-constraint.terminal(robot, law, v, terminal_energy), True))
         for margins, is_terminal in candidates:
+            margins = np.where(np.isnan(margins), -np.inf, margins)
             index = int(np.argmin(margins))
-            if margins[index] < best:
+            if margins[index] < best or not label:
                 best, terminal = float(margins[index]), is_terminal
                 label = constraint.labels(robot)[index]
     return Margin(kappa * best, label, terminal)

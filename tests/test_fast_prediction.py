@@ -1,0 +1,260 @@
+"""The native rollout predictor predicts what the Pinocchio reference predictor predicts.
+
+Real models, no mocks: the RR arm and the Panda, each compiled by MuJoCo from the same URDF Pinocchio
+reads. Agreement achieved on these seeds (MuJoCo 4.0.1, Pinocchio): |q| ~1e-15 rad, |qd| ~1e-14 rad/s,
+|u| ~1e-12 N m, points ~1e-15 m; the tolerances below are the contract, a few orders looser.
+"""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from cerg_gym import GovernorConfig, HalfSpace, JointSpeed, JointTorque
+from cerg_gym.controllers import EndEffectorPD, JointPD
+from cerg_gym.errors import InputError, ModelError
+from cerg_gym.fast_prediction import RolloutPredictor
+from cerg_gym.prediction import ReferencePredictor
+from cerg_gym.robot import PointRef, RobotModel
+from envs import panda_model as pm
+from cerg_gym.governor import Governor
+from envs.two_link import Q_START, Q_TASK, TOOL, WALL_X, build_two_link_robot, two_link_law
+
+Q_TOL = 1e-8  # [rad]
+QD_TOL = 1e-7  # [rad/s]
+U_RTOL = 1e-8  # relative to the largest |u| of the trajectory
+POINT_TOL = 1e-8  # [m]
+
+PANDA_LAW = JointPD(kp=[600, 600, 600, 600, 250, 150, 50], kd=[50, 50, 50, 20, 20, 20, 10])
+# a link frame, a link frame with an offset, and a joint frame (not a body in MuJoCo) with an offset
+RR_POINTS = (TOOL, PointRef("link2", (0.25, 0.0, 0.1)), PointRef("joint2", (0.1, 0.02, -0.05)))
+PANDA_POINTS = (pm.TCP, PointRef(pm.FLANGE_FRAME, (0.02, -0.03, 0.05)), PointRef("panda_joint7", (0.01, 0.0, 0.1)))
+
+
+@pytest.fixture(scope="module")
+def rr():
+    return build_two_link_robot()
+
+
+@pytest.fixture(scope="module")
+def panda():
+    return pm.build_panda_robot()
+
+
+def _states(robot, rng, count, speed):
+    """Seeded (q, qd, v): q and v uniform in the (finite part of the) joint range, qd up to ``speed`` x qd_max."""
+    lower, upper = np.maximum(robot.q_lower, -np.pi), np.minimum(robot.q_upper, np.pi)
+    for _ in range(count):
+        q, v = rng.uniform(lower, upper), rng.uniform(lower, upper)
+        yield q, speed * rng.uniform(-1.0, 1.0, robot.n) * robot.qd_max, v
+
+
+def _differences(fast, reference):
+    """Largest |difference| of q [rad], qd [rad/s], u relative to max |u|, and of every point [m]."""
+    u_scale = max(1.0, float(np.max(np.abs(reference.u))))
+    return {
+        "q": float(np.max(np.abs(fast.q - reference.q))),
+        "qd": float(np.max(np.abs(fast.qd - reference.qd))),
+        "u": float(np.max(np.abs(fast.u - reference.u))) / u_scale,
+        "points": max(float(np.max(np.abs(fast.points[p] - reference.points[p]))) for p in reference.points),
+    }
+
+
+def _assert_agree(fast, reference):
+    assert fast.q.shape == fast.qd.shape == fast.u.shape == reference.q.shape
+    assert fast.dt == reference.dt and set(fast.points) == set(reference.points)
+    for point in reference.points:
+        assert fast.points[point].shape == reference.points[point].shape
+    diff = _differences(fast, reference)
+    assert diff["q"] <= Q_TOL and diff["qd"] <= QD_TOL and diff["u"] <= U_RTOL and diff["points"] <= POINT_TOL, diff
+    return diff
+
+
+# ---------------------------------------------------------------------------------- agreement
+@pytest.mark.parametrize("dt, steps", [(0.001, 1500), (0.01, 200)])
+def test_rr_arm_agrees_with_the_reference(rr, dt, steps):
+    law = two_link_law("joint")
+    fast = RolloutPredictor(rr, law, dt, steps, RR_POINTS, nthread=0)
+    reference = ReferencePredictor(rr, law, dt, steps, RR_POINTS)
+    for q, qd, v in _states(rr, np.random.default_rng(7), count=4, speed=1.0):
+        _assert_agree(fast.predict(q, qd, v), reference.predict(q, qd, v))
+
+
+def test_panda_agrees_with_the_reference(panda):
+    fast = RolloutPredictor(panda, PANDA_LAW, 0.001, 1000, PANDA_POINTS, nthread=0)
+    reference = ReferencePredictor(panda, PANDA_LAW, 0.001, 1000, PANDA_POINTS)
+    for q, qd, v in _states(panda, np.random.default_rng(11), count=3, speed=0.5):
+        _assert_agree(fast.predict(q, qd, v), reference.predict(q, qd, v))
+
+
+def test_the_prediction_is_free_and_unsaturated(rr):
+    """Past the joint ranges and above the torque limits, nothing in MuJoCo clips what the reference predicts."""
+    law = JointPD(kp=200.0, kd=5.0)
+    fast = RolloutPredictor(rr, law, 0.001, 800, (TOOL,), nthread=0)
+    q, qd, v = np.array([3.0, -3.0]), np.array([2.5, -2.5]), np.array([3.1, -3.1])
+    predicted = fast.predict(q, qd, v)
+    _assert_agree(predicted, ReferencePredictor(rr, law, 0.001, 800, (TOOL,)).predict(q, qd, v))
+    assert np.max(predicted.q[:, 0]) > rr.q_upper[0] and np.min(predicted.q[:, 1]) < rr.q_lower[1]
+    assert np.any(np.abs(predicted.u) > rr.tau_max)
+
+
+def test_sample_alignment(rr):
+    """Sample 0 is the given state, u[k] is the law at sample k (u[N] included), one row per step."""
+    law = two_link_law("joint")
+    fast = RolloutPredictor(rr, law, 0.002, 50, (TOOL,), nthread=0)
+    q, qd, v = np.array([0.3, -0.4]), np.array([0.5, 1.0]), np.array([1.0, 0.2])
+    predicted = fast.predict(q, qd, v)
+    assert predicted.q.shape == (51, 2) and predicted.points[TOOL].shape == (51, 3)
+    np.testing.assert_array_equal(predicted.q[0], q)
+    np.testing.assert_array_equal(predicted.qd[0], qd)
+    for k in (0, 17, 50):
+        np.testing.assert_allclose(
+            predicted.u[k], law.torque(rr, predicted.q[k], predicted.qd[k], v), rtol=0, atol=1e-12
+        )
+        np.testing.assert_allclose(predicted.points[TOOL][k], rr.position(predicted.q[k], TOOL), rtol=0, atol=1e-14)
+    # symplectic Euler: q+ = q + dt qd+
+    np.testing.assert_allclose(np.diff(predicted.q, axis=0), 0.002 * predicted.qd[1:], rtol=0, atol=1e-15)
+
+
+def test_a_governor_on_the_fast_predictor_filters_as_on_the_reference(rr):
+    """The RR wall experiment's first 0.5 s of ticks: the same v and margins with either predictor."""
+    law, config = two_link_law("joint"), GovernorConfig()
+    wall = HalfSpace(TOOL, normal=(1.0, 0.0, 0.0), offset=WALL_X, name="wall")
+    hard = (JointSpeed(), JointTorque())
+    fast = RolloutPredictor(rr, law, config.prediction_dt, config.prediction_steps, (TOOL,), nthread=0)
+    governors = [Governor(rr, law, hard, (wall,), config), Governor(rr, law, hard, (wall,), config, predictor=fast)]
+    q, qd = Q_START.copy(), np.zeros(2)
+    for governor in governors:
+        governor.reset(q, qd)
+    ticks = round(config.dt / config.prediction_dt)
+    for _ in range(50):
+        reference, native = (governor.step(q, qd, Q_TASK) for governor in governors)
+        np.testing.assert_allclose(native.v, reference.v, rtol=0, atol=1e-12)
+        assert abs(native.evaluation.delta - reference.evaluation.delta) <= 1e-9
+        assert native.evaluation.binding == reference.evaluation.binding
+        # the arm follows the certified prediction for one tick
+        q, qd = native.evaluation.trajectory.q[ticks].copy(), native.evaluation.trajectory.qd[ticks].copy()
+    assert np.linalg.norm(native.v - Q_START) > 0.1, "the reference moved"
+
+
+# ---------------------------------------------------------------------------------- batches
+@pytest.mark.parametrize("nthread, batch", [(2, 5), (2, 1), (0, 3)])
+def test_batch_equals_one_by_one(panda, nthread, batch):
+    fast = RolloutPredictor(panda, PANDA_LAW, 0.002, 200, PANDA_POINTS[:2], nthread=nthread)
+    qs, qds, vs = map(np.array, zip(*_states(panda, np.random.default_rng(3), count=batch, speed=0.5)))
+    trajectories = fast.predict_batch(qs, qds, vs)
+    assert len(trajectories) == batch
+    for b, trajectory in enumerate(trajectories):
+        single = fast.predict(qs[b], qds[b], vs[b])
+        for field in ("q", "qd", "u"):
+            np.testing.assert_array_equal(getattr(trajectory, field), getattr(single, field))
+        for point in fast.points:
+            np.testing.assert_array_equal(trajectory.points[point], single.points[point])
+    fast.close()
+
+
+def test_results_are_read_only_and_survive_the_next_call(rr):
+    fast = RolloutPredictor(rr, two_link_law("joint"), 0.001, 100, (TOOL,), nthread=0)
+    first = fast.predict(np.zeros(2), np.zeros(2), np.array([0.5, 0.5]))
+    kept = first.q.copy()
+    fast.predict(np.ones(2), np.ones(2), np.array([-0.5, 0.5]))
+    np.testing.assert_array_equal(first.q, kept)
+    with pytest.raises(ValueError):
+        first.q[0, 0] = 1.0
+
+
+# ---------------------------------------------------------------------------------- failing clearly
+def test_other_laws_are_refused_by_name(rr):
+    with pytest.raises(ModelError, match="EndEffectorPD"):
+        RolloutPredictor(rr, EndEffectorPD(point=TOOL, kp=16, kd=10), 0.001, 100, (TOOL,))
+
+
+def test_a_robot_without_its_file_is_refused(rr):
+    with pytest.raises(ModelError, match="robot.source"):
+        RolloutPredictor(RobotModel(rr.model), two_link_law("joint"), 0.001, 100)
+
+
+def test_a_model_that_differs_from_its_file_is_refused(rr):
+    """The construction check: a Pinocchio model whose link mass is not the URDF's cannot be predicted natively."""
+    model = pin.Model(rr.model)
+    inertia = model.inertias[2]
+    model.inertias[2] = pin.Inertia(inertia.mass * 1.5, inertia.lever, inertia.inertia)
+    with pytest.raises(ModelError, match="disagree"):
+        RolloutPredictor(RobotModel(model, source=rr.source), two_link_law("joint"), 0.001, 100)
+
+
+def test_bad_inputs_raise_input_errors_naming_them(rr):
+    fast = RolloutPredictor(rr, two_link_law("joint"), 0.001, 10, nthread=0)
+    with pytest.raises(InputError, match="qd"):
+        fast.predict(np.zeros(2), np.zeros(3), np.zeros(2))
+    with pytest.raises(InputError, match="v must be finite"):
+        fast.predict(np.zeros(2), np.zeros(2), np.array([0.0, np.nan]))
+    with pytest.raises(InputError, match="qs"):
+        fast.predict_batch(np.zeros(2), np.zeros((1, 2)), np.zeros((1, 2)))
+    with pytest.raises(InputError, match="one shape"):
+        fast.predict_batch(np.zeros((2, 2)), np.zeros((1, 2)), np.zeros((1, 2)))
+
+
+def test_a_diverging_prediction_ends_in_nan_not_in_a_frozen_state(panda, tmp_path, monkeypatch):
+    """An unstable step (0.05 s against kp = 600 N m/rad): MuJoCo stops the rollout; the samples after it
+    are nan, as the reference predictor's are eventually, not the last state repeated."""
+    monkeypatch.chdir(tmp_path)  # MuJoCo appends its instability warning to ./MUJOCO_LOG.TXT
+    fast = RolloutPredictor(panda, PANDA_LAW, 0.05, 60, (pm.TCP,), nthread=0)
+    q = 0.5 * (panda.q_lower + panda.q_upper)
+    predicted = fast.predict(q, np.zeros(7), q + 0.3)
+    finite = np.all(np.isfinite(predicted.q), axis=1)
+    assert finite[0] and not finite[-1]
+    assert np.all(np.isnan(predicted.points[pm.TCP][~finite]))
+    with np.errstate(all="ignore"):
+        reference = ReferencePredictor(panda, PANDA_LAW, 0.05, 60, (pm.TCP,)).predict(q, np.zeros(7), q + 0.3)
+    assert not np.all(np.isfinite(reference.q[-1]))
+    last = int(np.flatnonzero(finite)[-1])
+    np.testing.assert_allclose(predicted.q[: last + 1], reference.q[: last + 1], rtol=1e-9)
+
+
+# ---------------------------------------------------------------------------------- processes
+def test_pickles_by_rebuilding(rr):
+    fast = RolloutPredictor(rr, two_link_law("joint"), 0.001, 300, RR_POINTS, nthread=2)
+    clone = pickle.loads(pickle.dumps(fast))
+    assert (clone.dt, clone.steps, clone.points, clone.nthread) == (fast.dt, fast.steps, fast.points, fast.nthread)
+    q, qd, v = np.array([0.2, 0.1]), np.array([-1.0, 0.5]), np.array([1.0, -1.0])
+    a, b = fast.predict(q, qd, v), clone.predict(q, qd, v)
+    np.testing.assert_array_equal(a.q, b.q)
+    np.testing.assert_array_equal(a.points[TOOL], b.points[TOOL])
+
+
+MJCF_RR = """<mujoco model="rr">
+  <option timestep="0.002"/>
+  <worldbody>
+    <body name="link1">
+      <joint name="joint1" type="hinge" axis="0 -1 0" range="-3.1 3.1" damping="0.5" armature="0.02"/>
+      <geom type="capsule" fromto="0 0 0 1 0 0" size="0.03" mass="0"/>
+      <inertial pos="1 0 0" mass="2" diaginertia="0.002 0.002 0.002"/>
+      <body name="link2" pos="1 0 0">
+        <joint name="joint2" type="hinge" axis="0 -1 0" range="-3.1 3.1"/>
+        <inertial pos="0.5 0 0" mass="1.5" diaginertia="0.0015 0.0015 0.0015"/>
+        <site name="tool" pos="0.5 0 0"/>
+      </body>
+    </body>
+  </worldbody>
+  <actuator><motor joint="joint1"/><motor joint="joint2"/></actuator>
+  <sensor><jointpos joint="joint1"/></sensor>
+  <keyframe><key name="home" qpos="0.1 0.2" ctrl="0 0"/></keyframe>
+</mujoco>
+"""
+
+
+def test_an_mjcf_robot_is_predicted_from_its_file(tmp_path):
+    """The file's own actuators, sensors, keyframe and joint damping are not part of the prediction; its
+    armature (read by Pinocchio) is, and a site (an operational frame in Pinocchio) is a point."""
+    path = tmp_path / "rr.xml"
+    path.write_text(MJCF_RR)
+    robot = RobotModel.from_mjcf(path, tau_max=np.array([60.0, 20.0]), qd_max=np.array([2.5, 2.5]))
+    law, points = JointPD(kp=16.0, kd=10.0), (PointRef("tool"), PointRef("link2", (0.25, 0.0, 0.0)))
+    fast = RolloutPredictor(robot, law, 0.001, 500, points, nthread=0)
+    reference = ReferencePredictor(robot, law, 0.001, 500, points)
+    for q, qd, v in _states(robot, np.random.default_rng(5), count=2, speed=1.0):
+        _assert_agree(fast.predict(q, qd, v), reference.predict(q, qd, v))
