@@ -163,6 +163,17 @@ class RobotModel:
         # velocity of a point rigidly attached to the frame: v + w x lever
         return frame_jac[:3] - pin.skew(lever) @ frame_jac[3:]
 
+    def frame_pose(self, q: np.ndarray, frame: str) -> tuple[np.ndarray, np.ndarray]:
+        """World rotation (3, 3) and position [m] (3,) of ``frame``."""
+        fid = self.frame_id(frame)
+        pin.forwardKinematics(self.model, self.data, q)
+        placement = pin.updateFramePlacement(self.model, self.data, fid)
+        return placement.rotation.copy(), placement.translation.copy()
+
+    def frame_jacobian(self, q: np.ndarray, frame: str) -> np.ndarray:
+        """Linear [m/rad] and angular [rad/rad] velocity Jacobian of ``frame``, world axes; shape (6, n)."""
+        return pin.computeFrameJacobian(self.model, self.data, q, self.frame_id(frame), _WORLD_ALIGNED).copy()
+
     # ------------------------------------------------------------------ dynamics
     def mass(self, q: np.ndarray) -> np.ndarray:
         """Joint-space inertia ``M(q)`` [kg m^2], armature included; shape (n, n), symmetric."""

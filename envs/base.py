@@ -91,6 +91,14 @@ class ArmContactEnv(gym.Env):
     def _reward(self) -> tuple[float, bool, bool]:
         """``(reward, success, failed)`` after an env step; ``failed`` terminates the episode."""
 
+    def _task_info(self) -> dict:
+        """Task-specific entries of ``info`` after an env step (e.g. the tower's state)."""
+        return {}
+
+    def scripted_policy(self):
+        """A callable ``obs -> joint reference`` reaching the paper's references for this task."""
+        raise NotImplementedError(f"{type(self).__name__} has no scripted policy")
+
     def _apply_external(self) -> None:
         """Forces not modelled by MuJoCo contacts (the RR wall); called before every physics step."""
 
@@ -148,7 +156,7 @@ class ArmContactEnv(gym.Env):
             return observation, 0.0, False, True, info
         self.last_safety = self._measure(qs, qds, us, energies, forces, touching)
         reward, success, failed = self._reward()
-        info = {"safety": self.last_safety, "is_success": bool(success), "unstable": False}
+        info = {"safety": self.last_safety, "is_success": bool(success), "unstable": False, **self._task_info()}
         return self._observation(), float(reward), bool(failed), False, info
 
     def render(self):

@@ -1,0 +1,683 @@
+"""``cerg_gym/PandaPush-v0``: the Panda pushes a Jenga tower along a table (paper Sec. 5.3, "Pushing").
+
+The task reproduces the paper's energy-sensitive experiment: push a stacked Jenga tower a set distance
+along the table without toppling it. The robot-facing face of the tower is the soft surface; the
+closed-loop energy allowed while touching it is ``E_max``.
+
+Scene (world frame: the robot base at the origin, ``x`` forward, ``z`` up; all lengths in metres)
+-----------------------------------------------------------------------------------------------
+* Table: top at ``z = 0`` (the height of the robot's mounting flange), 0.75 m above the floor.
+* Tower: ``levels`` levels of three blocks, alternating orientation, centred at ``TOWER_XY``. Level 1
+  (the bottom) and every odd level lie across the push direction (long axis along ``y``); even levels
+  lie along it. Blocks are real Jenga blocks: 1.5 x 2.5 x 7.5 cm, hardwood of density 650 kg/m^3
+  (18.3 g each; the 12-level default tower weighs 0.66 kg), each a MuJoCo box geom on its own free
+  joint. Neighbouring blocks of a level are ``BLOCK_GAP`` apart (real blocks are not all the same size,
+  so they do not touch side by side).
+* Pusher: a massless rigid rod (capsule, radius ``ROD_RADIUS``) along the flange's ``z`` axis ending in a
+  sphere of radius ``PUSHER_RADIUS`` whose centre is ``PUSHER_LENGTH`` beyond the flange: the point
+  :data:`PUSHER`. It is massless so that the governor's Pinocchio model, which does not carry it, stays
+  exact (a 3D-printed or carbon rod of a few grams would shift gravity by < 0.05 N m). During the push the
+  rod points ``PUSH_PITCH`` below the horizontal, like a cue, so the hand stays clear of the table and the
+  tower; whatever the rod's angle, the sphere meets the vertical face with a horizontal normal.
+
+Contact parameters (documented choices, not fitted to an outcome)
+-----------------------------------------------------------------
+* Friction (``condim = 3``: sliding friction): block on block ``WOOD_FRICTION = 0.4``
+  (wood on wood, 0.3-0.5); block on table ``TABLE_FRICTION = 0.25`` (a smooth laminated table top; the
+  table geom has contact ``priority`` so its value, not MuJoCo's default maximum, applies); pusher on
+  block ``PUSHER_FRICTION = 0.3`` (a hard plastic tip, also by ``priority``).
+* Why the table is smoother than the blocks: pushing level ``k`` of ``N`` moves the *whole* tower only
+  if no interface above the table slips first, i.e. ``mu_table / mu_wood < (N - k + 1) / N``
+  (quasi-static; the weight above an interface presses it). With equal friction everywhere any push
+  above level 1 shears the tower, so the task could not be done. The defaults give
+  ``0.25 / 0.4 = 0.63 < 10 / 12``. Quasi-static tipping needs ``mu_table h > d / 2`` (push height
+  ``h``, footprint ``d = 7.5 cm``): ``0.25 * 3.75 cm`` is far below ``3.75 cm``. So a slow push
+  slides the tower; a fast one (an impact) can topple it, which is the paper's point.
+* Friction cones: elliptic, ``impratio = 10``. MuJoCo's default pyramidal cones let the interfaces under
+  a pushed level creep although Coulomb friction holds them: pushing level 3 at 5 cm/s for 6 cm left
+  the bottom level 16 mm behind the top (a shear this geometry forbids); elliptic cones with friction
+  ten times stiffer than the normal direction cut the lag to 2-3 mm.
+* Stiffness: ``solref = (0.005, 1)`` (5 ms time constant, critically damped; five physics steps, above
+  MuJoCo's 2-step minimum) and ``solimp = (0.95, 0.99, 0.001)``: wood is stiff, and with the default
+  ``(0.02, 1)`` a 12-level tower sinks 4.5 mm under its own weight; these keep it to 0.2 mm.
+* The physics step is 1 ms (semi-implicit Euler, as the arm); a standing tower stays put at this step
+  (tests/test_panda_push.py checks 3 s untouched, with and without sleeping).
+
+Soft surface and its limitation
+-------------------------------
+The soft constraint is :class:`cerg_gym.constraints.HalfSpace` ``s(q) = x_pusher(q) - x_contact <= 0``
+with normal ``+x`` (pointing into the tower), where ``x_contact`` is the sphere centre's ``x`` when it
+touches the tower's *initial* near face. The governor's constraints are frozen, so the plane stays at the
+initial face while the tower moves away. This is conservative: the tower can only be pushed away from the
+robot, so every real contact has ``s >= 0``; the price is that after a push of ``d`` the governor counts
+the whole gap ``0 <= s <= d`` as contact (the energy limit applies there too), and the soft field's depth
+``delta_s`` must exceed the push distance (the default is ``push_distance + 0.02 m``) or ``v`` could not
+follow the tower. The force that pressing against an immovable face could build is then bounded by
+``E_max``, not by ``delta_s``: ``V <= E_max`` caps the spring energy ``1/2 F^2 / k``.
+
+Controller and constraints
+--------------------------
+Joint PD + gravity (paper eq. 4) with Franka's joint-impedance example stiffness
+``Kp = [600, 600, 600, 600, 250, 150, 50] N m/rad`` and damping ``Kd = [50, 50, 50, 50, 20, 20, 10]``
+N m s/rad. With armature 0.1 kg m^2, over 400 seeded configurations in the joint range, the diagonal
+damping ratios ``Kd / (2 sqrt(Kp M_ii))`` are 0.5-2.4 on joints 1-4 and 1.6-2.2 on joints 5-7 (joint 4
+with ``Kd = 20`` would be 0.4-0.5, a 20-25 % overshoot, so it gets Franka's 50); the largest eigenvalue
+of ``M^-1 Kd`` is 430 1/s and of ``sqrt(M^-1 Kp)`` 72 rad/s, so semi-implicit Euler is stable for steps
+below 2 / 430 s = 4.6 ms (plant: 1 ms; prediction: ``PREDICTION_DT`` = 2 ms, whose pusher path differs
+from a 1 ms prediction by 1.4 mm after a hard 0.6 s transient). Hard constraints: joint range, joint
+speed and actuator torque (Franka's published limits).
+
+Observation (23,), float64
+--------------------------
+``q`` [rad] (7), ``qd`` [rad/s] (7), pusher sphere centre [m] (3, world), tower displacement: the mean
+block position minus its value at reset [m] (3), tilt of the top level's middle block from vertical [rad]
+(1), block separation: the largest horizontal offset of a block from where the tower's mean motion
+would have taken it [m] (1), robot-tower normal force [N] (1: the sum over the contacts of any robot geom
+with any block, in the last physics step). Positions are read from ``qpos``, so the whole vector describes
+the state at the end of the step.
+
+Reward (per step; ``d`` the tower's displacement along ``+x``, ``D`` the push distance)
+-----------------------------------------------------------------------------------------
+``2 clip(d / D, 0, 1) - min(|p - c| / 0.1 m, 1) - tilt / tilt_limit + 1[success] - 10 [failed]``,
+where ``p`` is the pusher point and ``c`` the point where it touches the tower's *current* near face at
+the push height: progress, a reaching term that vanishes in contact, a tilt penalty, and a bonus or a
+penalty at the end states. Success: ``d >= D`` with the tower standing. Failure (``terminated``): the top
+block tilts more than ``tilt_limit`` (toppling; the tipping angle of a 12-level tower is 23 degrees) or a
+block is more than ``separation_limit`` out of place (the tower sheared or a block was pushed out).
+
+Start states (``reset(options={"start": ...})``, default the constructor's ``start``)
+------------------------------------------------------------------------------------
+``"nominal"``: Franka's ready pose :data:`envs.panda_model.Q_HOME` plus a uniform perturbation of
+``start_noise`` rad per joint; ``"distant"``: :data:`Q_DISTANT`, the arm turned 110 degrees away from the
+tower, from which an unfiltered controller has a long way to go (the paper's impedance controller
+violated joint speed limits from such starts). Blocks get a uniform horizontal jitter of
+``block_jitter`` m. All randomness comes from ``self.np_random``.
+
+:class:`ScriptedPushPolicy` (``scripted_policy(env)``) turns Cartesian waypoints into joint references
+with :func:`solve_ik`: approach the face, push *through* it (the reference lies beyond the face, so the
+arm pushes), then back off.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pinocchio as pin
+
+from cerg_gym.constraints import HalfSpace, JointRange, JointSpeed, JointTorque
+from cerg_gym.controllers import JointPD
+from cerg_gym.errors import ConfigError, InputError
+from cerg_gym.robot import PointRef, RobotModel
+from cerg_gym.spec import SafetySpec
+from envs import panda_model as pm
+from envs.base import ArmContactEnv, Contact
+
+# ---------------------------------------------------------------------------------------------- constants
+PHYSICS_DT = pm.TIMESTEP  # [s]
+CONTROL_DT = 0.01  # [s]
+
+BLOCK_LENGTH, BLOCK_WIDTH, BLOCK_HEIGHT = 0.075, 0.025, 0.015  # [m], a real Jenga block
+WOOD_DENSITY = 650.0  # [kg/m^3], maple / alder
+BLOCK_GAP = 0.0005  # [m] between neighbouring blocks of a level
+WOOD_FRICTION = 0.4  # block on block
+TABLE_FRICTION = 0.25  # block on the (laminated) table
+PUSHER_FRICTION = 0.3  # pusher tip on a block
+CONTACT_SOLREF = (0.005, 1.0)  # (time constant [s], damping ratio)
+CONTACT_SOLIMP = (0.95, 0.99, 0.001, 0.5, 2.0)  # MuJoCo's impedance (d0, dwidth, width [m], midpoint, power)
+IMPRATIO = 10.0  # MuJoCo's frictional-to-normal impedance ratio, with elliptic friction cones
+SLEEP_TOLERANCE = 1e-4  # [m/s], speeds below which a body at rest may be put to sleep (MuJoCo's default 1e-3)
+
+TABLE_TOP = 0.0  # [m]
+TABLE_HEIGHT = 0.75  # [m], table top above the floor
+TOWER_XY = (0.65, 0.0)  # [m], tower centre on the table
+
+PUSHER_LENGTH = 0.16  # [m], flange to the centre of the pusher sphere, along the flange z axis
+PUSHER_RADIUS = 0.01  # [m]
+ROD_RADIUS = 0.006  # [m]
+PUSHER = PointRef(pm.FLANGE_FRAME, (0.0, 0.0, PUSHER_LENGTH))
+PUSH_PITCH = np.radians(70.0)  # [rad], the rod's angle below the horizontal while pushing
+
+KP = (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)  # [N m/rad]
+KD = (50.0, 50.0, 50.0, 50.0, 20.0, 20.0, 10.0)  # [N m s/rad]
+PREDICTION_DT = 0.002  # [s]
+HORIZON = 0.6  # [s]
+
+# The arm turned away from the tower, elbow up: far from every push pose in joint space.
+Q_DISTANT = np.array([-1.9, -0.3, 0.0, -1.6, 0.0, 1.4, 0.785])
+Q_DISTANT.setflags(write=False)
+
+START_MODES = ("nominal", "distant")
+
+
+# ---------------------------------------------------------------------------------------------- IK
+def solve_ik(
+    robot: RobotModel,
+    point: PointRef,
+    target: np.ndarray,
+    q_init: np.ndarray,
+    *,
+    axis: np.ndarray | None = None,
+    posture: np.ndarray | None = None,
+    posture_gain: float = 0.1,
+    damping: float = 1e-3,
+    iterations: int = 500,
+    tolerance: float = 1e-6,
+    max_step: float = 0.2,
+) -> np.ndarray:
+    """Damped-least-squares inverse kinematics of a point, with an optional pointing direction.
+
+    Minimises ``|p(q) - target|`` and, when ``axis`` is given, aligns the ``z`` axis of ``point.frame``
+    with ``axis`` (the error ``z(q) x axis``); in the null space of that task it pulls ``q`` towards
+    ``posture``. Each iteration is ``dq = J' (J J' + damping^2 I)^-1 e + (I - J^+ J) posture_gain
+    (posture - q)`` over the joints not pressed against a limit (a joint at a limit that the step would
+    push out is locked for that iteration), shortened to at most ``max_step``; then ``q`` is clipped to
+    the joint range. Deterministic: the same inputs give the same answer.
+
+    Args:
+        robot: the arm model.
+        point: the point to place.
+        target: its world position [m], shape (3,).
+        q_init: the start of the iteration [rad], shape (n,).
+        axis: desired world direction of the frame's ``z`` axis, shape (3,) (normalised here), or None.
+        posture: configuration [rad] favoured in the null space, shape (n,); defaults to ``q_init``.
+        posture_gain: null-space step towards ``posture`` per iteration, in (0, 1].
+        damping: damping ``lambda`` of the least squares [m], > 0.
+        iterations: the iteration budget, >= 1.
+        tolerance: the task error [m] (and [rad] for the axis) at which to stop, > 0.
+        max_step: the largest step [rad] per iteration, > 0.
+
+    Returns:
+        The configuration [rad], shape (n,), inside the joint range.
+
+    Raises:
+        InputError: malformed ``target``, ``axis`` or configurations.
+        ConfigError: a parameter out of range, or the target not reached within the budget (the
+            message gives the residual).
+    """
+    target = np.asarray(target, dtype=float)
+    if target.shape != (3,) or not np.all(np.isfinite(target)):
+        raise InputError(f"IK target must be a finite 3-vector [m], got {target!r}")
+    if not (0 < posture_gain <= 1 and damping > 0 and tolerance > 0 and max_step > 0 and int(iterations) >= 1):
+        raise ConfigError(
+            f"IK needs 0 < posture_gain <= 1, damping > 0, tolerance > 0, max_step > 0, iterations >= 1; got "
+            f"posture_gain={posture_gain!r}, damping={damping!r}, tolerance={tolerance!r}, "
+            f"max_step={max_step!r}, iterations={iterations!r}"
+        )
+    q = np.clip(robot.check_q(q_init, "q_init"), robot.q_lower, robot.q_upper)
+    posture = q.copy() if posture is None else robot.check_q(posture, "posture")
+    if axis is not None:
+        axis = np.asarray(axis, dtype=float)
+        if axis.shape != (3,) or not np.all(np.isfinite(axis)) or np.linalg.norm(axis) < 1e-9:
+            raise InputError(f"IK axis must be a non-zero finite 3-vector, got {axis!r}")
+        axis = axis / np.linalg.norm(axis)
+    frame = robot.frame_id(point.frame)
+    rows = 3 if axis is None else 6
+    error_norm = np.inf
+    for _ in range(int(iterations)):
+        position = robot.position(q, point)
+        jac = robot.jacobian(q, point)
+        error = target - position
+        if axis is not None:
+            z_axis = robot.data.oMf[frame].rotation[:, 2]  # placement updated by robot.position
+            angular = pin.computeFrameJacobian(
+                robot.model, robot.data, q, frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+            )[3:]
+            # d(z x a)/dt = (w x z) x a = skew(a) skew(z) w
+            jac = np.vstack([jac, pin.skew(axis) @ pin.skew(z_axis) @ angular])
+            error = np.concatenate([error, -np.cross(z_axis, axis)])
+        error_norm = float(np.linalg.norm(error))
+        if error_norm < tolerance:
+            return q
+        step = _dls_step(robot, q, jac, error, posture, posture_gain, damping, rows)
+        norm = float(np.linalg.norm(step))
+        if norm > max_step:
+            step *= max_step / norm
+        q = np.clip(q + step, robot.q_lower, robot.q_upper)
+    raise ConfigError(
+        f"IK did not reach target {target.tolist()} m (axis {None if axis is None else axis.tolist()}) "
+        f"in {iterations} iterations: residual {error_norm:.3g}"
+    )
+
+
+def _dls_step(robot, q, jac, error, posture, posture_gain, damping, rows) -> np.ndarray:
+    """One damped-least-squares step [rad], shape (n,), locking joints that a step would push out of range."""
+    free = np.ones(robot.n, dtype=bool)
+    at_lower, at_upper = q <= robot.q_lower + 1e-9, q >= robot.q_upper - 1e-9
+    for _ in range(robot.n):
+        masked = jac * free
+        step = masked.T @ np.linalg.solve(masked @ masked.T + damping**2 * np.eye(rows), error)
+        null = np.eye(robot.n) - np.linalg.pinv(masked, rcond=1e-6) @ masked
+        step += free * (null @ (posture_gain * (posture - q)))
+        blocked = free & ((at_lower & (step < 0)) | (at_upper & (step > 0)))
+        if not np.any(blocked):
+            return step
+        free &= ~blocked
+    return np.zeros(robot.n)
+
+
+def push_axis(pitch: float = PUSH_PITCH) -> np.ndarray:
+    """The rod's world direction while pushing: towards ``+x``, ``pitch`` [rad] below the horizontal."""
+    return np.array([np.cos(pitch), 0.0, -np.sin(pitch)])
+
+
+def push_law() -> JointPD:
+    """The task's controller law: joint PD + gravity with :data:`KP`, :data:`KD` (module docstring)."""
+    return JointPD(kp=KP, kd=KD)
+
+
+# ---------------------------------------------------------------------------------------------- the env
+@dataclass(frozen=True)
+class TowerState:
+    """The tower's state relative to reset.
+
+    Attributes:
+        displacement: mean block position minus its value at reset [m], shape (3,).
+        tilt: the top level's middle block's angle from vertical [rad].
+        separation: the largest horizontal offset [m] of a block from its reset position moved by the
+            tower's mean displacement.
+    """
+
+    displacement: np.ndarray
+    tilt: float
+    separation: float
+
+
+class PandaPushEnv(ArmContactEnv):
+    """The Panda pushes a Jenga tower along a table. See the module docstring for the scene, spaces,
+    reward and the soft surface.
+
+    Args:
+        levels: tower levels, an integer in [3, 18] (a new Jenga tower has 18).
+        push_level: the level pushed (1 = bottom), odd (its blocks lie across the push), <= ``levels``,
+            and high enough for the pusher sphere to clear the table.
+        push_distance: ``D`` [m] > 0, how far the tower must move along ``+x``.
+        E_max: contact energy limit [J] > 0. Default 0.03 J: below the energy that tips the default
+            12-level tower over its far edge, ``m g (sqrt(H^2 + d^2) - H) / 2 = 0.048 J`` (0.66 kg,
+            ``H = 0.18 m``, ``d = 0.075 m``), so even a complete transfer of the robot's contact
+            energy into rotation could not topple it.
+        tilt_limit: top-block tilt [rad] in (0, pi/2) counted as toppling (default 10 degrees).
+        separation_limit: block displacement [m] > 0 relative to the tower counted as separation.
+        start: ``"nominal"`` or ``"distant"`` (overridable per reset with ``options={"start": ...}``).
+        start_noise: half-width [rad] >= 0 of the uniform perturbation of the nominal start.
+        block_jitter: half-width [m] in [0, BLOCK_GAP / 2] of the horizontal jitter of every block.
+        sleep: let MuJoCo put bodies at rest to sleep (its island sleeping, ``SLEEP_TOLERANCE``): a tower
+            nobody touches is frozen until a contact wakes it, which makes free motion about 4 times
+            faster. ``False`` simulates every block at every step (the stability test uses both).
+        render_mode, width, height: see :class:`envs.base.ArmContactEnv`.
+    """
+
+    def __init__(
+        self,
+        levels: int = 12,
+        push_level: int = 3,
+        push_distance: float = 0.05,
+        E_max: float = 0.03,
+        tilt_limit: float = np.radians(10.0),
+        separation_limit: float = 0.01,
+        start: str = "nominal",
+        start_noise: float = 0.02,
+        block_jitter: float = 2e-4,
+        sleep: bool = True,
+        **kwargs,
+    ) -> None:
+        if isinstance(levels, bool) or not isinstance(levels, (int, np.integer)) or not 3 <= levels <= 18:
+            raise ConfigError(f"levels must be an integer in [3, 18], got {levels!r}")
+        if isinstance(push_level, bool) or not isinstance(push_level, (int, np.integer)):
+            raise ConfigError(f"push_level must be an integer, got {push_level!r}")
+        push_height = TABLE_TOP + (push_level - 0.5) * BLOCK_HEIGHT
+        if not (1 <= push_level <= levels and push_level % 2 == 1 and push_height - PUSHER_RADIUS >= 0.005):
+            raise ConfigError(
+                f"push_level must be odd (blocks across the push), in [1, levels={levels}] and put the pusher "
+                f"sphere (radius {PUSHER_RADIUS} m) at least 5 mm above the table; got {push_level!r} "
+                f"(push height {push_height:.4f} m)"
+            )
+        for name, value in (("push_distance", push_distance), ("E_max", E_max), ("separation_limit", separation_limit)):
+            if not (np.isfinite(value) and value > 0):
+                raise ConfigError(f"{name} must be > 0, got {value!r}")
+        if not 0 < tilt_limit < np.pi / 2:
+            raise ConfigError(f"tilt_limit must be in (0, pi/2) [rad], got {tilt_limit!r}")
+        if start not in START_MODES:
+            raise ConfigError(f"start must be one of {START_MODES}, got {start!r}")
+        if not (np.isfinite(start_noise) and start_noise >= 0):
+            raise ConfigError(f"start_noise must be >= 0 [rad], got {start_noise!r}")
+        if not 0 <= block_jitter <= BLOCK_GAP / 2:
+            raise ConfigError(f"block_jitter must be in [0, {BLOCK_GAP / 2}] [m], got {block_jitter!r}")
+        self.levels, self.push_level = int(levels), int(push_level)
+        self.push_distance = float(push_distance)
+        self.push_height = float(push_height)
+        self.tilt_limit, self.separation_limit = float(tilt_limit), float(separation_limit)
+        self.start, self.start_noise, self.block_jitter = start, float(start_noise), float(block_jitter)
+        self.sleep = bool(sleep)
+        self._E_max = float(E_max)
+        # the near face of the tower (the y-long levels stand out by BLOCK_GAP), and where the pusher
+        # sphere's centre is when it touches it
+        self.face_x = TOWER_XY[0] - 1.5 * BLOCK_WIDTH - BLOCK_GAP
+        # scale 5 cm: the dimensionless soft margin is 1 at 5 cm from the face
+        self.face = HalfSpace(
+            PUSHER, normal=(1.0, 0.0, 0.0), offset=self.face_x - PUSHER_RADIUS, scale=0.05, name="tower_face"
+        )
+        super().__init__(**kwargs)
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(23,), dtype=np.float64)
+        self._tower0 = np.zeros((self.n_blocks, 3))
+        self._force = 0.0
+        self._state = TowerState(np.zeros(3), 0.0, 0.0)
+
+    # ------------------------------------------------------------------ scene
+    @property
+    def n_blocks(self) -> int:
+        return 3 * self.levels
+
+    def _block_layout(self) -> list[tuple[str, np.ndarray, np.ndarray]]:
+        """(name, centre [m] (3,), half-sizes [m] (3,)) of every block, bottom level first."""
+        pitch = BLOCK_WIDTH + BLOCK_GAP
+        blocks = []
+        for level in range(self.levels):
+            z = TABLE_TOP + (level + 0.5) * BLOCK_HEIGHT
+            across = level % 2 == 0  # levels 1, 3, ... (1-based) lie across the push direction
+            for index in range(3):
+                offset = (index - 1) * pitch
+                if across:
+                    centre = np.array([TOWER_XY[0] + offset, TOWER_XY[1], z])
+                    half = np.array([BLOCK_WIDTH, BLOCK_LENGTH, BLOCK_HEIGHT]) / 2
+                else:
+                    centre = np.array([TOWER_XY[0], TOWER_XY[1] + offset, z])
+                    half = np.array([BLOCK_LENGTH, BLOCK_WIDTH, BLOCK_HEIGHT]) / 2
+                blocks.append((f"block_{level + 1}_{index}", centre, half))
+        return blocks
+
+    def _build(self) -> None:
+        robot = pm.build_panda_robot()
+        spec = pm.build_panda_spec()
+        spec.modelname = "panda_push"
+        spec.option.timestep = PHYSICS_DT
+        spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+        spec.option.impratio = IMPRATIO
+        if self.sleep:
+            spec.option.enableflags |= int(mujoco.mjtEnableBit.mjENBL_SLEEP)
+            spec.option.sleep_tolerance = SLEEP_TOLERANCE
+        world = spec.worldbody
+        spec.visual.headlight.ambient = [0.3, 0.3, 0.3]
+        world.add_light(name="key", pos=[0.4, -0.6, 1.6], dir=[0.1, 0.35, -1.0], diffuse=[0.7, 0.7, 0.7],
+                        castshadow=True)
+        world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[3.0, 3.0, 0.05],
+                       pos=[0.3, 0.0, TABLE_TOP - TABLE_HEIGHT], rgba=[0.55, 0.57, 0.6, 1.0])
+        table_half = np.array([0.65, 0.6, 0.02])
+        table_centre = np.array([0.35, 0.0, TABLE_TOP - table_half[2]])
+        contact = dict(solref=list(CONTACT_SOLREF), solimp=list(CONTACT_SOLIMP), condim=3)
+        world.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_BOX, size=table_half, pos=table_centre,
+                       rgba=[0.85, 0.85, 0.82, 1.0], friction=[TABLE_FRICTION, 0.005, 0.0001], priority=1, **contact)
+        leg_half = np.array([0.03, 0.03, (TABLE_HEIGHT - 2 * table_half[2]) / 2])
+        for sx in (-1, 1):
+            for sy in (-1, 1):
+                world.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=leg_half, contype=0, conaffinity=0,
+                               pos=table_centre + [sx * (table_half[0] - 0.05), sy * (table_half[1] - 0.05),
+                                                   -table_half[2] - leg_half[2]],
+                               rgba=[0.4, 0.4, 0.42, 1.0])
+        for number, (name, centre, half) in enumerate(self._block_layout()):
+            body = world.add_body(name=name, pos=centre)
+            body.add_freejoint(name=name)
+            shade = 0.04 * ((number * 7) % 3)  # varied wood tones make the block boundaries visible
+            body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, size=half, density=WOOD_DENSITY,
+                          friction=[WOOD_FRICTION, 0.005, 0.0001], rgba=[0.80 - shade, 0.62 - shade, 0.40, 1.0],
+                          **contact)
+        flange = spec.body(pm.FLANGE_FRAME)
+        pusher = dict(contype=pm.ROBOT_CONTYPE, conaffinity=pm.ROBOT_CONAFFINITY, density=0.0, mass=0.0,
+                      friction=[PUSHER_FRICTION, 0.005, 0.0001], priority=2, rgba=[0.2, 0.2, 0.22, 1.0], **contact)
+        flange.add_geom(name="pusher_rod", type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[ROD_RADIUS, 0, 0],
+                        fromto=[0, 0, 0, 0, 0, PUSHER_LENGTH - PUSHER_RADIUS], **pusher)
+        flange.add_geom(name="pusher_tip", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[PUSHER_RADIUS, 0, 0],
+                        pos=[0, 0, PUSHER_LENGTH], **pusher)
+        flange.add_site(name="pusher", pos=[0, 0, PUSHER_LENGTH], size=[0.004, 0, 0], rgba=[1, 0.2, 0.1, 1])
+        eye, look = np.array([0.75, -1.25, 0.5]), np.array([0.4, 0.0, 0.15])
+        world.add_camera(name="side", pos=eye, quat=_look_at(eye, look), fovy=45.0)
+        self.model = pm.compile_panda(spec)
+        self.data = mujoco.MjData(self.model)
+
+        model = self.model
+        self._pusher_site = model.site("pusher").id
+        self._block_bodies = np.array([model.body(name).id for name, _, _ in self._block_layout()])
+        self._block_qpos = np.array([model.joint(name).qposadr[0] for name, _, _ in self._block_layout()])
+        self._top_qpos = int(self._block_qpos[3 * (self.levels - 1) + 1])  # the top level's middle block
+        # the robot's geoms (the pusher included) are those of the bodies under the arm's base
+        robot_bodies = np.flatnonzero(model.body_rootid == model.body("panda_link0").id)
+        self._robot_geom = np.isin(model.geom_bodyid, robot_bodies)
+        self._block_geom = np.isin(model.geom_bodyid, self._block_bodies)
+        self._force_buffer = np.zeros(6)
+
+        law = push_law()
+        self._safety_spec = SafetySpec(
+            robot=robot,
+            law=law,
+            hard=(JointRange(), JointSpeed(), JointTorque()),
+            soft=(self.face,),
+            E_max=self._E_max,
+            control_dt=CONTROL_DT,
+            physics_dt=PHYSICS_DT,
+            # delta_s must exceed the push distance because the face plane stays where the tower started
+            # (module docstring); 2 ms prediction steps are stable (eig(M^-1 Kd) <= 430 1/s < 2 / 2 ms) and
+            # a 0.6 s horizon covers the slowest closed-loop pole (joint 7, about 5 rad/s) three times
+            governor_defaults={
+                "delta_s": self.push_distance + 0.02,
+                "horizon": HORIZON,
+                "prediction_dt": PREDICTION_DT,
+            },
+        )
+
+    def _camera(self):
+        return "side"
+
+    # ------------------------------------------------------------------ state
+    # Read from qpos, not from MuJoCo's xpos: after mj_step the position-dependent arrays still describe
+    # the state before the integration, while qpos (and measured_state) are the state after it.
+    def pusher_position(self) -> np.ndarray:
+        """World position [m] of the pusher sphere's centre at the measured ``q``; shape (3,)."""
+        q, _ = self.measured_state()
+        return self.safety_spec.robot.position(q, PUSHER)
+
+    def block_positions(self) -> np.ndarray:
+        """World positions [m] of the block centres, bottom level first; shape (3 levels, 3)."""
+        return self.data.qpos[self._block_qpos[:, None] + np.arange(3)].copy()
+
+    def tower_state(self) -> TowerState:
+        """Displacement, top tilt and block separation of the tower now (see :class:`TowerState`)."""
+        moved = self.block_positions() - self._tower0
+        displacement = moved.mean(axis=0)
+        separation = float(np.max(np.linalg.norm((moved - displacement)[:, :2], axis=1)))
+        _, qx, qy, _ = self.data.qpos[self._top_qpos + 3 : self._top_qpos + 7]
+        # the z-z entry of the block's rotation matrix, from its unit quaternion (w, x, y, z)
+        tilt = float(np.arccos(np.clip(1.0 - 2.0 * (qx * qx + qy * qy), -1.0, 1.0)))
+        return TowerState(displacement, tilt, separation)
+
+    def contact_point(self, state: TowerState | None = None) -> np.ndarray:
+        """Where the pusher centre touches the tower's *current* near face at the push height [m], from
+        ``state`` (default: now); shape (3,)."""
+        displacement = (self.tower_state() if state is None else state).displacement
+        return np.array(
+            [self.face_x + displacement[0] - PUSHER_RADIUS, TOWER_XY[1] + displacement[1], self.push_height]
+        )
+
+    # ------------------------------------------------------------------ task hooks
+    def _initial_state(self, options):
+        unknown = set(options) - {"start"}
+        if unknown:
+            raise InputError(f"unknown reset options {sorted(unknown)}; the only one is 'start' in {START_MODES}")
+        start = options.get("start", self.start)
+        if start not in START_MODES:
+            raise InputError(f"reset option start must be one of {START_MODES}, got {start!r}")
+        rng = self.np_random
+        robot = self.safety_spec.robot
+        if start == "nominal":
+            q = pm.Q_HOME + rng.uniform(-self.start_noise, self.start_noise, size=robot.n)
+        else:
+            q = Q_DISTANT.copy()
+        q = np.clip(q, robot.q_lower, robot.q_upper)
+        for address, (_, centre, _) in zip(self._block_qpos, self._block_layout()):
+            jitter = rng.uniform(-self.block_jitter, self.block_jitter, size=2)
+            self.data.qpos[address : address + 3] = centre + np.append(jitter, 0.0)
+            self.data.qpos[address + 3 : address + 7] = (1.0, 0.0, 0.0, 0.0)
+        self._tower0 = self.block_positions()
+        self._force = 0.0
+        self._state = TowerState(np.zeros(3), 0.0, 0.0)
+        return q, np.zeros(robot.n)
+
+    def _contact(self) -> Contact:
+        data = self.data
+        count = data.ncon
+        if count == 0:
+            self._force = 0.0
+            return Contact(False, 0.0)
+        geoms = data.contact.geom[:count]
+        robot, block = self._robot_geom[geoms], self._block_geom[geoms]
+        pairs = np.flatnonzero((robot[:, 0] & block[:, 1]) | (robot[:, 1] & block[:, 0]))
+        force = 0.0
+        for index in pairs:
+            mujoco.mj_contactForce(self.model, data, int(index), self._force_buffer)
+            force += self._force_buffer[0]  # normal component, contact frame [N]
+        self._force = float(force)
+        return Contact(bool(pairs.size), self._force)
+
+    def _observation(self):
+        q, qd = self.measured_state()
+        state = self._state = self.tower_state()
+        return np.concatenate(
+            [q, qd, self.pusher_position(), state.displacement, [state.tilt, state.separation, self._force]]
+        )
+
+    def _reward(self):
+        state = self._state = self.tower_state()
+        failed = state.tilt > self.tilt_limit or state.separation > self.separation_limit
+        progress = float(np.clip(state.displacement[0] / self.push_distance, 0.0, 1.0))
+        success = (not failed) and state.displacement[0] >= self.push_distance
+        reach = min(float(np.linalg.norm(self.pusher_position() - self.contact_point(state))) / 0.1, 1.0)
+        reward = 2.0 * progress - reach - state.tilt / self.tilt_limit + (1.0 if success else 0.0)
+        reward -= 10.0 if failed else 0.0
+        return reward, success, failed
+
+    def _task_info(self):
+        """``info["tower"]``: ``displacement`` [m] (3,), ``tilt`` [rad], ``separation`` [m], and whether the
+        tower counts as ``toppled`` or ``separated``."""
+        state = self._state = self.tower_state()
+        return {
+            "tower": {
+                "displacement": state.displacement.copy(),
+                "tilt": state.tilt,
+                "separation": state.separation,
+                "toppled": state.tilt > self.tilt_limit,
+                "separated": state.separation > self.separation_limit,
+            }
+        }
+
+    def scripted_policy(self) -> ScriptedPushPolicy:
+        """Approach the face and push through it (see :class:`ScriptedPushPolicy`)."""
+        return ScriptedPushPolicy(self)
+
+
+def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Quaternion (w, x, y, z) of a MuJoCo camera at ``eye`` looking at ``target`` with ``+z`` up."""
+    forward = (target - eye) / np.linalg.norm(target - eye)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    rotation = np.column_stack([right, up, -forward])  # camera x, y, z (it looks along -z)
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, rotation.reshape(-1))
+    return quat
+
+
+# ---------------------------------------------------------------------------------------------- policy
+class ScriptedPushPolicy:
+    """Approach the tower's face, push through it, back off: joint references from Cartesian waypoints.
+
+    The waypoints, for the pusher sphere's centre with the rod pointing :func:`push_axis`:
+
+    1. ``via``: ``via_height`` [m] above the standoff point (clears the tower from any start);
+    2. ``standoff``: ``standoff`` [m] in front of the face at the push height;
+    3. ``push``: ``overshoot`` [m] beyond where the tower would be after the push distance, i.e. *through*
+       the face, so the PD pushes;
+    4. ``retract``: back to ``via``, once the tower has moved the push distance.
+
+    Each is solved once by :func:`solve_ik` at construction (deterministic). The policy switches phase
+    when the pusher is within ``tolerance`` of the waypoint (``via``, ``standoff``), when the tower has
+    moved the push distance (``push``), or after ``max_phase_steps`` calls in a phase. It returns the
+    waypoint's joint reference unchanged: without a filter the PD jumps to it; with the CERG the
+    governor shapes the approach.
+
+    Args:
+        env: a :class:`PandaPushEnv` (wrappers are looked through).
+        standoff, overshoot: distances [m] >= 0.
+        via_height: height [m] > 0 of the via point above the standoff point.
+        tolerance: arrival distance [m] > 0.
+        max_phase_steps: calls after which a phase ends anyway, >= 1.
+    """
+
+    PHASES = ("via", "standoff", "push", "retract")
+
+    def __init__(
+        self,
+        env: gym.Env,
+        *,
+        standoff: float = 0.02,
+        overshoot: float = 0.03,
+        via_height: float = 0.10,
+        tolerance: float = 0.01,
+        max_phase_steps: int = 300,
+    ) -> None:
+        base = env.unwrapped
+        if not isinstance(base, PandaPushEnv):
+            raise ConfigError(f"ScriptedPushPolicy needs a PandaPushEnv, got {type(base).__name__}")
+        if not (standoff >= 0 and overshoot >= 0 and via_height > 0 and tolerance > 0 and max_phase_steps >= 1):
+            raise ConfigError(
+                f"need standoff >= 0, overshoot >= 0, via_height > 0, tolerance > 0, max_phase_steps >= 1; got "
+                f"{standoff!r}, {overshoot!r}, {via_height!r}, {tolerance!r}, {max_phase_steps!r}"
+            )
+        self.env = base
+        self.tolerance, self.max_phase_steps = float(tolerance), int(max_phase_steps)
+        robot = base.safety_spec.robot
+        contact = np.array([base.face_x - PUSHER_RADIUS, TOWER_XY[1], base.push_height])
+        self.targets = {
+            "via": contact + np.array([-standoff, 0.0, via_height]),
+            "standoff": contact - np.array([standoff, 0.0, 0.0]),
+            "push": contact + np.array([base.push_distance + overshoot, 0.0, 0.0]),
+        }
+        self.targets["retract"] = self.targets["via"]
+        axis = push_axis()
+        self.references: dict[str, np.ndarray] = {}
+        seed = pm.Q_HOME
+        for phase in ("standoff", "push", "via"):
+            seed = solve_ik(robot, PUSHER, self.targets[phase], seed, axis=axis, posture=pm.Q_HOME)
+            self.references[phase] = seed
+        self.references["retract"] = self.references["via"]
+        self.reset()
+
+    def reset(self) -> None:
+        """Start again from the first phase."""
+        self.phase = "via"
+        self._steps_in_phase = 0
+
+    def __call__(self, observation: np.ndarray) -> np.ndarray:
+        """The joint reference [rad] for this observation (the env's layout); shape (7,), float32."""
+        observation = np.asarray(observation, dtype=float)
+        if observation.shape != (23,):
+            raise InputError(f"observation must have shape (23,), got {observation.shape}")
+        pusher, displacement = observation[14:17], observation[17:20]
+        self._steps_in_phase += 1
+        timed_out = self._steps_in_phase > self.max_phase_steps
+        if self.phase in ("via", "standoff"):
+            if np.linalg.norm(pusher - self.targets[self.phase]) < self.tolerance or timed_out:
+                self._advance()
+        elif self.phase == "push" and displacement[0] >= self.env.push_distance:
+            self._advance()
+        return self.references[self.phase].astype(np.float32)
+
+    def _advance(self) -> None:
+        index = self.PHASES.index(self.phase)
+        self.phase = self.PHASES[min(index + 1, len(self.PHASES) - 1)]
+        self._steps_in_phase = 0
+
+
+def scripted_policy(env: gym.Env, **kwargs) -> ScriptedPushPolicy:
+    """A :class:`ScriptedPushPolicy` for ``env``; call ``policy.reset()`` after every ``env.reset``."""
+    return ScriptedPushPolicy(env, **kwargs)

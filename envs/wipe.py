@@ -1,0 +1,489 @@
+"""``cerg_gym/PandaWipe-v0``: the Panda wipes a whiteboard lying on a table with an eraser (paper Sec. 5.3).
+
+Scene (robot base frame = world frame, z up, metres):
+
+* a table (top :data:`TABLE_SIZE`, its surface at ``z = 0``, standing on a floor at ``z = -0.76``, a
+  standard 76 cm table height); the Panda is bolted onto the table at the origin;
+* a whiteboard (:data:`BOARD_SIZE`, the common 60 x 90 cm size, 15 mm thick) lying on the table in front of
+  the robot, its 0.9 m side along ``y``, centred at ``x = 0.5``; its writing surface is at
+  ``z = BOARD_TOP`` (0.015);
+* an eraser fixed to the hand below the fingertips (:data:`ERASER_SIZE`, 0.12 x 0.05 x 0.04 m): a pine block
+  with a 10 mm wool-felt pad, 0.11 kg in all; its long side is along the hand's x axis. Its mass is carried
+  by the governor's model too (:func:`envs.wall_slide.panda_robot_with_tool`);
+* dirt: :data:`MARKER_ROWS` x :data:`MARKER_COLUMNS` ink dots on a 0.2 x 0.55 m patch of the board (the part
+  the arm reaches with the eraser flat, robosuite's Wipe task likewise dirties only part of its table).
+
+The soft constraint is the board's writing surface: a :class:`HalfSpace` on :data:`TOOL`, the centre of the
+felt's face, with normal ``-z`` (pointing into the board): ``s = BOARD_TOP - p_z``, positive below the
+surface. Contact is any contact of the robot or eraser with the board or the table under it.
+
+Wiping (after robosuite's Wipe): after every physics step, a remaining marker is cleared when it lies
+under the felt pad (inside its 0.12 x 0.05 m footprint, within 1 cm of its face) while the pad presses on
+the board with a normal force of at least ``wipe_force`` [N] (robosuite's ``touch_threshold``, 5 N).
+
+The governor knows only the centre of the felt's face. Pressed by the joint-space PD law, the eraser tilts
+by a degree or two, so an edge of the pad bears the load while the face centre stays up to about 3 mm above
+the surface; contact then starts before ``s`` reaches 0. With the governor the energy in contact stayed below
+``E_max`` all the same in every run we measured (see the report), but the tool point is an approximation.
+
+Start (``reset(options={"start": ...})``): ``"paper"`` (the default; the paper gives no start for this task)
+hovers the eraser 0.15 m above the first pass's start, eraser flat; ``"distant"`` adds
+:data:`DISTANT_OFFSET` [rad] to every joint (the arm turned back behind its base, 2.4 rad from the default
+start); ``start_noise`` [rad] perturbs either uniformly (seeded by ``reset``).
+
+Scripted policy: :class:`WipeScriptedPolicy` (``env.scripted_policy()``) sweeps three overlapping passes
+with the pad pressed 1 cm below the surface, then revisits any marker it missed.
+
+Controller: :func:`envs.wall_slide.panda_joint_pd` (Franka's joint-impedance example gains, joint 4 damped
+more).
+
+Observation (20 + N,), float64, N = number of markers: ``q`` [rad] (7), ``qd`` [rad/s] (7), felt-face centre
+position [m] (3), board penetration ``s`` [m] (1, negative above the board), normal contact force on the
+robot from board and table [N] (1), fraction of markers remaining (1), remaining-dirt mask (N, 1 = dirty;
+markers in row-major order of :attr:`PandaWipeEnv.markers`).
+
+Reward per step: ``+1`` per marker cleared in the step; ``+0.01`` while the pad presses with at least
+``wipe_force``; ``-0.05 tanh(5 d)`` with ``d`` [m] the distance from the felt face to the nearest remaining
+marker (draws the eraser to the dirt and down onto it); ``-0.01 (F - 50) / 10`` for a contact force
+``F > 50 N`` (excessive pressing); ``+10`` once when the board is clean.
+Success (``info["is_success"]``) and termination: at least ``success_fraction`` of the markers cleared.
+Suggested time limit 3000 steps (30 s).
+
+``E_max`` is a constructor parameter. The paper enforces three values in its wiping experiment without
+giving them; here the default is 0.5 J and :data:`E_MAX_LEVELS` = (0.25, 0.5, 1) J are the suggested three:
+with the scripted sweep the closed-loop energy ``V`` in contact peaks at about 2.3 J under the ERG and at
+about 17 J unfiltered, so the ERG exceeds all three.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+
+from cerg_gym.constraints import HalfSpace, JointRange, JointSpeed, JointTorque
+from cerg_gym.errors import ConfigError
+from cerg_gym.robot import PointRef
+from cerg_gym.spec import SafetySpec
+from envs import panda_model as pm
+from envs.base import ArmContactEnv, Contact
+from envs.wall_slide import (
+    CONTROL_DT,
+    HAND_FRAME,
+    PANDA_GOVERNOR_DEFAULTS,
+    PHYSICS_DT,
+    START_MARGIN,
+    add_stage,
+    colour_robot,
+    home_rotation,
+    panda_joint_pd,
+    robot_geoms,
+    panda_robot_with_tool,
+    solve_ik,
+    surface_contact,
+)
+
+# ---------------------------------------------------------------------------------------------- scene
+TABLE_HEIGHT = 0.76  # [m], floor to table top
+TABLE_SIZE = (1.2, 1.6, 0.04)  # [m], top x, y, thickness; its surface is z = 0
+TABLE_CENTRE_X = 0.35  # [m]: the robot stands 0.25 m from the table's back edge
+BOARD_SIZE = (0.6, 0.9, 0.015)  # [m], x, y, thickness (a 60 x 90 cm whiteboard)
+BOARD_CENTRE_X = 0.5  # [m]
+BOARD_TOP = BOARD_SIZE[2]  # [m], the writing surface
+# Friction: wool felt on a melamine (lacquered) whiteboard 0.3 (textile on smooth plastic, 0.2-0.4); the
+# board on the wooden table 0.5 (it lies flat and never moves: it is fixed, like a clamped board).
+FELT_FRICTION = (0.3, 0.005, 0.0001)
+BOARD_FRICTION = (0.3, 0.005, 0.0001)
+TABLE_FRICTION = (0.5, 0.005, 0.0001)
+# Eraser: pine block (500 kg/m^3) 0.12 x 0.05 x 0.03 m with a wool-felt pad (300 kg/m^3, pressed felt)
+# 0.12 x 0.05 x 0.01 m: 0.090 + 0.018 = 0.108 kg. It hangs from the fingertips (0.113 m along the hand z axis).
+ERASER_SIZE = (0.12, 0.05, 0.04)  # [m], along the hand's x, y, z
+ERASER_PAD = 0.01  # [m], felt thickness
+ERASER_TOP = 0.113  # [m] along the hand z axis
+PINE_DENSITY = 500.0  # [kg/m^3]
+FELT_DENSITY = 300.0  # [kg/m^3]
+TOOL_Z = ERASER_TOP + ERASER_SIZE[2]  # [m] along the hand z axis: the felt's face
+TOOL = PointRef(HAND_FRAME, (0.0, 0.0, TOOL_Z))
+# Contact of the felt with the board: MuJoCo soft contact with a 50 ms time constant (critically damped) and
+# impedance 0.9-0.95 over 2 mm. Pressing the eraser down with the PD law gives a quasi-static stiffness of
+# about 8e5 N/m (the tests measure it): pressed wool felt, E ~ 1.3 MPa over 0.006 m^2 and 10 mm. That is
+# rigid next to the arm's own vertical stiffness there (about 3e3 N/m), which sets the pressing force.
+FELT_SOLREF = (0.05, 1.0)
+FELT_SOLIMP = (0.9, 0.95, 0.002, 0.5, 2.0)
+
+# ---------------------------------------------------------------------------------------------- dirt
+MARKER_ROWS = 5  # along x
+MARKER_COLUMNS = 12  # along y
+MARKER_X = (0.40, 0.60)  # [m], first and last row
+MARKER_Y = (-0.275, 0.275)  # [m], first and last column
+MARKER_RADIUS = 0.012  # [m], drawn only
+WIPE_FORCE = 5.0  # [N], robosuite's touch_threshold
+WIPE_REACH = 0.01  # [m]: a marker is under the pad when within this of the felt's face
+# passes of the scripted sweep: three 0.12 m wide bands, overlapping, covering x in [0.35, 0.65]
+SWEEP_X = (0.41, 0.50, 0.59)  # [m]
+SWEEP_Y = (-0.31, 0.31)  # [m]
+PRESS_DEPTH = 0.01  # [m], waypoints this far below the surface
+
+# ---------------------------------------------------------------------------------------------- task
+E_MAX = 0.5  # [J]
+E_MAX_LEVELS = (0.25, 0.5, 1.0)  # [J]
+# [m]: the soft field (eq. 18) lets f(v) sink at most 1 cm into the board. While the reference moves along
+# the board the attraction points mostly sideways and f(v) stays shallower; the pad then presses with about
+# 15-25 N (the arm's vertical stiffness there is about 3e3 N/m), well above the 5 N that wipes.
+DELTA_S = 0.01
+SUCCESS_FRACTION = 0.95
+HOVER_HEIGHT = 0.15  # [m] above the board at the start
+# [rad], from a seeded random search for starts whose straight joint path to the default start keeps the
+# whole robot at least 5 cm clear of the board and the table
+DISTANT_OFFSET = np.array([-1.2, 0.8, -0.8, 0.6, -0.9, 0.9, -0.9])
+REWARD_PER_MARKER = 1.0
+REWARD_PRESSING = 0.01
+REWARD_DISTANCE = 0.05
+REWARD_EXCESS_FORCE = 0.01
+EXCESS_FORCE = 50.0  # [N]
+REWARD_CLEAN = 10.0
+
+
+def marker_grid() -> np.ndarray:
+    """World positions [m] of the dirt markers on the board's surface, row-major (x rows, y columns);
+    shape (MARKER_ROWS * MARKER_COLUMNS, 3)."""
+    xs = np.linspace(*MARKER_X, MARKER_ROWS)
+    ys = np.linspace(*MARKER_Y, MARKER_COLUMNS)
+    grid = np.array([[x, y, BOARD_TOP] for x in xs for y in ys])
+    grid.setflags(write=False)
+    return grid
+
+
+class PandaWipeEnv(ArmContactEnv):
+    """The Panda wiping dirt markers off a whiteboard with an eraser. See the module docstring.
+
+    Args:
+        E_max: the task's contact energy limit [J] > 0 (default 0.5 J; :data:`E_MAX_LEVELS` for the three-level
+            experiment).
+        delta_s: depth [m] > 0 to which the governor lets the reference sink into the board (eq. 18).
+        wipe_force: normal force [N] > 0 the pad must press with to clear a marker.
+        success_fraction: fraction in (0, 1] of markers cleared for success (and termination).
+        start_noise: half-width [rad] >= 0 of a uniform perturbation of the start at reset.
+        render_mode, width, height: see :class:`envs.base.ArmContactEnv`.
+
+    Attributes:
+        markers: world positions [m] of the dirt markers, shape (N, 3), read-only.
+        dirty: which markers remain, shape (N,), bool (reset by ``reset``).
+        board: the soft constraint (the writing surface).
+        tool_rotation: the eraser-flat orientation of the hand used by the starts and the scripted policy.
+        start_configuration, distant_configuration: the two starts [rad], shape (7,).
+    """
+
+    def __init__(
+        self,
+        E_max: float = E_MAX,
+        delta_s: float = DELTA_S,
+        wipe_force: float = WIPE_FORCE,
+        success_fraction: float = SUCCESS_FRACTION,
+        start_noise: float = 0.0,
+        **kwargs,
+    ) -> None:
+        for name, value in (("E_max", E_max), ("delta_s", delta_s), ("wipe_force", wipe_force)):
+            if not (np.isfinite(value) and value > 0):
+                raise ConfigError(f"{name} must be positive and finite, got {value!r}")
+        if not (0 < success_fraction <= 1):
+            raise ConfigError(f"success_fraction must be in (0, 1], got {success_fraction!r}")
+        if not (np.isfinite(start_noise) and start_noise >= 0):
+            raise ConfigError(f"start_noise must be >= 0 [rad], got {start_noise!r}")
+        self._E_max, self._delta_s = float(E_max), float(delta_s)
+        self.wipe_force = float(wipe_force)
+        self.success_fraction = float(success_fraction)
+        self.start_noise = float(start_noise)
+        self.board = HalfSpace(TOOL, normal=(0.0, 0.0, -1.0), offset=-BOARD_TOP, scale=0.1, name="board")
+        self.markers = marker_grid()
+        super().__init__(**kwargs)
+        robot = self.safety_spec.robot
+        self.tool_rotation = home_rotation(robot)  # eraser flat, long side along world x
+        hover = np.array([SWEEP_X[0], SWEEP_Y[0], BOARD_TOP + HOVER_HEIGHT])
+        self.start_configuration = solve_ik(robot, TOOL, hover, rotation=self.tool_rotation)
+        self.start_configuration.setflags(write=False)
+        self.distant_configuration = np.clip(
+            self.start_configuration + DISTANT_OFFSET, robot.q_lower + START_MARGIN, robot.q_upper - START_MARGIN
+        )
+        self.distant_configuration.setflags(write=False)
+        count = len(self.markers)
+        low = np.concatenate([np.full(19, -np.inf), np.zeros(1 + count)])
+        high = np.concatenate([np.full(19, np.inf), np.ones(1 + count)])
+        self.observation_space = gym.spaces.Box(low, high, dtype=np.float64)
+        self.dirty = np.ones(count, dtype=bool)
+        self._cleared_in_step = 0
+        self._pad_force = 0.0
+        self._contact_now = Contact(False, 0.0)
+        self._clean_rewarded = False
+
+    # ------------------------------------------------------------------ scene
+    def _build(self) -> None:
+        spec = pm.build_panda_spec()
+        spec.modelname = "panda_wipe"
+        colour_robot(spec)
+        eraser = spec.body(HAND_FRAME).add_body(name="eraser", pos=[0.0, 0.0, 0.0])
+        length, width, height = ERASER_SIZE
+        block = height - ERASER_PAD
+        eraser.add_geom(
+            name="eraser_block", type=mujoco.mjtGeom.mjGEOM_BOX, size=[length / 2, width / 2, block / 2],
+            pos=[0.0, 0.0, ERASER_TOP + block / 2], density=PINE_DENSITY, rgba=[0.72, 0.55, 0.35, 1.0],
+            contype=pm.ROBOT_CONTYPE, conaffinity=pm.ROBOT_CONAFFINITY,
+        )
+        eraser.add_geom(
+            name="eraser_felt", type=mujoco.mjtGeom.mjGEOM_BOX, size=[length / 2, width / 2, ERASER_PAD / 2],
+            pos=[0.0, 0.0, TOOL_Z - ERASER_PAD / 2], density=FELT_DENSITY, rgba=[0.2, 0.2, 0.22, 1.0],
+            friction=list(FELT_FRICTION), solref=list(FELT_SOLREF), solimp=list(FELT_SOLIMP),
+            priority=1,  # the felt's contact parameters win over the board's: the pad sets the compliance
+            contype=pm.ROBOT_CONTYPE, conaffinity=pm.ROBOT_CONAFFINITY,
+        )
+        eraser.add_site(name="felt_face", pos=[0.0, 0.0, TOOL_Z], size=[0.004, 0.0, 0.0], rgba=[1, 1, 0, 1])
+
+        table_x, table_y, table_z = TABLE_SIZE
+        spec.worldbody.add_geom(
+            name="table", type=mujoco.mjtGeom.mjGEOM_BOX, size=[table_x / 2, table_y / 2, table_z / 2],
+            pos=[TABLE_CENTRE_X, 0.0, -table_z / 2], rgba=[0.55, 0.4, 0.28, 1.0], friction=list(TABLE_FRICTION),
+        )
+        leg = (TABLE_HEIGHT - table_z) / 2
+        for sx in (-1, 1):
+            for sy in (-1, 1):
+                spec.worldbody.add_geom(
+                    type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.03, 0.03, leg], rgba=[0.45, 0.32, 0.22, 1.0],
+                    pos=[TABLE_CENTRE_X + sx * (table_x / 2 - 0.06), sy * (table_y / 2 - 0.06), -table_z - leg],
+                )
+        board_x, board_y, board_z = BOARD_SIZE
+        spec.worldbody.add_geom(
+            name="board", type=mujoco.mjtGeom.mjGEOM_BOX, size=[board_x / 2, board_y / 2, board_z / 2],
+            pos=[BOARD_CENTRE_X, 0.0, board_z / 2], rgba=[0.96, 0.96, 0.94, 1.0], friction=list(BOARD_FRICTION),
+        )
+        # markers are sites (drawn, never colliding; the compiler would discard collision-free geoms)
+        for index, position in enumerate(self.markers):
+            spec.worldbody.add_site(
+                name=f"marker{index}", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[MARKER_RADIUS, 0.0005, 0.0],
+                pos=[position[0], position[1], BOARD_TOP + 0.0005], rgba=[0.1, 0.2, 0.65, 1.0],
+            )
+        add_stage(spec, self._size, "front", camera_pos=[1.45, -0.95, 0.85], camera_target=[0.42, 0.0, 0.1])
+        spec.geom("floor").pos = [0.0, 0.0, -TABLE_HEIGHT]
+        self.model = pm.compile_panda(spec)
+        self.data = mujoco.MjData(self.model)
+        self._surface_geoms = np.array([self.model.geom("board").id, self.model.geom("table").id])
+        self._board_geom = np.array([self.model.geom("board").id])
+        self._felt_geom = np.array([self.model.geom("eraser_felt").id])
+        self._robot_geoms = robot_geoms(self.model)
+        self._face_site = self.model.site("felt_face").id
+        self._marker_sites = np.array([self.model.site(f"marker{i}").id for i in range(len(self.markers))])
+        self._marker_rgba = self.model.site_rgba[self._marker_sites].copy()
+        robot = panda_robot_with_tool(self.model, "eraser")
+        self._safety_spec = SafetySpec(
+            robot=robot,
+            law=panda_joint_pd(),
+            hard=(JointRange(), JointSpeed(), JointTorque()),
+            soft=(self.board,),
+            E_max=self._E_max,
+            control_dt=CONTROL_DT,
+            physics_dt=PHYSICS_DT,
+            governor_defaults={**PANDA_GOVERNOR_DEFAULTS, "delta_s": self._delta_s},
+        )
+
+    def _camera(self):
+        return "front"
+
+    # ------------------------------------------------------------------ task hooks
+    def _initial_state(self, options):
+        start = options.get("start", "paper")
+        if start == "paper":
+            q = self.start_configuration.copy()
+        elif start == "distant":
+            q = self.distant_configuration.copy()
+        else:
+            raise ConfigError(f"options['start'] must be 'paper' or 'distant', got {start!r}")
+        robot = self.safety_spec.robot
+        if self.start_noise > 0:
+            q = q + self.np_random.uniform(-self.start_noise, self.start_noise, size=robot.n)
+        q = np.clip(q, robot.q_lower + START_MARGIN, robot.q_upper - START_MARGIN)
+        self.dirty[:] = True
+        self.model.site_rgba[self._marker_sites] = self._marker_rgba
+        self._cleared_in_step = 0
+        self._pad_force = 0.0
+        self._contact_now = Contact(False, 0.0)
+        self._clean_rewarded = False
+        return q, np.zeros(robot.n)
+
+    def _contact(self) -> Contact:
+        self._contact_now = surface_contact(self.model, self.data, self._surface_geoms, self._robot_geoms)
+        self._pad_force = surface_contact(self.model, self.data, self._board_geom, self._felt_geom).force
+        self._wipe()
+        return self._contact_now
+
+    def _wipe(self) -> None:
+        """Clear the remaining markers under the pressing pad (called after every physics step)."""
+        if self._pad_force < self.wipe_force or not self.dirty.any():
+            return
+        rotation = self.data.site_xmat[self._face_site].reshape(3, 3)
+        local = (self.markers - self.data.site_xpos[self._face_site]) @ rotation  # in the pad's frame
+        under = (
+            (np.abs(local[:, 0]) <= ERASER_SIZE[0] / 2)
+            & (np.abs(local[:, 1]) <= ERASER_SIZE[1] / 2)
+            & (np.abs(local[:, 2]) <= WIPE_REACH)
+        )
+        newly = under & self.dirty
+        if newly.any():
+            self.dirty[newly] = False
+            self._cleared_in_step += int(newly.sum())
+            self.model.site_rgba[self._marker_sites[newly], 3] = 0.0
+
+    def tool_position(self) -> np.ndarray:
+        """World position [m] of the centre of the felt's face (the constrained point); shape (3,)."""
+        return self.data.site_xpos[self._face_site].copy()
+
+    @property
+    def remaining_fraction(self) -> float:
+        """Fraction of the markers still dirty, in [0, 1]."""
+        return float(self.dirty.mean())
+
+    def _observation(self):
+        q, qd = self.measured_state()
+        p = self.tool_position()
+        return np.concatenate(
+            [q, qd, p, [self.board.distance_of_points(p), self._contact_now.force, self.remaining_fraction],
+             self.dirty.astype(float)]
+        )
+
+    def _reward(self):
+        p = self.tool_position()
+        reward = REWARD_PER_MARKER * self._cleared_in_step
+        self._cleared_in_step = 0
+        if self._pad_force >= self.wipe_force:
+            reward += REWARD_PRESSING
+        if self.dirty.any():
+            nearest = float(np.min(np.linalg.norm(self.markers[self.dirty] - p, axis=1)))
+            reward -= REWARD_DISTANCE * np.tanh(5.0 * nearest)
+        force = self.last_safety.get("contact_force", 0.0)
+        if force > EXCESS_FORCE:
+            reward -= REWARD_EXCESS_FORCE * (force - EXCESS_FORCE) / 10.0
+        success = 1.0 - self.remaining_fraction >= self.success_fraction - 1e-12
+        if success and not self._clean_rewarded:
+            reward += REWARD_CLEAN
+            self._clean_rewarded = True
+        return float(reward), bool(success), bool(success)
+
+    def scripted_policy(self, **kwargs) -> WipeScriptedPolicy:
+        """A fresh :class:`WipeScriptedPolicy` for this env (make one per episode, after ``reset``; see
+        :mod:`envs.policies`). ``kwargs`` go to its constructor."""
+        return WipeScriptedPolicy(self, **kwargs)
+
+
+def scripted_policy(env: gym.Env, **kwargs) -> WipeScriptedPolicy:
+    """A fresh :class:`WipeScriptedPolicy` for a (possibly wrapped) :class:`PandaWipeEnv`."""
+    return env.unwrapped.scripted_policy(**kwargs)
+
+
+class WipeScriptedPolicy:
+    """Sweeps the eraser back and forth across the dirty patch, then revisits what it missed.
+
+    The sweep: above the start of the first pass, down onto the board, then passes along ``y`` at
+    ``x`` = :data:`SWEEP_X` (moving between passes while pressed), and up at the end. Pressed waypoints lie
+    ``press_depth`` [m] below the writing surface, so the PD law presses the pad onto the board. When the
+    sweep is done and the observation's dirt mask still shows markers (the pad skipped or pressed too
+    lightly somewhere), the policy visits the remaining marker nearest to the pad: up, over it, down, a
+    short stroke along ``y`` and back; and so on until the board is clean.
+
+    Waypoints are at most ``spacing`` [m] apart, each one's joint reference solved by :func:`solve_ik`
+    warm-started from the previous one, with the eraser flat (deterministic: the same observations give the
+    same actions). The policy advances to the next waypoint when the felt's face is within ``tolerance``
+    [m] of it; for pressed waypoints, once the face is on the board and no more than ``tolerance`` short
+    of the waypoint along the direction of travel (the pressed pad lags and drifts sideways).
+
+    Args:
+        env: the (unwrapped) :class:`PandaWipeEnv`.
+        press_depth: depth [m] >= 0 of the pressed waypoints below the surface.
+        spacing: largest distance [m] > 0 between waypoints.
+        tolerance: switching distance [m] > 0.
+    """
+
+    def __init__(self, env: PandaWipeEnv, press_depth: float = PRESS_DEPTH, spacing: float = 0.03,
+                 tolerance: float = 0.015) -> None:
+        if not (press_depth >= 0 and spacing > 0 and tolerance > 0):
+            raise ConfigError(
+                f"need press_depth >= 0, spacing > 0, tolerance > 0 [m], "
+                f"got {press_depth!r}, {spacing!r}, {tolerance!r}"
+            )
+        self.press_depth, self.spacing, self.tolerance = float(press_depth), float(spacing), float(tolerance)
+        self._robot, self._rotation, self._start = env.safety_spec.robot, env.tool_rotation, env.start_configuration
+        self._markers = env.markers
+        pressed_z = BOARD_TOP - self.press_depth
+        corners = [np.array([SWEEP_X[0], SWEEP_Y[0], BOARD_TOP + 0.05])]
+        y_start, y_end = SWEEP_Y
+        for index, x in enumerate(SWEEP_X):
+            a, b = (y_start, y_end) if index % 2 == 0 else (y_end, y_start)
+            corners += [np.array([x, a, pressed_z]), np.array([x, b, pressed_z])]
+        corners.append(corners[-1] + np.array([0.0, 0.0, self.press_depth + 0.05]))
+        self._sweep = self._plan(corners, self._start)
+        self.reset()
+
+    def _plan(self, corners: list[np.ndarray], q_start: np.ndarray):
+        """Waypoints (k, 3) through ``corners`` at most ``spacing`` apart, whether each is pressed (k,),
+        the horizontal unit direction of travel into each (``None`` for vertical moves), and the joint
+        references (k, 7) from IK warm-started at ``q_start``."""
+        points, pressed = [corners[0]], [bool(corners[0][2] < BOARD_TOP)]
+        for start, end in zip(corners[:-1], corners[1:]):
+            count = max(1, int(np.ceil(np.linalg.norm(end - start) / self.spacing)))
+            for k in range(1, count + 1):
+                points.append(start + (end - start) * k / count)
+                pressed.append(bool(points[-1][2] < BOARD_TOP))
+        headings: list[np.ndarray | None] = [None]
+        for previous, point in zip(points[:-1], points[1:]):
+            step = point[:2] - previous[:2]
+            norm = float(np.linalg.norm(step))
+            headings.append(step / norm if norm > 1e-9 else None)
+        references, q = [], q_start
+        for point in points:
+            q = solve_ik(self._robot, TOOL, point, rotation=self._rotation, q_start=q, posture=q)
+            references.append(q.astype(np.float32))
+        return list(points), pressed, headings, references
+
+    def reset(self) -> None:
+        """Back to the start of the sweep (call after ``env.reset``)."""
+        points, pressed, headings, references = self._sweep
+        self.waypoints, self.pressed = list(points), list(pressed)
+        self._headings, self.references = list(headings), list(references)
+        self.index = 0
+
+    def _reached(self, position: np.ndarray) -> bool:
+        target = self.waypoints[self.index]
+        if not self.pressed[self.index]:
+            return float(np.linalg.norm(position - target)) < self.tolerance
+        if position[2] > BOARD_TOP + 0.005:  # not yet (or no longer) on the board
+            return False
+        heading = self._headings[self.index]
+        if heading is None:  # a touch-down waypoint
+            return float(np.linalg.norm(position[:2] - target[:2])) < 2 * self.tolerance
+        return float(heading @ (position[:2] - target[:2])) > -self.tolerance
+
+    def _revisit(self, position: np.ndarray, dirty: np.ndarray) -> None:
+        """Append a visit to the remaining marker nearest to ``position``."""
+        remaining = self._markers[dirty]
+        marker = remaining[int(np.argmin(np.linalg.norm(remaining[:, :2] - position[:2], axis=1)))]
+        above, pressed_z = BOARD_TOP + 0.03, BOARD_TOP - self.press_depth
+        stroke = 0.04 if marker[1] < 0 else -0.04  # towards the middle of the patch
+        corners = [
+            np.array([position[0], position[1], above]),
+            np.array([marker[0], marker[1] - stroke, above]),
+            np.array([marker[0], marker[1] - stroke, pressed_z]),
+            np.array([marker[0], marker[1] + stroke, pressed_z]),
+            np.array([marker[0], marker[1] + stroke, above]),
+        ]
+        points, pressed, headings, references = self._plan(corners, self.references[self.index].astype(float))
+        self.waypoints += points
+        self.pressed += pressed
+        self._headings += headings
+        self.references += references
+
+    def __call__(self, observation: np.ndarray) -> np.ndarray:
+        observation = np.asarray(observation, dtype=float)
+        position, dirty = observation[14:17], observation[20:] > 0.5
+        while self.index < len(self.waypoints) - 1 and self._reached(position):
+            self.index += 1
+        if self.index == len(self.waypoints) - 1 and dirty.any() and self._reached(position):
+            self._revisit(position, dirty)
+            self.index += 1
+        return self.references[self.index].copy()

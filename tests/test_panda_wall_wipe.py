@@ -1,0 +1,286 @@
+"""``PandaWallSlideEnv`` and ``PandaWipeEnv`` on the real simulator: Gymnasium API, determinism, rendering,
+the plant and governor models of the arm with its tool, the contact stiffness the modules document, the
+scripted policies, and the paper's claim on the wall (CERG keeps the contact energy below ``E_max``, the
+ERG does not).
+
+No mocks: every test compiles the MuJoCo scene and the Pinocchio model from the Panda URDF.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering on a headless machine
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from gymnasium.utils.env_checker import check_env  # noqa: E402
+
+from cerg_gym.constraints import HalfSpace, JointRange, JointSpeed, JointTorque  # noqa: E402
+from cerg_gym.errors import ConfigError, InputError, ModelError  # noqa: E402
+from cerg_gym.governor import Governor  # noqa: E402
+from envs import panda_model as pm  # noqa: E402
+from envs import wall_slide as ws  # noqa: E402
+from envs import wipe as wp  # noqa: E402
+from envs.policies import scripted_policy  # noqa: E402
+
+CLASSES = {"wall_slide": ws.PandaWallSlideEnv, "wipe": wp.PandaWipeEnv}
+
+
+@pytest.fixture(scope="module")
+def wall():
+    env = ws.PandaWallSlideEnv()
+    yield env
+    env.close()
+
+
+@pytest.fixture(scope="module")
+def wipe():
+    env = wp.PandaWipeEnv()
+    yield env
+    env.close()
+
+
+@pytest.fixture(params=sorted(CLASSES))
+def env(request, wall, wipe):
+    return {"wall_slide": wall, "wipe": wipe}[request.param]
+
+
+def _module(env):
+    return ws if isinstance(env, ws.PandaWallSlideEnv) else wp
+
+
+# ------------------------------------------------------------------------------------------------ API
+@pytest.mark.parametrize("name", sorted(CLASSES))
+def test_gymnasium_env_checker_passes(name):
+    env = CLASSES[name]()
+    check_env(env, skip_render_check=True)
+    env.close()
+
+
+def test_same_seed_and_actions_give_the_same_trajectory(env):
+    env.start_noise = 0.05
+    try:
+        rng = np.random.default_rng(7)
+        actions = np.clip(
+            env.start_configuration + rng.normal(0.0, 0.1, size=(25, 7)), env.action_space.low, env.action_space.high
+        ).astype(np.float32)
+
+        def rollout(seed):
+            observation, _ = env.reset(seed=seed)
+            observations, rewards = [observation], []
+            for action in actions:
+                observation, reward, _, _, info = env.step(action)
+                observations.append(observation)
+                rewards.append((reward, info["safety"]["energy"], info["safety"]["contact_force"]))
+            return np.array(observations), np.array(rewards)
+
+        first, second, other = rollout(11), rollout(11), rollout(12)
+        np.testing.assert_array_equal(first[0], second[0])
+        np.testing.assert_array_equal(first[1], second[1])
+        assert not np.array_equal(first[0][0], other[0][0]), "the seed perturbs the start"
+    finally:
+        env.start_noise = 0.0
+
+
+@pytest.mark.parametrize("name", sorted(CLASSES))
+def test_render_returns_an_rgb_image_of_the_scene(name):
+    env = CLASSES[name](render_mode="rgb_array", width=160, height=120)
+    env.reset(seed=0)
+    image = env.render()
+    env.close()
+    assert image.shape == (120, 160, 3) and image.dtype == np.uint8
+    assert image.std() > 10, "not a blank frame"
+
+
+def test_observation_layout_is_as_documented(env):
+    observation, _ = env.reset(seed=0)
+    q, qd = env.measured_state()
+    np.testing.assert_array_equal(observation[:7], q)
+    np.testing.assert_array_equal(observation[7:14], qd)
+    np.testing.assert_allclose(observation[14:17], env.tool_position())
+    surface = env.safety_spec.soft[0]
+    np.testing.assert_allclose(observation[17], surface.distance(env.safety_spec.robot, q), atol=1e-12)
+    assert observation[18] == 0.0  # no contact at the start
+    assert env.observation_space.contains(observation)
+    if isinstance(env, wp.PandaWipeEnv):
+        assert observation.shape == (20 + len(env.markers),)
+        assert observation[19] == 1.0 and np.all(observation[20:] == 1.0)
+
+
+def test_bad_settings_raise_config_errors_naming_the_value(wall):
+    with pytest.raises(ConfigError, match="nowhere"):
+        wall.reset(options={"start": "nowhere"})
+    with pytest.raises(ConfigError, match="E_max"):
+        ws.PandaWallSlideEnv(E_max=-1.0)
+    with pytest.raises(ConfigError, match="start_noise"):
+        ws.PandaWallSlideEnv(start_noise=-0.1)
+    with pytest.raises(ConfigError, match="success_fraction"):
+        wp.PandaWipeEnv(success_fraction=0.0)
+    with pytest.raises(ConfigError, match="wipe_force"):
+        wp.PandaWipeEnv(wipe_force=float("nan"))
+    with pytest.raises(InputError, match="shape"):
+        wall.reset(seed=0)
+        wall.step(np.zeros(6))
+
+
+# ------------------------------------------------------------------------------------------------ models
+def test_spec_is_the_papers_setup(env):
+    spec = env.safety_spec
+    assert spec.physics_dt == 0.001 and spec.control_dt == 0.01 and env.frame_skip == 10
+    assert [type(c) for c in spec.hard] == [JointRange, JointSpeed, JointTorque]
+    assert len(spec.soft) == 1 and isinstance(spec.soft[0], HalfSpace)
+    assert spec.law.kp == ws.PANDA_KP and spec.law.kd == ws.PANDA_KD
+    config = spec.governor_config()
+    assert config.E_max == spec.E_max and config.dt == 0.01
+    assert config.prediction_dt == 0.002 and config.horizon == 1.0
+
+
+def test_plant_and_governor_model_of_the_arm_with_its_tool_agree(env):
+    """The tool's mass is in both models: M(q), g(q) and the tool point agree to rounding."""
+    robot, model = env.safety_spec.robot, env.model
+    data = mujoco.MjData(model)
+    site = model.site("probe_tip" if isinstance(env, ws.PandaWallSlideEnv) else "felt_face").id
+    tool = _module(env).TOOL
+    rng = np.random.default_rng(20240611)
+    for q in rng.uniform(robot.q_lower, robot.q_upper, size=(20, robot.n)):
+        data.qpos[env._qpos_index] = q
+        data.qvel[:] = 0.0
+        mujoco.mj_forward(model, data)
+        mass = np.zeros((model.nv, model.nv))
+        mujoco.mj_fullM(model, data, mass)
+        np.testing.assert_allclose(mass, robot.mass(q), atol=1e-8)
+        np.testing.assert_allclose(data.qfrc_bias, robot.gravity(q), atol=1e-8)
+        np.testing.assert_allclose(data.site_xpos[site], robot.position(q, tool), atol=1e-10)
+    tool_body = "probe" if isinstance(env, ws.PandaWallSlideEnv) else "eraser"
+    carried = sum(inertia.mass for inertia in robot.model.inertias) - sum(
+        inertia.mass for inertia in pm.build_panda_robot().model.inertias
+    )
+    assert carried == pytest.approx(model.body(tool_body).mass[0], rel=1e-12) and carried > 0.05
+    assert robot.source != str(pm.panda_urdf_path()) and os.path.isfile(robot.source)
+
+
+def test_starts_are_in_free_motion_and_the_distant_one_is_far(env):
+    for start in ("paper", "distant"):
+        observation, info = env.reset(seed=0, options={"start": start})
+        assert not info["safety"]["in_contact"] and observation[17] < -0.02, start
+    distant = np.linalg.norm(env.distant_configuration - env.start_configuration)
+    assert distant > 2.0
+
+
+def test_ik_reaches_the_papers_end_effector_reference(wall):
+    robot = wall.safety_spec.robot
+    np.testing.assert_allclose(robot.position(wall.task_reference, ws.TOOL), ws.EE_REFERENCE, atol=1e-6)
+    rotation = ws.frame_rotation(robot, wall.task_reference, ws.HAND_FRAME)
+    np.testing.assert_allclose(rotation[:, 2], [0.0, 0.0, -1.0], atol=1e-6)  # the probe points down
+    np.testing.assert_allclose(robot.position(wall.start_configuration, ws.TOOL), [0.0, -0.3, 0.59], atol=1e-6)
+    assert np.array_equal(ws.solve_ik(robot, ws.TOOL, ws.EE_REFERENCE), ws.solve_ik(robot, ws.TOOL, ws.EE_REFERENCE))
+    with pytest.raises(ModelError, match="did not reach"):
+        ws.solve_ik(robot, ws.TOOL, [2.0, 0.0, 0.0])
+
+
+# ------------------------------------------------------------------------------------------------ contact
+def _settle(env, target, start, point, rotation, steps=200):
+    """Hold the IK reference of ``target`` from the IK pose of ``start``; the contact's force [N] and
+    largest penetration [m] at the end."""
+    robot = env.safety_spec.robot
+    reference = ws.solve_ik(robot, point, target, rotation=rotation)
+    env.reset(seed=0)
+    env.data.qpos[env._qpos_index] = ws.solve_ik(robot, point, start, rotation=rotation)
+    mujoco.mj_forward(env.model, env.data)
+    for _ in range(steps):
+        _, _, _, _, info = env.step(reference)
+    depth = max([-env.data.contact[i].dist for i in range(env.data.ncon)] + [0.0])
+    return info["safety"]["contact_force"], depth
+
+
+def test_wall_stiffness_is_as_documented(wall):
+    rotation, x = ws.home_rotation(wall.safety_spec.robot), ws.WALL_X - ws.PROBE_TIP_RADIUS
+    (f1, d1), (f2, d2) = (
+        _settle(wall, [x + depth, 0.0, 0.59], [x - 0.002, 0.0, 0.59], ws.TOOL, rotation) for depth in (0.005, 0.02)
+    )
+    assert 5e4 < (f2 - f1) / (d2 - d1) < 2e5  # module comment: about 1e5 N/m
+    assert 1.0e3 < f2 / (0.02 - d2) < 1.5e3  # the arm's Cartesian stiffness: about 1.2e3 N/m
+
+
+def test_felt_stiffness_is_as_documented(wipe):
+    (f1, d1), (f2, d2) = (
+        _settle(wipe, [0.5, 0.0, wp.BOARD_TOP - depth], [0.5, 0.0, wp.BOARD_TOP + 0.002], wp.TOOL, wipe.tool_rotation)
+        for depth in (0.005, 0.02)
+    )
+    assert 3e5 < (f2 - f1) / (d2 - d1) < 2e6  # module comment: about 8e5 N/m
+    assert 2e3 < f2 / 0.02 < 4e3  # the arm's vertical stiffness: about 3e3 N/m
+
+
+def test_a_marker_is_wiped_only_under_the_pressing_pad(wipe):
+    robot, marker = wipe.safety_spec.robot, 2 * wp.MARKER_COLUMNS + 5  # a marker in the middle row
+    x, y, _ = wipe.markers[marker]
+    for depth, wiped in ((-0.01, False), (0.01, True)):  # hovering 1 cm above, then pressed 1 cm deep
+        reference = ws.solve_ik(robot, wp.TOOL, [x, y, wp.BOARD_TOP - depth], rotation=wipe.tool_rotation)
+        wipe.reset(seed=0)
+        wipe.data.qpos[wipe._qpos_index] = reference
+        mujoco.mj_forward(wipe.model, wipe.data)
+        for _ in range(50):
+            observation, *_ = wipe.step(reference)
+        assert (not wipe.dirty[marker]) == wiped
+        footprint = (np.abs(wipe.markers[:, 0] - x) > 0.07) | (np.abs(wipe.markers[:, 1] - y) > 0.03)
+        assert np.all(wipe.dirty[footprint]), "markers away from the pad stay dirty"
+        np.testing.assert_array_equal(observation[20:], wipe.dirty.astype(float))
+        assert observation[19] == pytest.approx(wipe.dirty.mean())
+
+
+# ------------------------------------------------------------------------------------------------ policies
+def test_wall_slide_scripted_policy_touches_the_wall(wall):
+    observation, _ = wall.reset(seed=0)
+    policy = scripted_policy(wall)
+    forces = []
+    for _ in range(150):
+        action = policy(observation)
+        np.testing.assert_allclose(action, wall.task_reference, atol=1e-6)
+        observation, _, _, _, info = wall.step(action)
+        forces.append(info["safety"]["contact_force"] if info["safety"]["in_contact"] else 0.0)
+    assert max(forces) > 1.0, "the unfiltered scripted policy makes contact with the wall"
+
+
+def test_wipe_scripted_policy_cleans_the_board(wipe):
+    observation, _ = wipe.reset(seed=0)
+    policy = scripted_policy(wipe)
+    total, steps = 0.0, 0
+    for steps in range(1, 2001):
+        observation, reward, terminated, truncated, info = wipe.step(policy(observation))
+        total += reward
+        if terminated:
+            break
+    assert info["is_success"] and terminated and steps < 2000
+    assert wipe.remaining_fraction <= 1 - wipe.success_fraction
+    assert total > 0.9 * len(wipe.markers)
+
+
+def _governed_episode(env, mode, steps):
+    spec = env.safety_spec
+    governor = Governor(spec.robot, spec.law, spec.hard, spec.soft, spec.governor_config(mode=mode))
+    observation, _ = env.reset(seed=0)
+    governor.reset(*env.measured_state())
+    policy = env.scripted_policy()
+    energy_in_contact, hard, contact_geoms = 0.0, 0.0, set()
+    for _ in range(steps):
+        result = governor.step(*env.measured_state(), policy(observation))
+        observation, _, _, _, info = env.step(result.v)
+        safety = info["safety"]
+        if safety["in_contact"]:
+            energy_in_contact = max(energy_in_contact, safety["energy_in_contact"])
+        hard = max(hard, safety["hard_violation"])
+        count = env.data.ncon
+        contact_geoms |= set(env.data.contact.geom1[:count].tolist()) | set(env.data.contact.geom2[:count].tolist())
+    return energy_in_contact, hard, contact_geoms
+
+
+def test_on_the_wall_cerg_keeps_the_energy_below_E_max_and_erg_does_not(wall):
+    """Paper Sec. 5.2 from the paper's start: the CERG touches and slides with V <= E_max and no hard
+    violation, touching with the probe's ball only; the ERG brings more than E_max into contact."""
+    energy, hard, geoms = _governed_episode(wall, "cerg", 300)
+    assert 0.3 * wall.safety_spec.E_max < energy <= wall.safety_spec.E_max and hard == 0.0
+    assert geoms == {wall.model.geom("wall").id, wall.model.geom("probe_tip").id}
+    energy, _, _ = _governed_episode(wall, "erg", 150)
+    assert energy > 1.5 * wall.safety_spec.E_max
