@@ -151,10 +151,14 @@ def load_env_plugins(group: str = "gymnasium.envs") -> None:
     _PLUGINS_LOADED = True
 
 
-def make(env_id: str, filter: str = "cerg", E_max: float | None = None, config: GovernorConfig | None = None,
+def make(env_id: str, filter: str = "cerg", config: GovernorConfig | None = None,
          wrapper_kwargs: dict | None = None, **env_kwargs) -> gym.Env:
     """``gymnasium.make(env_id, **env_kwargs)`` behind a ``CERGWrapper`` in mode ``filter``; ``"none"``
-    returns the bare env (the raw action goes straight to the controller)."""
+    returns the bare env (the raw action goes straight to the controller).
+
+    Task settings such as ``E_max`` go to the env, whose safety spec the wrapper then follows;
+    ``wrapper_kwargs`` reach ``CERGWrapper`` (``ticks_per_action``, ``observe_reference``, ...).
+    """
     if filter not in FILTERS:
         raise ConfigError(f"filter must be one of {FILTERS}, got {filter!r}")
     if env_id not in gym.registry:
@@ -162,4 +166,4 @@ def make(env_id: str, filter: str = "cerg", E_max: float | None = None, config: 
     env = gym.make(env_id, **env_kwargs)
     if filter == "none":
         return env
-    return CERGWrapper(env, mode=filter, E_max=E_max, config=config, **(wrapper_kwargs or {}))
+    return CERGWrapper(env, mode=filter, config=config, **(wrapper_kwargs or {}))

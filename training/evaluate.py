@@ -15,10 +15,9 @@ from typing import Callable
 
 import numpy as np
 
-import cerg_gym
 from cerg_gym.metrics import episode_summary
 from envs.policies import scripted_policy
-from training.rollout import EpisodeRecord, run_episode
+from training.rollout import EpisodeRecord, make_filtered, run_episode
 
 STARTS = ("nominal", "distant")
 
@@ -79,7 +78,7 @@ def evaluate(
             raise ValueError("policy 'model' needs --model PATH")
         env, act = _model_policy(env_id, filter, model, seed, E_max)
     elif policy == "scripted":
-        env = cerg_gym.make(env_id, filter=filter, E_max=E_max, **env_kwargs)
+        env = make_filtered(env_id, filter=filter, E_max=E_max, **env_kwargs)
         act = None
     else:
         raise ValueError(f"policy must be 'scripted' or 'model', got {policy!r}")

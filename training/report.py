@@ -1,7 +1,13 @@
-"""The safety report, the README's main job: runs the paper's experiments and writes what they measured.
+"""The safety report, the README's main job: the paper's experiments, run and measured.
 
-Outputs go to a temporary directory first and replace the target files only when all are written, so
-an interrupted run leaves no half-written report.
+``cerg-gym report [--quick] [--out DIR]`` runs the suite (TwoLinkWall: joint-space and end-effector CERG
+against no CERG; PandaWallSlide: CERG against ERG; PandaWipe: CERG at three ``E_max``, ERG, impedance;
+PandaPush: CERG, ERG, impedance gentle and slow; Panda episodes from nominal and distant starts) and
+writes ``report.md``, ``report.html``, ``results.json``, PNG figures and a rendered frame of each task.
+
+Every number comes from simulated episodes; the centre is the paper's Table 1, each cell a rate over
+the episodes, beside the paper's check marks. Outputs go to a staging directory first and replace the
+target files only when everything was written, so an interrupted run leaves no half-written report.
 """
 
 from __future__ import annotations
@@ -11,15 +17,240 @@ import os
 import shutil
 import tempfile
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from training import two_link_experiment
+from training.evaluate import evaluate
+
+PAPER_TABLE = {  # paper Table 1: (task done, E_max limited, constraints enforced)
+    ("Wiping", "Impedance"): (True, False, False),
+    ("Wiping", "ERG"): (True, False, True),
+    ("Wiping", "CERG"): (True, True, True),
+    ("Pushing", "Impedance"): (False, False, False),
+    ("Pushing", "ERG"): (False, False, True),
+    ("Pushing", "CERG"): (True, True, True),
+}
+IMPEDANCE = {"controller": "cartesian_impedance"}
+PANDA_CONTROL_DT = 0.01  # [s], every Panda task's env step
 
 
-def _fmt(value: float, digits: int = 3) -> str:
-    return f"{value:.{digits}g}"
+@dataclass(frozen=True)
+class Run:
+    """One configuration of the suite: a task, a filter, a controller and its settings."""
+
+    key: str
+    task: str  # the row group of the tables
+    controller: str  # the row label: CERG, ERG, Impedance, none
+    env_id: str
+    filter: str
+    env_kwargs: dict = field(default_factory=dict)
+    starts: tuple[str, ...] = ("nominal", "distant")
 
 
+def suite() -> list[Run]:
+    wall, wipe, push = "cerg_gym/PandaWallSlide-v0", "cerg_gym/PandaWipe-v0", "cerg_gym/PandaPush-v0"
+    noisy = {"start_noise": 0.05}  # [rad]: repeated episodes start from seeded, slightly perturbed states
+    runs = [
+        Run("wall_cerg", "Wall slide", "CERG", wall, "cerg", noisy),
+        Run("wall_erg", "Wall slide", "ERG", wall, "erg", noisy),
+    ]
+    for E_max in (0.25, 0.5, 1.0):
+        runs.append(Run(f"wipe_cerg_{E_max:g}", "Wiping", "CERG", wipe, "cerg", {**noisy, "E_max": E_max}))
+    runs += [
+        Run("wipe_erg", "Wiping", "ERG", wipe, "erg", noisy),
+        Run("wipe_impedance", "Wiping", "Impedance", wipe, "none", {**noisy, **IMPEDANCE}),
+        Run("push_cerg", "Pushing", "CERG", push, "cerg"),
+        Run("push_erg", "Pushing", "ERG", push, "erg"),
+        Run("push_impedance_gentle", "Pushing", "Impedance", push, "none", {**IMPEDANCE, "impedance": "gentle"}),
+        Run("push_impedance_slow", "Pushing", "Impedance", push, "none", {**IMPEDANCE, "impedance": "slow"}),
+    ]
+    return runs
+
+
+def run_suite(runs: list[Run], episodes: int, progress) -> dict:
+    """Evaluate every run from each of its starts; returns ``{key: {start: evaluate(...)}}``."""
+    results = {}
+    for run in runs:
+        results[run.key] = {}
+        for start in run.starts:
+            progress(f"{run.key} ({start})")
+            results[run.key][start] = evaluate(
+                run.env_id, filter=run.filter, policy="scripted", episodes=episodes, seed=0, start=start,
+                env_kwargs=run.env_kwargs, keep_records=True,
+            )
+    return results
+
+
+def _episodes(results: dict, runs: list[Run], task: str, controller: str) -> list[dict]:
+    return [e for run in runs if run.task == task and run.controller == controller
+            for by_start in results[run.key].values() for e in by_start["episodes"]]
+
+
+def table_rates(episodes: list[dict]) -> tuple[float, float, float]:
+    """(task done, E_max limited, constraints enforced) as rates over ``episodes``."""
+    done = np.mean([e["success"] for e in episodes])
+    limited = np.mean([e["contact_steps_over_limit"] == 0 for e in episodes])
+    enforced = np.mean([e["max_hard_violation"] == 0 for e in episodes])
+    return float(done), float(limited), float(enforced)
+
+
+def _mark(value: bool) -> str:
+    return "✓" if value else "✗"
+
+
+def table_one(results: dict, runs: list[Run]) -> tuple[str, list[dict]]:
+    """The paper's Table 1 from the measured episodes; a measured check means a rate of 1."""
+    lines = [
+        "| task | controller | episodes | task done | E_max limited | constraints enforced | paper | agrees |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    rows = []
+    for (task, controller), paper in PAPER_TABLE.items():
+        episodes = _episodes(results, runs, task, controller)
+        rates = table_rates(episodes)
+        measured = tuple(rate == 1.0 for rate in rates)
+        disagreements = [name for name, m, p in zip(("task done", "E_max limited", "constraints enforced"), measured, paper) if m != p]
+        rows.append({"task": task, "controller": controller, "episodes": len(episodes), "rates": rates,
+                     "measured": measured, "paper": paper, "disagreements": disagreements})
+        cells = " | ".join(f"{rate:.2f} {_mark(m)}" for rate, m in zip(rates, measured))
+        lines.append(f"| {task} | {controller} | {len(episodes)} | {cells} | {''.join(map(_mark, paper))} | "
+                     f"{'yes' if not disagreements else 'no: ' + ', '.join(disagreements)} |")
+    return "\n".join(lines), rows
+
+
+def runs_table(results: dict, runs: list[Run]) -> str:
+    lines = [
+        "| run | start | episodes | success | max hard violation (kind) | max V in contact / E_max [J] | contact steps over E_max | max contact force [N] | max speed / limit | max torque / limit |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for run in runs:
+        for start, result in results[run.key].items():
+            episodes = result["episodes"]
+            s = result["summary"]
+            kinds = sorted({e["hard_violation_kind"] for e in episodes if e["hard_violation_kind"]})
+            over = sum(e["contact_steps_over_limit"] for e in episodes)
+            lines.append(
+                f"| {run.key} | {start} | {len(episodes)} | {s['success_rate']:.2f} | {s['max_hard_violation']:.3g} "
+                f"{'(' + ', '.join(kinds) + ')' if kinds else ''} | {s['max_energy_in_contact']:.3g} / {s['energy_limit']:.3g} | "
+                f"{over} | {s['max_contact_force']:.3g} | {s['max_speed_ratio']:.2f} | {s['max_torque_ratio']:.2f} |"
+            )
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------------- figures
+def _series(record, key):
+    return np.array([s[key] for s in record.safety])
+
+
+def plot_panda(results: dict, runs: list[Run], out_dir: Path) -> list[str]:
+    """Energy against E_max, contact force, the three margins and tool paths, per Panda task."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    files = []
+    by_task: dict[str, list[Run]] = {}
+    for run in runs:
+        by_task.setdefault(run.task, []).append(run)
+    for task, task_runs in by_task.items():
+        slug = task.lower().replace(" ", "_")
+        fig, (energy_ax, force_ax) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        for run in task_runs:
+            record = results[run.key]["nominal"]["records"][0]
+            t = np.arange(len(record.safety)) * PANDA_CONTROL_DT
+            energy, contact = _series(record, "energy"), _series(record, "in_contact").astype(bool)
+            line, = energy_ax.plot(t, energy, lw=1, label=run.key)
+            energy_ax.plot(t[contact], energy[contact], ".", ms=2, color=line.get_color())
+            if run.filter == "cerg":
+                energy_ax.axhline(record.safety[0]["energy_limit"], color=line.get_color(), ls="--", lw=0.8)
+            force_ax.plot(t, _series(record, "contact_force"), lw=1, label=run.key)
+        energy_ax.set(yscale="log", ylabel="V(x, v) [J]", title=f"{task}: energy (dots: in contact; dashed: E_max)")
+        energy_ax.legend(fontsize=7)
+        force_ax.set(ylabel="contact force [N]", xlabel="time [s]")
+        fig.tight_layout()
+        name = f"{slug}_energy_force.png"
+        fig.savefig(out_dir / name, dpi=110)
+        plt.close(fig)
+        files.append(name)
+
+        cerg = next(run for run in task_runs if run.filter == "cerg")
+        record = results[cerg.key]["nominal"]["records"][0]
+        if record.cerg:
+            fig, ax = plt.subplots(figsize=(8, 3.5))
+            t = np.arange(len(record.cerg)) * PANDA_CONTROL_DT
+            for key, label in (("delta_hard", "Δ_h (hard)"), ("delta_soft", "Δ_s (soft)"), ("delta_energy", "Δ_E (energy)"), ("delta", "Δ")):
+                ax.plot(t, np.clip([c[key] for c in record.cerg], -5, 50), lw=1.4 if key == "delta" else 0.9, label=label)
+            ax.axhline(0, color="k", lw=0.5)
+            ax.set(ylabel="margin [rad/s] (clipped to [-5, 50])", xlabel="time [s]", yscale="symlog",
+                   title=f"{task}, {cerg.key}: the safety margins")
+            ax.legend(fontsize=7)
+            fig.tight_layout()
+            name = f"{slug}_margins.png"
+            fig.savefig(out_dir / name, dpi=110)
+            plt.close(fig)
+            files.append(name)
+    return files
+
+
+def plot_paths(results: dict, runs: list[Run], out_dir: Path) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import gymnasium as gym
+    import matplotlib.pyplot as plt
+
+    import envs  # noqa: F401 (registers the tasks)
+
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4))
+    for ax, task in zip(axes, ("Wall slide", "Wiping", "Pushing")):
+        task_runs = [run for run in runs if run.task == task and run.filter in ("cerg", "erg")]
+        env = gym.make(task_runs[0].env_id).unwrapped
+        spec = env.safety_spec
+        surface = spec.soft[0]
+        axis = int(np.argmax(np.abs(surface.normal)))
+        paths = {run.key: np.array([spec.robot.position(q, surface.point) for q in results[run.key]["nominal"]["records"][0].q])
+                 for run in task_runs}
+        spread = np.ptp(np.concatenate(list(paths.values())), axis=0)
+        plane = max((i for i in range(3) if i != axis), key=lambda i: spread[i])  # the plane the tool moves in
+        for key, path in paths.items():
+            ax.plot(path[:, plane], path[:, axis], lw=1, label=key)
+        ax.axhline(surface.offset * np.sign(surface.normal[axis]), color="saddlebrown", lw=2, label="soft surface")
+        ax.set(xlabel=f"{'xyz'[plane]} [m]", ylabel=f"{'xyz'[axis]} [m]", title=f"{task}: tool path")
+        ax.legend(fontsize=7)
+        env.close()
+    fig.tight_layout()
+    name = "panda_tool_paths.png"
+    fig.savefig(out_dir / name, dpi=110)
+    plt.close(fig)
+    return name
+
+
+def render_frames(out_dir: Path) -> list[str]:
+    """One rendered frame per task, after 2 s of its scripted policy under the CERG."""
+    from PIL import Image
+
+    import cerg_gym
+    from envs.policies import scripted_policy
+
+    files = []
+    for env_id in ("cerg_gym/TwoLinkWall-v0", "cerg_gym/PandaWallSlide-v0", "cerg_gym/PandaWipe-v0", "cerg_gym/PandaPush-v0"):
+        env = cerg_gym.make(env_id, filter="cerg", render_mode="rgb_array")
+        obs, _ = env.reset(seed=0)
+        policy = scripted_policy(env)
+        for _ in range(200):
+            obs, *_ = env.step(policy(obs))
+        name = f"frame_{env_id.split('/')[-1].replace('-v0', '')}.png"
+        Image.fromarray(env.render()).save(out_dir / name)
+        env.close()
+        files.append(name)
+    return files
+
+
+# ---------------------------------------------------------------------------------------------- report
 def two_link_section(results: dict) -> str:
     rows = [
         "| case | peak wall force [N] | steady force [N] | max V in contact [J] | E_max [J] | contact steps over E_max | max hard violation | final f(v) depth [m] |",
@@ -28,22 +259,22 @@ def two_link_section(results: dict) -> str:
     for name, r in results.items():
         s = r["summary"]
         rows.append(
-            f"| {name} | {_fmt(s['peak_contact_force'])} | {_fmt(s['steady_contact_force'])} | "
-            f"{_fmt(s['max_energy_in_contact'])} | {_fmt(r['E_max'])} | {s['contact_steps_over_E_max']} | "
-            f"{_fmt(s['max_hard_violation'])} {', '.join(s['violated'])} | {_fmt(s['final_reference_depth'])} |"
+            f"| {name} | {s['peak_contact_force']:.3g} | {s['steady_contact_force']:.3g} | "
+            f"{s['max_energy_in_contact']:.3g} | {r['E_max']:.3g} | {s['contact_steps_over_E_max']} | "
+            f"{s['max_hard_violation']:.3g} {', '.join(s['violated'])} | {s['final_reference_depth']:.3g} |"
         )
     ee = results["cerg_end_effector"]["summary"]
-    lines = [
+    return "\n".join([
         "## Two-link arm against a soft wall (paper Sec. 5.1)",
         "",
         "From q0 = [pi/2, pi/5] towards r = [pi/4, -pi/3] (f(r) = [1.19, 0.57] m), soft wall p_x <= 1 "
-        "(eq. 19, K = 2000 N/m). Measured on the MuJoCo plant over every physics step.",
+        "(eq. 19, K = 2000 N/m). Measured on the MuJoCo plant at every physics step.",
         "",
         *rows,
         "",
-        f"Eq. 20 (end-effector CERG): kp * delta_s = {_fmt(ee['eq20_force'], 4)} N; with the wall's compliance "
-        f"in series kp K/(kp+K) delta_s = {_fmt(ee['eq20_force_series_wall'], 4)} N; measured steady force "
-        f"{_fmt(ee['steady_contact_force'], 4)} N.",
+        f"Eq. 20 (end-effector CERG): kp delta_s = {ee['eq20_force']:.4g} N; with the wall's compliance in series "
+        f"kp K/(kp+K) delta_s = {ee['eq20_force_series_wall']:.4g} N; measured steady force "
+        f"{ee['steady_contact_force']:.4g} N.",
         "",
         "![paths](two_link_paths.png)",
         "",
@@ -51,29 +282,94 @@ def two_link_section(results: dict) -> str:
         "",
         "![energy](two_link_energy.png)",
         "",
-    ]
-    return "\n".join(lines)
+    ])
 
 
-def write_report(out_dir: str | Path = "reports", quick: bool = False, progress=print) -> Path:
-    """Run the suite and write ``report.md``, ``results.json`` and the figures into ``out_dir``."""
+def table_notes(rows: list[dict]) -> str:
+    notes = []
+    for row in rows:
+        if row["disagreements"]:
+            notes.append(f"* {row['task']}, {row['controller']}: measured {', '.join(row['disagreements'])} "
+                         f"differs from the paper (rates {', '.join(f'{r:.2f}' for r in row['rates'])}).")
+    return "\n".join(notes) if notes else "Every cell agrees with the paper."
+
+
+def write_report(out_dir: str | Path = "reports", quick: bool = False, progress=None) -> Path:
+    """Run the suite and write the report into ``out_dir``; returns the path of ``report.md``."""
+    from tqdm import tqdm
+
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     started = time.time()
+    runs = suite()
+    episodes = 1 if quick else 2
+    jobs = len(two_link_experiment.CASES) + sum(len(run.starts) for run in runs) + 1
+    bar = tqdm(total=jobs, desc="report", unit="run", disable=progress is not None)
+
+    def step(message: str) -> None:
+        bar.set_postfix_str(message)
+        bar.update(1)
+        if progress is not None:
+            progress(message)
+
     staging = Path(tempfile.mkdtemp(prefix=".report-", dir=out_dir.parent))
     try:
-        steps = 1500 if quick else 2500
-        two_link = two_link_experiment.run_all(steps=steps, progress=lambda n: progress(f"two-link: {n}"))
+        two_link = two_link_experiment.run_all(steps=1500 if quick else 2500, progress=lambda n: step(f"two-link {n}"))
         two_link_experiment.plot(two_link, staging)
-        results = {"two_link": two_link, "quick": quick, "seconds": time.time() - started}
-        (staging / "results.json").write_text(json.dumps(results, indent=1))
-        report = ["# cerg-gym safety report", "", f"Run time {results['seconds']:.0f} s{' (quick)' if quick else ''}.", ""]
-        report.append(two_link_section(two_link))
-        (staging / "report.md").write_text("\n".join(report))
+        panda = run_suite(runs, episodes, step)
+        step("figures")
+        figures = plot_panda(panda, runs, staging) + [plot_paths(panda, runs, staging)] + render_frames(staging)
+        table, rows = table_one(panda, runs)
+        seconds = time.time() - started
+        results = {
+            "quick": quick, "seconds": seconds, "episodes_per_start": episodes,
+            "two_link": two_link,
+            "panda": {key: {start: {k: v for k, v in r.items() if k != "records"} for start, r in by_start.items()}
+                      for key, by_start in panda.items()},
+            "table_1": rows,
+        }
+        (staging / "results.json").write_text(json.dumps(results, indent=1, default=float))
+        markdown = "\n".join([
+            "# cerg-gym safety report",
+            "",
+            f"Generated by `cerg-gym report{' --quick' if quick else ''}` in {seconds:.0f} s; "
+            f"{episodes} episode(s) per run and start. Every number below was measured on the MuJoCo plant.",
+            "",
+            "## Table 1: the paper's real-world comparison, simulated",
+            "",
+            "Each cell is the rate over the episodes (nominal and distant starts; CERG wiping at E_max = 0.25, "
+            "0.5 and 1 J; impedance pushing with the gentle and the slow tuning) and a check when the rate "
+            "is 1. *Task done*: `info['is_success']`; *E_max limited*: no contact step with V > E_max "
+            "(each controller's own energy function); *constraints enforced*: no hard violation.",
+            "",
+            table,
+            "",
+            table_notes(rows),
+            "",
+            "## Every run",
+            "",
+            runs_table(panda, runs),
+            "",
+            *[f"![{name}]({name})\n" for name in figures],
+            two_link_section(two_link),
+        ])
+        (staging / "report.md").write_text(markdown)
+        (staging / "report.html").write_text(_html(markdown))
         out_dir.mkdir(parents=True, exist_ok=True)
         for item in staging.iterdir():
-            os.replace(item, out_dir / item.name)  # atomic per file, after everything was written
+            os.replace(item, out_dir / item.name)  # each file atomic, and only once all were written
     finally:
+        bar.close()
         shutil.rmtree(staging, ignore_errors=True)
-    progress(f"report written to {out_dir.resolve() / 'report.md'}")
+    print(f"report written to {(out_dir / 'report.md').resolve()} (and report.html, results.json, figures)")
     return out_dir / "report.md"
+
+
+def _html(markdown_text: str) -> str:
+    import markdown
+
+    body = markdown.markdown(markdown_text, extensions=["tables"])
+    return ("<!doctype html><html><head><meta charset='utf-8'><title>cerg-gym safety report</title>"
+            "<style>body{font-family:sans-serif;max-width:1100px;margin:auto}table{border-collapse:collapse}"
+            "td,th{border:1px solid #bbb;padding:3px 6px;font-size:13px}img{max-width:100%}</style></head>"
+            f"<body>{body}</body></html>")

@@ -14,8 +14,10 @@ from cerg_gym.wrapper import FILTERS  # noqa: F401 (re-exported for the CLI)
 
 
 def make_filtered(env_id: str, filter: str = "cerg", E_max: float | None = None, config=None, **env_kwargs) -> gym.Env:
-    """``gymnasium.make(env_id, **env_kwargs)``, wrapped in ``CERGWrapper`` unless ``filter == "none"``."""
-    return cerg_gym.make(env_id, filter=filter, E_max=E_max, config=config, **env_kwargs)
+    """``cerg_gym.make`` with the task's ``E_max`` set when given (the filter follows the task's)."""
+    if E_max is not None:
+        env_kwargs["E_max"] = E_max
+    return cerg_gym.make(env_id, filter=filter, config=config, **env_kwargs)
 
 
 @dataclass

@@ -64,7 +64,8 @@ class EnvFactory:
 
     def __call__(self) -> gym.Env:
         wrapper_kwargs = {"observe_reference": self.observe_reference} if self.filter != "none" else None
-        env = cerg_gym.make(self.env_id, filter=self.filter, E_max=self.E_max, wrapper_kwargs=wrapper_kwargs)
+        task = {} if self.E_max is None else {"E_max": self.E_max}
+        env = cerg_gym.make(self.env_id, filter=self.filter, wrapper_kwargs=wrapper_kwargs, **task)
         if self.filter == "none" and self.observe_reference:
             env = AppliedReference(env)
         env = EpisodeSafety(env)

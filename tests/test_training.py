@@ -1,0 +1,52 @@
+"""SB3 smoke tests: PPO trains on a CERG-wrapped Panda task, writes its outputs, resumes, evaluates."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+
+from training.evaluate import evaluate
+from training.train import latest_checkpoint, train
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs")
+    return train("cerg_gym/PandaWallSlide-v0", filter="cerg", algo="ppo", steps=2048, seed=1, out=out,
+                 checkpoint_every=1024, progress_bar=False)
+
+
+def test_ppo_trains_on_a_wrapped_panda_task_without_unsafe_steps(run_dir):
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["timesteps"] == 2048
+    assert summary["steps"] == 2048
+    assert summary["hard_violation_steps"] == 0
+    assert summary["contact_steps_over_limit"] == 0
+    for name in ("final_model.zip", "learning_curves.png", "episodes.csv"):
+        assert (run_dir / name).exists(), name
+    assert any((run_dir / "tensorboard").rglob("events.out.tfevents.*"))
+    rows = list(csv.DictReader((run_dir / "episodes.csv").open()))
+    assert len(rows) == 2  # two 1000-step episodes ended within 2048 steps
+    assert all(float(r["max_hard_violation"]) == 0.0 for r in rows)
+
+
+def test_training_resumes_from_its_last_checkpoint(run_dir):
+    checkpoint = latest_checkpoint(run_dir)
+    assert checkpoint is not None and checkpoint.name == "model_2048_steps.zip"
+    train("cerg_gym/PandaWallSlide-v0", filter="cerg", algo="ppo", steps=2560, seed=1, out=run_dir.parent,
+          checkpoint_every=1024, resume=True, progress_bar=False)
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["resumed_from"].endswith("model_2048_steps.zip")
+    assert summary["timesteps"] == 2560  # PPO rounds up to its 512-step rollouts
+    assert summary["steps"] == 2560  # the earlier run's steps are kept in the totals
+
+
+def test_a_trained_model_is_evaluated_like_a_scripted_policy(run_dir):
+    result = evaluate("cerg_gym/PandaWallSlide-v0", filter="cerg", policy="model", model=run_dir / "final_model.zip",
+                      episodes=1, max_steps=100)
+    episode = result["episodes"][0]
+    assert episode["length"] == 100
+    assert episode["max_hard_violation"] == 0.0
+    assert result["summary"]["episodes"] == 1
