@@ -4,6 +4,10 @@ Each constraint has ``m`` scalar components, each written as a *dimensionless* v
 physical value divided by the constraint's scale). Every constraint gives
 
 * ``values(robot, trajectory)``: ``c`` at every predicted step, shape (N + 1, m), vectorised;
+* ``maxima(robot, trajectory)``: the largest ``c`` of each component over the steps, shape (m,), equal
+  bit for bit to ``values(...).max(axis=0)`` on a finite trajectory but computed from the per-joint
+  extremes ``trajectory.extremes`` (each joint component is a monotone function of one recorded value,
+  so its maximum sits at that value's extreme), without an (N + 1, m) intermediate;
 * ``steady_state(robot, v)``: ``h_ss(v) = h(v, 0, g(v))`` (the equilibrium at ``v``), shape (m,);
 * ``repulsion(robot, v)``: unit vectors in joint space pointing into the admissible set, shape (m, n),
   the directions of the repulsion fields (eqs. 9 and 18);
@@ -47,6 +51,10 @@ class Constraint(ABC):
     def values(self, robot: RobotModel, trajectory: Trajectory) -> np.ndarray:
         """Dimensionless values along the trajectory; shape (N + 1, m)."""
 
+    def maxima(self, robot: RobotModel, trajectory: Trajectory) -> np.ndarray:
+        """Largest value of each component along the trajectory; shape (m,). NaN propagates."""
+        return np.max(self.values(robot, trajectory), axis=0)
+
     @abstractmethod
     def steady_state(self, robot: RobotModel, v: np.ndarray) -> np.ndarray:
         """Values at the equilibrium ``(q, qd, u) = (v, 0, g(v))``; shape (m,)."""
@@ -86,6 +94,11 @@ class JointRange(Constraint):
     def values(self, robot, trajectory):
         return self._of_q(robot, trajectory.q)
 
+    def maxima(self, robot, trajectory):
+        # (q - upper) / scale and (lower - q) / scale are monotone in q: their maxima are at q's extremes
+        extremes = trajectory.extremes
+        return np.concatenate([extremes.q_max - robot.q_upper, robot.q_lower - extremes.q_min]) / self.scale
+
     def steady_state(self, robot, v):
         return self._of_q(robot, v)
 
@@ -118,6 +131,10 @@ class JointSpeed(Constraint):
     def values(self, robot, trajectory):
         return np.abs(trajectory.qd) / robot.qd_max - 1.0
 
+    def maxima(self, robot, trajectory):
+        extremes = trajectory.extremes
+        return np.maximum(extremes.qd_max, -extremes.qd_min) / robot.qd_max - 1.0
+
     def steady_state(self, robot, v):
         return np.full(robot.n, -1.0)
 
@@ -140,6 +157,10 @@ class JointTorque(Constraint):
 
     def values(self, robot, trajectory):
         return np.abs(trajectory.u) / robot.tau_max - 1.0
+
+    def maxima(self, robot, trajectory):
+        extremes = trajectory.extremes
+        return np.maximum(extremes.u_max, -extremes.u_min) / robot.tau_max - 1.0
 
     def steady_state(self, robot, v):
         return np.abs(robot.gravity(v)) / robot.tau_max - 1.0
@@ -199,6 +220,10 @@ class HalfSpace(Constraint):
 
     def values(self, robot, trajectory):
         return (self.distance_of_points(trajectory.points[self.point]) / self.scale)[:, None]
+
+    def maxima(self, robot, trajectory):
+        along = trajectory.points[self.point] @ self._unit  # (N + 1,)
+        return np.array([(along.max() - self.offset) / self.scale])
 
     def steady_state(self, robot, v):
         return np.array([self.distance(robot, v) / self.scale])

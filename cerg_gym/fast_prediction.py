@@ -1,4 +1,12 @@
-"""A fast closed-loop predictor: the joint PD + gravity loop as a native MuJoCo rollout (DESIGN §5).
+"""Fast closed-loop predictors of the joint PD + gravity loop (DESIGN §5), two native backends.
+
+* :class:`ChainPredictor` (the default where it applies): a compiled kernel (``cerg_gym.chain_kernel``,
+  numba) integrating a revolute chain from the Pinocchio model's own parameters, recording the law's
+  energy and per-joint extremes along with the trajectory; about 3x faster than MuJoCo's step here.
+* :class:`RolloutPredictor`: one ``mujoco.rollout`` of a contact-free model compiled from the robot's
+  file; needs the file, not numba.
+
+Both are checked against Pinocchio at construction and refuse a model they would predict wrongly.
 
 :class:`RolloutPredictor` predicts exactly what :class:`cerg_gym.prediction.ReferencePredictor` predicts
 (symplectic Euler of ``M qdd + C qd + g = u``, ``u = -Kp (q - v) - Kd qd + g(q)``, constant ``v``), but
@@ -37,6 +45,7 @@ model compiled anew, when unpickled (the robot model pickles; ``robot.source`` m
 from __future__ import annotations
 
 import os
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from types import MappingProxyType
 from typing import Sequence
@@ -46,9 +55,10 @@ import numpy as np
 import pinocchio as pin
 from mujoco import rollout as mj_rollout
 
+from cerg_gym import chain_kernel
 from cerg_gym.controllers import ControllerLaw, JointPD
 from cerg_gym.errors import ConfigError, InputError, ModelError
-from cerg_gym.prediction import Predictor, Trajectory
+from cerg_gym.prediction import Extremes, Predictor, Trajectory
 from cerg_gym.robot import PointRef, RobotModel
 
 _FULLPHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -373,3 +383,234 @@ class RolloutPredictor(Predictor):
         if self._pool is not None:
             self._pool.close()
             self._pool, self._pool_data = None, []
+
+
+# ====================================================================== the compiled chain kernel
+# Pinocchio joints the kernel integrates: one rotation each about a fixed axis of its frame.
+_REVOLUTE_JOINTS = ("JointModelRX", "JointModelRY", "JointModelRZ", "JointModelRevoluteUnaligned")
+
+
+def _rotation_to_axis(axis: np.ndarray) -> np.ndarray:
+    """A rotation ``A`` whose third column is the unit ``axis`` (so ``Rot(axis, q) = A Rz(q) A'``)."""
+    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(helper, axis)
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(axis, x), axis])
+
+
+def chain_parameters(robot: RobotModel, law: JointPD, points: Sequence[PointRef]) -> tuple:
+    """The kernel's description of ``robot`` under ``law`` recording ``points`` (see ``chain_kernel``).
+
+    Each joint frame is turned by a constant rotation ``A_i`` taking its local ``z`` onto the joint axis,
+    so that every joint rotates about its frame's ``z``: placements become ``A_parent' P_i A_i``, centres
+    of mass, inertias and point offsets are expressed in the turned frames. World quantities are
+    unchanged; for joints about ``z`` (the Panda's) ``A_i = I`` and the parameters are Pinocchio's.
+    Raises ``ModelError`` for anything but a fixed-base tree of 1-DoF revolute joints.
+    """
+    model, n = robot.model, robot.n
+    data = model.createData()
+    pin.forwardKinematics(model, data, pin.neutral(model))
+    turns = []
+    for index in range(1, model.njoints):
+        joint = model.joints[index]
+        subspace = np.asarray(data.joints[index].S, dtype=float).reshape(6)  # (linear, angular)
+        if (joint.shortname() not in _REVOLUTE_JOINTS or joint.nq != 1 or joint.nv != 1
+                or np.max(np.abs(subspace[:3])) > 0 or abs(np.linalg.norm(subspace[3:]) - 1.0) > 1e-12):
+            raise ModelError(
+                f"the chain kernel integrates 1-DoF revolute joints only; joint {model.names[index]!r} is "
+                f"{joint.shortname()} (use RolloutPredictor or ReferencePredictor for this robot)"
+            )
+        if not 0 <= model.parents[index] < index:
+            raise ModelError(f"joint {model.names[index]!r} has parent {model.parents[index]}: not a tree in order")
+        axis = subspace[3:]
+        turns.append(np.eye(3) if np.array_equal(axis, [0.0, 0.0, 1.0]) else _rotation_to_axis(axis))
+    parent = np.array([model.parents[i] - 1 for i in range(1, n + 1)], dtype=np.int64)
+    rotation, translation = np.empty((n, 3, 3)), np.empty((n, 3))
+    mass, lever, inertia = np.empty(n), np.empty((n, 3)), np.empty((n, 3, 3))
+    for i in range(n):
+        placement, body = model.jointPlacements[i + 1], model.inertias[i + 1]
+        before = turns[parent[i]] if parent[i] >= 0 else np.eye(3)
+        rotation[i] = before.T @ placement.rotation @ turns[i]
+        translation[i] = before.T @ placement.translation
+        mass[i] = body.mass
+        lever[i] = turns[i].T @ body.lever
+        inertia[i] = turns[i].T @ body.inertia @ turns[i]
+    point_joint = np.empty(len(points), dtype=np.int64)
+    point_offset = np.empty((len(points), 3))
+    for index, point in enumerate(points):
+        frame = model.frames[robot.frame_id(point.frame)]
+        point_joint[index] = frame.parentJoint - 1
+        local = frame.placement.act(np.asarray(point.offset, dtype=float))
+        point_offset[index] = turns[point_joint[index]].T @ local if point_joint[index] >= 0 else local
+    kp, kd = (np.ascontiguousarray(np.broadcast_to(gain, (n,)), dtype=float) for gain in law.gains(robot))
+    gravity = np.array(model.gravity.linear, dtype=float)
+    params = (parent, rotation, translation, mass, lever, inertia, np.array(robot.armature, dtype=float),
+              gravity, kp, kd, point_joint, point_offset)
+    for array in params:
+        array.setflags(write=False)
+    return params
+
+
+class ChainPredictor(Predictor):
+    """The reference predictor's trajectories from a compiled kernel (:mod:`cerg_gym.chain_kernel`).
+
+    Symplectic Euler of the JointPD closed loop on a revolute chain, with the law's energy ``V(x_k, v)``
+    recorded at every sample (``Trajectory.energy``), so the governor needs no Pinocchio call for it.
+    Needs ``numba``; works from the Pinocchio model alone (no robot file, no MuJoCo).
+
+    Args:
+        robot: the governor's model: a fixed-base tree of 1-DoF revolute joints.
+        law: a :class:`JointPD` (others raise ``ModelError``).
+        dt: integration step [s] > 0.
+        steps: number of steps ``N`` >= 1; trajectories have ``N + 1`` samples.
+        points: the points whose world positions [m] are recorded.
+        nthread: threads of :meth:`predict_batch` (``None``: one per CPU; 0 or 1: the calling thread).
+            :meth:`predict` always runs on the calling thread.
+
+    The construction checks the kernel against Pinocchio at seeded states (torque, acceleration,
+    energy, point positions) and raises ``ModelError`` when they differ. Not safe to call from two
+    threads at once; pickles by its arguments.
+    """
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        law: ControllerLaw,
+        dt: float,
+        steps: int,
+        points: Sequence[PointRef] = (),
+        *,
+        nthread: int | None = None,
+    ) -> None:
+        super().__init__(robot, law, dt, steps, points)
+        if not chain_kernel.AVAILABLE:
+            raise ModelError("ChainPredictor needs the numba package (pip install numba)")
+        if not isinstance(law, JointPD):
+            raise ModelError(
+                f"ChainPredictor supports the JointPD law only, got {law!r}; use ReferencePredictor for it"
+            )
+        law.check_robot(robot)
+        if nthread is None:
+            nthread = os.cpu_count() or 1
+        if not (isinstance(nthread, int) and not isinstance(nthread, bool) and nthread >= 0):
+            raise ConfigError(f"nthread must be an integer >= 0 (or None), got {nthread!r}")
+        self.nthread = nthread
+        self._params = chain_parameters(robot, law, self.points)
+        n = robot.n
+        self._columns = 3 * n + 1 + 3 * len(self.points)
+        self._point_cols = tuple(slice(3 * n + 1 + 3 * i, 3 * n + 4 + 3 * i) for i in range(len(self.points)))
+        self._pool: ThreadPoolExecutor | None = None
+        self._check_against_pinocchio()
+
+    def _check_against_pinocchio(self) -> None:
+        """Raise ``ModelError`` unless one kernel step is the law on Pinocchio at seeded states."""
+        robot, law, n = self.robot, self.law, self.robot.n
+        rng = np.random.default_rng(0)
+        lower, upper = np.maximum(robot.q_lower, -np.pi), np.minimum(robot.q_upper, np.pi)
+        rows, extremes = np.empty((1, 2, self._columns)), np.empty((1, 2, 3 * n))
+        for _ in range(_CHECK_STATES):
+            q, v = rng.uniform(lower, upper), rng.uniform(lower, upper)
+            qd = rng.uniform(-1.0, 1.0, n) * np.minimum(robot.qd_max, 1.0)
+            chain_kernel.rollout_batch(self._params, q[None], qd[None], v[None], 1.0, rows, extremes)  # qd+ - qd = qdd
+            u = law.torque(robot, q, qd, v)
+            checks = (
+                ("law torque [N m]", rows[0, 0, 2 * n : 3 * n], u),
+                ("acceleration [rad/s^2]", rows[0, 1, n : 2 * n] - qd, robot.forward_dynamics(q, qd, u)),
+                ("energy [J]", rows[0, 0, 3 * n : 3 * n + 1], np.array([law.energy(robot, q, qd, v)])),
+            )
+            for name, ours, theirs in checks:
+                error = float(np.max(np.abs(ours - theirs)))
+                if not error <= _CHECK_RTOL * (1.0 + float(np.max(np.abs(theirs)))):
+                    raise ModelError(
+                        f"the chain kernel and Pinocchio disagree on the {name} at q={q}, qd={qd}, v={v}: "
+                        f"kernel {ours}, Pinocchio {theirs} (max difference {error:.3g})"
+                    )
+            for point, cols in zip(self.points, self._point_cols):
+                ours, theirs = rows[0, 0, cols], robot.position(q, point)
+                if not float(np.max(np.abs(ours - theirs))) <= _CHECK_POSITION_TOL:
+                    raise ModelError(f"the chain kernel places {point} at {ours}, Pinocchio at {theirs} (q={q})")
+
+    # ------------------------------------------------------------------ prediction
+    def predict(self, q: np.ndarray, qd: np.ndarray, v: np.ndarray) -> Trajectory:
+        """The trajectory from ``(q, qd)`` [rad, rad/s] under the constant reference ``v`` [rad]; shapes (n,).
+
+        Returns a :class:`Trajectory` of ``N + 1`` samples (read-only arrays, ``energy`` included); raises
+        ``InputError`` on a wrong shape or a non-finite value.
+        """
+        robot = self.robot
+        q, qd, v = robot.check_q(q, "q"), robot.check_q(qd, "qd"), robot.check_q(v, "v")
+        rows, extremes = self._buffers(1)
+        chain_kernel.rollout_batch(self._params, q[None], qd[None], v[None], self.dt, rows, extremes)
+        return self._trajectory(rows[0], extremes[0])
+
+    def predict_batch(self, qs: np.ndarray, qds: np.ndarray, vs: np.ndarray) -> list[Trajectory]:
+        """One trajectory per row of ``qs``, ``qds`` [rad, rad/s] and ``vs`` [rad], shapes (B, n), B >= 1,
+        split over ``nthread`` threads (the kernel releases the GIL). Row ``b`` equals
+        ``predict(qs[b], qds[b], vs[b])`` bit for bit.
+        """
+        qs, qds, vs = (_checked_rows(self.robot, x, name) for x, name in ((qs, "qs"), (qds, "qds"), (vs, "vs")))
+        if not qs.shape == qds.shape == vs.shape:
+            raise InputError(f"qs, qds and vs must have one shape, got {qs.shape}, {qds.shape} and {vs.shape}")
+        batch = qs.shape[0]
+        rows, extremes = self._buffers(batch)
+        workers = min(self.nthread, batch)
+        if workers < 2:
+            chain_kernel.rollout_batch(self._params, qs, qds, vs, self.dt, rows, extremes)
+        else:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(max_workers=self.nthread, thread_name_prefix="cerg-chain")
+            bounds = np.linspace(0, batch, workers + 1).round().astype(int)
+            jobs = [
+                self._pool.submit(
+                    chain_kernel.rollout_batch, self._params, qs[a:b], qds[a:b], vs[a:b], self.dt, rows[a:b], extremes[a:b]
+                )
+                for a, b in zip(bounds[:-1], bounds[1:])
+            ]
+            for job in jobs:
+                job.result()
+        return [self._trajectory(block, ends) for block, ends in zip(rows, extremes)]
+
+    def _buffers(self, batch: int) -> tuple[np.ndarray, np.ndarray]:
+        """Fresh output arrays: rows (B, N + 1, columns) and extremes (B, 2, 3n)."""
+        return np.empty((batch, self.steps + 1, self._columns)), np.empty((batch, 2, 3 * self.robot.n))
+
+    def _trajectory(self, rows: np.ndarray, ends: np.ndarray) -> Trajectory:
+        """A trajectory of views of the kernel's rows (N + 1, columns) and extremes (2, 3n). The kernel
+        fills every row after a non-finite one with ``nan``, so the last row tells whether all is finite."""
+        rows.setflags(write=False)
+        ends.setflags(write=False)
+        n = self.robot.n
+        points = {point: rows[:, cols] for point, cols in zip(self.points, self._point_cols)}
+        extremes = Extremes(
+            bool(np.isfinite(rows[-1]).all()),
+            ends[0, :n], ends[1, :n], ends[0, n : 2 * n], ends[1, n : 2 * n], ends[0, 2 * n :], ends[1, 2 * n :],
+        )
+        return Trajectory(
+            rows[:, :n], rows[:, n : 2 * n], rows[:, 2 * n : 3 * n], MappingProxyType(points), self.dt,
+            energy=rows[:, 3 * n], known_extremes=extremes,
+        )
+
+    # ------------------------------------------------------------------ pickling: rebuilt from the arguments
+    def __getstate__(self) -> dict:
+        return {
+            "robot": self.robot, "law": self.law, "dt": self.dt, "steps": self.steps,
+            "points": self.points, "nthread": self.nthread,
+        }
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(**state)
+
+    def close(self) -> None:
+        """Stop the threads of :meth:`predict_batch` (they restart if needed again)."""
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
+
+def _checked_rows(robot: RobotModel, x: np.ndarray, name: str) -> np.ndarray:
+    array = np.ascontiguousarray(x, dtype=float)
+    if array.ndim != 2 or array.shape[0] < 1 or array.shape[1] != robot.n:
+        raise InputError(f"{name} must have shape (B, {robot.n}) with B >= 1, got shape {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise InputError(f"{name} must be finite, got {array}")
+    return array

@@ -7,6 +7,17 @@ Euler step of eq. 7 using the margin certified at the previous tick, so a tick c
 a candidate that fails is halved (``max_backtracks`` times) and otherwise the last certified ``v`` is
 held and the result says so. The raw reference is never passed through.
 
+A tick has two halves, :meth:`Governor.begin_tick` (check the inputs, propose the candidates) and
+:meth:`Governor.finish_tick` (apply a certified one or hold), with :meth:`Governor.evaluate_trajectory`
+certifying a candidate on a prediction made elsewhere: :class:`cerg_gym.batch.BatchGovernor` predicts
+many governors' candidates in one batch between the halves. The certification is the same either way:
+every applied ``v`` has ``Delta >= 0`` on a prediction from the measured state under that ``v``.
+
+Speed (DESIGN §5) without changing what is certified: the default predictor is the compiled chain kernel
+where the law allows it (``default_predictor``); ``V(x, v)`` and ``V(x_N, v)`` come with the prediction
+when the predictor records them; the margins reduce the trajectory once per constraint
+(``Constraint.maxima``); the navigation field is kept while ``v`` and ``r`` do not change.
+
 Modes: ``cerg`` (Theorem 1), ``erg`` (hard constraints only; soft surfaces ignored), ``erg-strict``
 (soft surfaces treated as hard constraints, so they are never touched).
 """
@@ -21,12 +32,13 @@ import numpy as np
 from cerg_gym.config import GovernorConfig
 from cerg_gym.constraints import Constraint, HalfSpace
 from cerg_gym.controllers import ControllerLaw, JointPD
-from cerg_gym.errors import ConfigError
-from cerg_gym.fast_prediction import RolloutPredictor
+from cerg_gym import chain_kernel
+from cerg_gym.errors import ConfigError, ModelError
+from cerg_gym.fast_prediction import ChainPredictor, RolloutPredictor
 from cerg_gym.margins import Margin, compose, energy_margin, trajectory_margin
 from cerg_gym.navigation import attraction, hard_repulsion, soft_repulsion
 from cerg_gym.prediction import Predictor, ReferencePredictor, Trajectory
-from cerg_gym.robot import RobotModel
+from cerg_gym.robot import PointRef, RobotModel
 
 
 @dataclass(frozen=True)
@@ -89,15 +101,54 @@ class GovernorResult:
         }
 
 
-def default_predictor(robot: RobotModel, law: ControllerLaw, config: GovernorConfig, points) -> Predictor:
-    """The predictor ``config.predictor`` asks for: the native rollout where the law has a native form
-    (JointPD on a robot built from a file), else the reference predictor."""
+@dataclass(frozen=True)
+class Tick:
+    """One tick between :meth:`Governor.begin_tick` and :meth:`Governor.finish_tick`.
+
+    Attributes:
+        q, qd: the checked measured state [rad, rad/s], shapes (n,).
+        r: the requested reference as given [rad], shape (n,).
+        clipped: ``r`` had to be clipped to the joint range.
+        v_old: the last applied reference [rad], shape (n,).
+        candidates: the references to certify in order (the step, then its halvings); empty when ``v``
+            does not move.
+    """
+
+    q: np.ndarray
+    qd: np.ndarray
+    r: np.ndarray
+    clipped: bool
+    v_old: np.ndarray
+    candidates: tuple[np.ndarray, ...]
+
+
+def default_predictor(
+    robot: RobotModel, law: ControllerLaw, config: GovernorConfig, points, nthread: int | None = 1
+) -> Predictor:
+    """The predictor ``config.predictor`` asks for, at ``config.prediction_dt`` over ``config.horizon``.
+
+    ``"auto"`` takes the fastest one that supports the law: the compiled :class:`ChainPredictor` (JointPD
+    on a revolute chain, with numba), else the native :class:`RolloutPredictor` (JointPD on a robot built
+    from a file), else the :class:`ReferencePredictor`. ``"rollout"`` insists on the MuJoCo rollout.
+    ``nthread`` is the native predictors' thread count for ``predict_batch``.
+    """
+    dt, steps = config.prediction_dt, config.prediction_steps
     native = isinstance(law, JointPD) and robot.source is not None
     if config.predictor == "rollout" and not native:
         raise ConfigError(f"the rollout predictor needs a JointPD law on a robot built from a file, got {law!r}")
+    if config.predictor == "auto" and isinstance(law, JointPD) and chain_kernel.AVAILABLE:
+        try:
+            return ChainPredictor(robot, law, dt, steps, points, nthread=nthread)
+        except ModelError:  # not a revolute chain: the next predictor down
+            pass
     if config.predictor == "rollout" or (config.predictor == "auto" and native):
-        return RolloutPredictor(robot, law, config.prediction_dt, config.prediction_steps, points, nthread=1)
-    return ReferencePredictor(robot, law, config.prediction_dt, config.prediction_steps, points)
+        return RolloutPredictor(robot, law, dt, steps, points, nthread=nthread)
+    return ReferencePredictor(robot, law, dt, steps, points)
+
+
+def governed_points(constraints: Sequence[Constraint]) -> list[PointRef]:
+    """The points a predictor must record for ``constraints`` (those of its half-spaces), in order."""
+    return list(dict.fromkeys(c.point for c in constraints if isinstance(c, HalfSpace)))
 
 
 class Governor:
@@ -136,7 +187,7 @@ class Governor:
         self.active_soft = self.soft_surfaces if config.mode == "cerg" else ()
         for constraint in self.hard_constraints + self.active_soft:
             constraint.check(robot, law)
-        points = [c.point for c in self.hard_constraints + self.active_soft if isinstance(c, HalfSpace)]
+        points = governed_points(self.hard_constraints + self.active_soft)
         if predictor is None:
             predictor = default_predictor(robot, law, config, points)
         missing = set(points) - set(predictor.points)
@@ -145,6 +196,7 @@ class Governor:
         self.predictor = predictor
         self._v: np.ndarray | None = None
         self._last: Evaluation | None = None
+        self._field_cache: tuple[tuple[bytes, bytes], np.ndarray] | None = None
 
     # ------------------------------------------------------------------ state
     @property
@@ -154,24 +206,37 @@ class Governor:
             raise ConfigError("the governor has no reference yet: call reset(q) first")
         return self._v.copy()
 
-    def reset(self, q: np.ndarray, qd: np.ndarray | None = None) -> Evaluation:
-        """Start ``v`` at the measured configuration ``q`` and evaluate it from ``(q, qd)``."""
+    def reset(self, q: np.ndarray, qd: np.ndarray | None = None, trajectory: Trajectory | None = None) -> Evaluation:
+        """Start ``v`` at the measured configuration ``q`` and evaluate it from ``(q, qd)``.
+
+        ``trajectory``: the prediction from ``(q, qd)`` under ``v = q`` when already made (a batch's);
+        ``None`` predicts it.
+        """
         q = self.robot.check_q(q, "q")
         qd = np.zeros(self.robot.n) if qd is None else self.robot.check_q(qd, "qd")
         self._v = q.copy()
-        self._last = self.evaluate(q, qd, self._v)
+        if trajectory is None:
+            trajectory = self.predictor.predict(q, qd, self._v)
+        self._last = self.evaluate_trajectory(q, qd, self._v, trajectory)
         return self._last
 
     # ------------------------------------------------------------------ the two halves of the law
     def evaluate(self, q: np.ndarray, qd: np.ndarray, v: np.ndarray) -> Evaluation:
         """The margins ``Delta_h``, ``Delta_s``, ``Delta_E`` and their composition at ``(x, v)``."""
+        return self.evaluate_trajectory(q, qd, v, self.predictor.predict(q, qd, v))
+
+    def evaluate_trajectory(self, q: np.ndarray, qd: np.ndarray, v: np.ndarray, trajectory: Trajectory) -> Evaluation:
+        """:meth:`evaluate` on a prediction already made from ``(q, qd)`` under ``v`` (by this governor's
+        predictor, or one batch of it): no further prediction. ``V`` comes from the trajectory where the
+        predictor records it (``Trajectory.energy``), else from the law."""
         robot, law, config = self.robot, self.law, self.config
-        trajectory = self.predictor.predict(q, qd, v)
-        terminal_energy = None
-        if config.terminal_closure:
-            terminal_energy = law.energy(robot, trajectory.q[-1], trajectory.qd[-1], v)
+        if trajectory.energy is not None:
+            energy, final_energy = float(trajectory.energy[0]), float(trajectory.energy[-1])
+        else:
+            energy = law.energy(robot, q, qd, v)
+            final_energy = law.energy(robot, trajectory.q[-1], trajectory.qd[-1], v) if config.terminal_closure else None
+        terminal_energy = final_energy if config.terminal_closure else None
         hard = trajectory_margin(robot, law, self.hard_constraints, trajectory, v, terminal_energy, config.kappa_h)
-        energy = law.energy(robot, q, qd, v)
         if self.active_soft:
             soft = trajectory_margin(robot, law, self.active_soft, trajectory, v, terminal_energy, config.kappa_s)
             delta_energy = energy_margin(energy, config.E_max, config.kappa_E)
@@ -185,11 +250,19 @@ class Governor:
         return Evaluation(delta, hard.value, soft.value, delta_energy, binding, energy, trajectory)
 
     def field(self, v: np.ndarray, r: np.ndarray) -> np.ndarray:
-        """The navigation field ``rho(v, r)`` of this mode; shape (n,)."""
+        """The navigation field ``rho(v, r)`` of this mode; shape (n,).
+
+        The last value is kept: a held or settled ``v`` under an unchanged ``r`` (most ticks at rest)
+        costs no gravity, kinematics or Jacobian at ``v``.
+        """
+        key = (v.tobytes(), r.tobytes())
+        if self._field_cache is not None and self._field_cache[0] == key:
+            return self._field_cache[1].copy()
         config = self.config
         rho = attraction(v, r, config.eta)
         rho += hard_repulsion(self.robot, self.hard_constraints, v, config.zeta, config.delta_h)
         rho += soft_repulsion(self.robot, self.active_soft, v, config.delta_s)
+        self._field_cache = (key, rho.copy())
         return rho
 
     # ------------------------------------------------------------------ one tick
@@ -201,6 +274,21 @@ class Governor:
 
     def step(self, q: np.ndarray, qd: np.ndarray, r: np.ndarray, dt: float | None = None) -> GovernorResult:
         """One tick from the measured ``(q, qd)`` towards ``r``; ``dt`` [s] defaults to ``config.dt``."""
+        tick = self.begin_tick(q, qd, r, dt)
+        for candidate in tick.candidates:  # the first certified halving wins
+            evaluation = self.evaluate(tick.q, tick.qd, candidate)
+            if evaluation.delta >= 0.0:
+                return self.finish_tick(tick, candidate, evaluation)
+        return self.finish_tick(tick, None, self.evaluate(tick.q, tick.qd, tick.v_old))
+
+    # ------------------------------------------------------------------ a tick in two halves (BatchGovernor)
+    def begin_tick(self, q: np.ndarray, qd: np.ndarray, r: np.ndarray, dt: float | None = None) -> Tick:
+        """Check the inputs and propose this tick's candidates, best first, without predicting anything.
+
+        The step is the Euler step of eq. 7 with the margin certified at the previous tick,
+        ``dt * max(Delta, 0) * rho(v, r)``; the candidates are ``v + step / 2^k``, ``k = 0 ..
+        max_backtracks`` (none when the step is zero). Each must then be certified from ``(q, qd)``.
+        """
         if self._v is None or self._last is None:
             self.reset(q, qd)
         q = self.robot.check_q(q, "q")
@@ -209,26 +297,23 @@ class Governor:
         dt = self.config.dt if dt is None else dt
         v_old = self._v
         step = dt * max(self._last.delta, 0.0) * self.field(v_old, r_clipped)
-        accepted: Evaluation | None = None
-        v_new = v_old
-        if np.any(step != 0.0):
-            for halving in range(self.config.max_backtracks + 1):
-                candidate = v_old + step / 2.0**halving
-                evaluation = self.evaluate(q, qd, candidate)
-                if evaluation.delta >= 0.0:
-                    accepted, v_new = evaluation, candidate
-                    break
-        held = accepted is None and np.any(step != 0.0)
-        if accepted is None:
-            accepted = self.evaluate(q, qd, v_old)
-        self._v, self._last = v_new, accepted
+        moving = bool(np.any(step != 0.0))
+        candidates = tuple(v_old + step / 2.0**halving for halving in range(self.config.max_backtracks + 1)) if moving else ()
+        return Tick(q, qd, np.asarray(r, dtype=float), clipped, v_old, candidates)
+
+    def finish_tick(self, tick: Tick, accepted_v: np.ndarray | None, evaluation: Evaluation) -> GovernorResult:
+        """Apply the certified candidate ``accepted_v`` with its ``evaluation`` (margin ``>= 0``), or, with
+        ``None``, hold ``v`` with ``evaluation`` the margins of the held ``v`` from the measured state."""
+        held = accepted_v is None and bool(tick.candidates)
+        v_new = tick.v_old if accepted_v is None else accepted_v
+        self._v, self._last = v_new, evaluation
         v_out = v_new.copy()
         v_out.setflags(write=False)
         return GovernorResult(
             v=v_out,
-            feasible=accepted.delta >= 0.0,
-            held=bool(held),
-            correction=float(np.linalg.norm(v_new - np.asarray(r, dtype=float))),
-            clipped=clipped,
-            evaluation=accepted,
+            feasible=evaluation.delta >= 0.0,
+            held=held,
+            correction=float(np.linalg.norm(v_new - tick.r)),
+            clipped=tick.clipped,
+            evaluation=evaluation,
         )

@@ -46,22 +46,32 @@ def trajectory_margin(
     """``kappa * inf_tau(-c(x_hat(tau)))`` (eqs. 10 and 15) over every component of ``constraints``.
 
     ``terminal_energy`` is ``V(x_N, v)``; ``None`` skips the terminal closure (not the paper's guarantee).
+    Vectorised over the whole trajectory: each constraint gives its per-component maxima (or, when the
+    prediction holds a non-finite value, its full (N + 1, m) values, of which any non-finite column
+    counts as the worst violation); one ``argmin`` over all candidates picks the binding component,
+    the first in the order constraint by constraint, predicted samples before the terminal closure.
     """
-    best, label, terminal = np.inf, "", False
+    if not constraints:
+        return Margin(np.inf, "", False)
+    finite = trajectory.extremes.finite
+    blocks: list[tuple[np.ndarray, Constraint, bool]] = []
     for constraint in constraints:
-        values = constraint.values(robot, trajectory)
-        # a diverged prediction certifies nothing: NaN or inf counts as the worst violation
-        along = np.where(np.all(np.isfinite(values), axis=0), -np.max(values, axis=0), -np.inf)  # (m,)
-        candidates = [(along, False)]
+        if finite:
+            along = -constraint.maxima(robot, trajectory)  # (m,)
+        else:  # a diverged prediction certifies nothing: NaN or inf counts as the worst violation
+            values = constraint.values(robot, trajectory)
+            along = np.where(np.all(np.isfinite(values), axis=0), -np.max(values, axis=0), -np.inf)
+        blocks.append((along, constraint, False))
         if terminal_energy is not None:
-            candidates.append((-constraint.terminal(robot, law, v, terminal_energy), True))
-        for margins, is_terminal in candidates:
-            margins = np.where(np.isnan(margins), -np.inf, margins)
-            index = int(np.argmin(margins))
-            if margins[index] < best or not label:
-                best, terminal = float(margins[index]), is_terminal
-                label = constraint.labels(robot)[index]
-    return Margin(kappa * best, label, terminal)
+            blocks.append((-constraint.terminal(robot, law, v, terminal_energy), constraint, True))
+    margins = np.concatenate([block[0] for block in blocks])
+    margins = np.where(np.isnan(margins), -np.inf, margins)
+    index = int(np.argmin(margins))
+    ends = np.cumsum([block[0].shape[0] for block in blocks])
+    which = int(np.searchsorted(ends, index, side="right"))  # the block holding the index
+    _, constraint, is_terminal = blocks[which]
+    component = index - (int(ends[which - 1]) if which else 0)
+    return Margin(kappa * float(margins[index]), constraint.labels(robot)[component], is_terminal)
 
 
 def energy_margin(energy: float, E_max: float, kappa: float) -> float:

@@ -7,6 +7,7 @@ surface but no deeper than ``delta_s``, where it cancels a unit attraction.
 
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import numpy as np
@@ -18,7 +19,7 @@ from cerg_gym.robot import RobotModel
 def attraction(v: np.ndarray, r: np.ndarray, eta: float) -> np.ndarray:
     """``rho_att = (r - v) / max(|r - v|, eta)`` (eq. 8), dimensionless, norm <= 1; shape (n,)."""
     error = r - v
-    return error / max(float(np.linalg.norm(error)), eta)
+    return error / max(math.sqrt(float(error @ error)), eta)  # |r - v|, as np.linalg.norm computes it
 
 
 def hard_repulsion(

@@ -11,15 +11,35 @@ Faster predictors implement the same ``Predictor`` interface and are tested agai
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Mapping
 
 import numpy as np
 
 from cerg_gym.controllers import ControllerLaw
-from cerg_gym.errors import ConfigError
+from cerg_gym.errors import ConfigError, InputError
 from cerg_gym.robot import PointRef, RobotModel
+
+
+@dataclass(frozen=True, eq=False)
+class Extremes:
+    """Per-joint extremes over a trajectory's samples, for constraints evaluated in one reduction.
+
+    Attributes:
+        finite: every recorded value (q, qd, u, points) is finite; when not, the extremes are undefined
+            and a diverged prediction must certify nothing.
+        q_min, q_max [rad], qd_min, qd_max [rad/s], u_min, u_max [N m]: shapes (n,).
+    """
+
+    finite: bool
+    q_min: np.ndarray
+    q_max: np.ndarray
+    qd_min: np.ndarray
+    qd_max: np.ndarray
+    u_min: np.ndarray
+    u_max: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -32,6 +52,10 @@ class Trajectory:
         u: commanded torques [N m] of the law at each sample, shape (N + 1, n).
         points: world positions [m] of the requested points, each shape (N + 1, 3).
         dt: time between samples [s].
+        energy: the law's Lyapunov function ``V(x_k, v)`` [J] at each sample, shape (N + 1,), where the
+            predictor computes it alongside the dynamics (``None`` otherwise: ask the law).
+        known_extremes: :class:`Extremes` the predictor computed alongside (``None``: computed on first
+            use of :attr:`extremes`).
     """
 
     q: np.ndarray
@@ -39,6 +63,23 @@ class Trajectory:
     u: np.ndarray
     points: Mapping[PointRef, np.ndarray]
     dt: float
+    energy: np.ndarray | None = None
+    known_extremes: Extremes | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def extremes(self) -> Extremes:
+        """Per-joint extremes of ``q``, ``qd``, ``u`` over the samples and whether all is finite."""
+        if self.known_extremes is None:
+            arrays = (self.q, self.qd, self.u, *self.points.values())
+            # a sum is finite only if every term is (an overflowing finite sum reads as not finite: the
+            # caller then takes its exact per-sample path)
+            finite = all(math.isfinite(float(np.sum(array))) for array in arrays)
+            extremes = Extremes(
+                finite, self.q.min(axis=0), self.q.max(axis=0), self.qd.min(axis=0), self.qd.max(axis=0),
+                self.u.min(axis=0), self.u.max(axis=0),
+            )
+            object.__setattr__(self, "known_extremes", extremes)  # a cache: the trajectory is read-only
+        return self.known_extremes
 
 
 class Predictor(ABC):
@@ -56,6 +97,15 @@ class Predictor(ABC):
     @abstractmethod
     def predict(self, q: np.ndarray, qd: np.ndarray, v: np.ndarray) -> Trajectory:
         """The trajectory from ``(q, qd)`` under the constant reference ``v``; shapes (n,)."""
+
+    def predict_batch(self, qs: np.ndarray, qds: np.ndarray, vs: np.ndarray) -> list[Trajectory]:
+        """One trajectory per row of ``qs``, ``qds`` [rad, rad/s] and ``vs`` [rad], shapes (B, n); row ``b``
+        equals ``predict(qs[b], qds[b], vs[b])``. This default predicts one by one; native predictors run
+        the batch in one call (and on threads)."""
+        qs, qds, vs = (np.asarray(x, dtype=float) for x in (qs, qds, vs))
+        if qs.ndim != 2 or not qs.shape == qds.shape == vs.shape:
+            raise InputError(f"qs, qds and vs must have one shape (B, n), got {qs.shape}, {qds.shape} and {vs.shape}")
+        return [self.predict(q, qd, v) for q, qd, v in zip(qs, qds, vs)]
 
 
 class ReferencePredictor(Predictor):

@@ -79,6 +79,7 @@ class RobotModel:
             raise ModelError(f"joint ranges must satisfy lower < upper, got {self.q_lower} and {self.q_upper}")
         self.armature = _frozen(model.armature)
         self._frame_ids: dict[str, int] = {}
+        self._reaches: dict[PointRef, np.ndarray] = {}
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -235,7 +236,12 @@ class RobotModel:
 
     def point_reach(self, point: PointRef) -> np.ndarray:
         """Per joint ``j``, a bound [m] on the distance of ``point`` from the axis of joint ``j`` over
-        every configuration, hence on the norm of Jacobian column ``j`` [m/rad]; shape (n,)."""
+        every configuration, hence on the norm of Jacobian column ``j`` [m/rad]; shape (n,), cached."""
+        if point not in self._reaches:
+            self._reaches[point] = self._point_reach(point)
+        return self._reaches[point]
+
+    def _point_reach(self, point: PointRef) -> np.ndarray:
         frame = self.model.frames[self.frame_id(point.frame)]
         offset = frame.placement.act(np.asarray(point.offset, dtype=float))
         reach = [self._reach_from_joint(j, frame.parentJoint, offset) for j in range(1, self.model.njoints)]

@@ -16,11 +16,13 @@ import pytest
 from cerg_gym import GovernorConfig, HalfSpace, JointSpeed, JointTorque
 from cerg_gym.controllers import EndEffectorPD, JointPD
 from cerg_gym.errors import InputError, ModelError
-from cerg_gym.fast_prediction import RolloutPredictor
+from cerg_gym import chain_kernel
+from cerg_gym.fast_prediction import ChainPredictor, RolloutPredictor
+from cerg_gym.margins import trajectory_margin
 from cerg_gym.prediction import ReferencePredictor
 from cerg_gym.robot import PointRef, RobotModel
 from envs import panda_model as pm
-from cerg_gym.governor import Governor
+from cerg_gym.governor import Governor, default_predictor
 from envs.two_link import Q_START, Q_TASK, TOOL, WALL_X, build_two_link_robot, two_link_law
 
 Q_TOL = 1e-8  # [rad]
@@ -258,3 +260,149 @@ def test_an_mjcf_robot_is_predicted_from_its_file(tmp_path):
     reference = ReferencePredictor(robot, law, 0.001, 500, points)
     for q, qd, v in _states(robot, np.random.default_rng(5), count=2, speed=1.0):
         _assert_agree(fast.predict(q, qd, v), reference.predict(q, qd, v))
+
+
+# ====================================================================== the compiled chain kernel
+# Agreement achieved (numba 0.68, Pinocchio 4.1): |q| ~1e-15 rad, |qd| ~1e-13 rad/s, |u| ~1e-12 N m,
+# V ~1e-12 J, points ~1e-15 m, for the RR arm (unaligned axes, turned frames) and the Panda (axes z).
+needs_numba = pytest.mark.skipif(not chain_kernel.AVAILABLE, reason="the chain kernel needs numba")
+
+
+def _assert_energy_and_extremes(fast, law, robot, v):
+    energy = np.array([law.energy(robot, q, qd, v) for q, qd in zip(fast.q, fast.qd)])
+    np.testing.assert_allclose(fast.energy, energy, rtol=1e-10, atol=1e-10)
+    extremes = fast.extremes
+    assert extremes.finite
+    for name in ("q", "qd", "u"):
+        values = getattr(fast, name)
+        np.testing.assert_array_equal(getattr(extremes, f"{name}_min"), values.min(axis=0))
+        np.testing.assert_array_equal(getattr(extremes, f"{name}_max"), values.max(axis=0))
+
+
+@needs_numba
+@pytest.mark.parametrize("dt, steps", [(0.001, 1500), (0.01, 200)])
+def test_chain_kernel_agrees_with_the_reference_on_the_rr_arm(rr, dt, steps):
+    law = two_link_law("joint")
+    fast = ChainPredictor(rr, law, dt, steps, RR_POINTS, nthread=0)
+    reference = ReferencePredictor(rr, law, dt, steps, RR_POINTS)
+    for q, qd, v in _states(rr, np.random.default_rng(1), count=4, speed=1.0):
+        predicted = fast.predict(q, qd, v)
+        _assert_agree(predicted, reference.predict(q, qd, v))
+        _assert_energy_and_extremes(predicted, law, rr, v)
+
+
+@needs_numba
+def test_chain_kernel_agrees_with_the_reference_on_the_panda(panda):
+    fast = ChainPredictor(panda, PANDA_LAW, 0.001, 1000, PANDA_POINTS, nthread=0)
+    reference = ReferencePredictor(panda, PANDA_LAW, 0.001, 1000, PANDA_POINTS)
+    for q, qd, v in _states(panda, np.random.default_rng(2), count=2, speed=0.5):
+        predicted = fast.predict(q, qd, v)
+        _assert_agree(predicted, reference.predict(q, qd, v))
+        _assert_energy_and_extremes(predicted, PANDA_LAW, panda, v)
+
+
+@needs_numba
+@pytest.mark.parametrize("nthread, batch", [(2, 5), (2, 1), (0, 3)])
+def test_chain_batch_equals_one_by_one(panda, nthread, batch):
+    fast = ChainPredictor(panda, PANDA_LAW, 0.002, 200, PANDA_POINTS[:2], nthread=nthread)
+    qs, qds, vs = map(np.array, zip(*_states(panda, np.random.default_rng(3), count=batch, speed=0.5)))
+    trajectories = fast.predict_batch(qs, qds, vs)
+    assert len(trajectories) == batch
+    for b, trajectory in enumerate(trajectories):
+        single = fast.predict(qs[b], qds[b], vs[b])
+        for name in ("q", "qd", "u", "energy"):
+            np.testing.assert_array_equal(getattr(trajectory, name), getattr(single, name))
+        for point in fast.points:
+            np.testing.assert_array_equal(trajectory.points[point], single.points[point])
+        for name in ("q_min", "q_max", "qd_min", "qd_max", "u_min", "u_max"):
+            np.testing.assert_array_equal(getattr(trajectory.extremes, name), getattr(single.extremes, name))
+    fast.close()
+
+
+@needs_numba
+def test_chain_kernel_diverges_into_nan_and_certifies_nothing(panda):
+    """An unstable step (0.05 s against kp = 600 N m/rad): every sample from the first non-finite one on is
+    nan, the extremes say so, and the margin over it is -inf."""
+    fast = ChainPredictor(panda, PANDA_LAW, 0.05, 60, (pm.TCP,), nthread=0)
+    q = 0.5 * (panda.q_lower + panda.q_upper)
+    with np.errstate(all="ignore"):
+        predicted = fast.predict(q, np.zeros(7), q + 0.3)
+        reference = ReferencePredictor(panda, PANDA_LAW, 0.05, 60, (pm.TCP,)).predict(q, np.zeros(7), q + 0.3)
+    finite = np.all(np.isfinite(predicted.q), axis=1)
+    assert finite[0] and not finite[-1] and not predicted.extremes.finite
+    first_bad = int(np.flatnonzero(~finite)[0])
+    assert np.all(np.isnan(predicted.q[first_bad:])) and np.all(np.isnan(predicted.points[pm.TCP][first_bad:]))
+    growing = int(np.argmax(np.max(np.abs(reference.q), axis=1) > 1e3))  # before rounding is amplified
+    np.testing.assert_allclose(predicted.q[:growing], reference.q[:growing], rtol=1e-9)
+    margin = trajectory_margin(panda, PANDA_LAW, (JointSpeed(), JointTorque()), predicted, q + 0.3, 1.0, 2.0)
+    assert margin.value == -np.inf
+
+
+@needs_numba
+def test_chain_kernel_refuses_what_it_cannot_integrate(rr, tmp_path):
+    with pytest.raises(ModelError, match="JointPD"):
+        ChainPredictor(rr, EndEffectorPD(point=TOOL, kp=16, kd=10), 0.001, 100, (TOOL,))
+    path = tmp_path / "slider.urdf"
+    path.write_text(SLIDER_URDF)
+    slider = RobotModel.from_urdf(path)
+    with pytest.raises(ModelError, match="revolute"):
+        ChainPredictor(slider, JointPD(kp=10.0, kd=2.0), 0.001, 10)
+    # the default falls back to a predictor that can (here the MuJoCo rollout, the robot has its file)
+    config = GovernorConfig(prediction_dt=0.001, horizon=0.01)
+    assert isinstance(default_predictor(slider, JointPD(kp=10.0, kd=2.0), config, ()), RolloutPredictor)
+    assert isinstance(default_predictor(rr, two_link_law("joint"), config, (TOOL,)), ChainPredictor)
+
+
+@needs_numba
+def test_chain_kernel_works_without_a_robot_file(rr):
+    """The kernel reads the Pinocchio model only: no URDF, no MuJoCo."""
+    bare = RobotModel(rr.model)
+    fast = ChainPredictor(bare, two_link_law("joint"), 0.001, 200, (TOOL,), nthread=0)
+    reference = ReferencePredictor(bare, two_link_law("joint"), 0.001, 200, (TOOL,))
+    q, qd, v = np.array([0.3, -0.2]), np.array([0.5, 1.0]), np.array([1.0, 0.4])
+    _assert_agree(fast.predict(q, qd, v), reference.predict(q, qd, v))
+
+
+@needs_numba
+def test_chain_kernel_refuses_a_model_it_would_predict_wrongly(rr, monkeypatch):
+    """The construction check compares one kernel step with Pinocchio: a corrupted parameter is caught."""
+    from cerg_gym import fast_prediction
+
+    real = fast_prediction.chain_parameters
+
+    def corrupted(robot, law, points):
+        params = [np.array(p) for p in real(robot, law, points)]
+        params[3] = params[3] * 1.01  # the link masses
+        return tuple(params)
+
+    monkeypatch.setattr(fast_prediction, "chain_parameters", corrupted)
+    with pytest.raises(ModelError, match="disagree"):
+        ChainPredictor(rr, two_link_law("joint"), 0.001, 10)
+
+
+@needs_numba
+def test_chain_predictor_pickles_and_checks_inputs(rr):
+    fast = ChainPredictor(rr, two_link_law("joint"), 0.001, 300, RR_POINTS, nthread=2)
+    clone = pickle.loads(pickle.dumps(fast))
+    q, qd, v = np.array([0.2, 0.1]), np.array([-1.0, 0.5]), np.array([1.0, -1.0])
+    np.testing.assert_array_equal(fast.predict(q, qd, v).q, clone.predict(q, qd, v).q)
+    with pytest.raises(InputError, match="v must be finite"):
+        fast.predict(q, qd, np.array([0.0, np.nan]))
+    with pytest.raises(InputError, match="qs"):
+        fast.predict_batch(np.zeros(2), np.zeros((1, 2)), np.zeros((1, 2)))
+    trajectory = fast.predict(q, qd, v)
+    with pytest.raises(ValueError):
+        trajectory.q[0, 0] = 1.0
+
+
+SLIDER_URDF = """<robot name="slider">
+  <link name="base"/>
+  <link name="carriage">
+    <inertial><origin xyz="0 0 0"/><mass value="1.0"/><inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial>
+  </link>
+  <joint name="slide" type="prismatic">
+    <parent link="base"/><child link="carriage"/><axis xyz="1 0 0"/>
+    <limit lower="-1" upper="1" effort="50" velocity="1"/>
+  </joint>
+</robot>
+"""

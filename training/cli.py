@@ -1,4 +1,4 @@
-"""The ``cerg-gym`` command line: ``report``, ``train``, ``evaluate``."""
+"""The ``cerg-gym`` command line: ``report``, ``train``, ``evaluate``, ``bench``, ``fuzz``, ``mismatch``."""
 
 from __future__ import annotations
 
@@ -41,6 +41,19 @@ def _parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--start", choices=("nominal", "distant"), default="nominal")
     evaluate.add_argument("--E-max", dest="E_max", type=float, default=None)
     evaluate.add_argument("--out", default=None, help="write the metrics as JSON here")
+    bench = commands.add_parser("bench", help="governor tick and env throughput figures, side by side")
+    bench.add_argument("--json", default=None, help="also write the figures as JSON here")
+    bench.add_argument("--quick", action="store_true", help="fewer and shorter repetitions")
+
+    fuzz = commands.add_parser("fuzz", help="adversarial policies against the CERG on every task")
+    fuzz.add_argument("--episodes", type=int, default=1000, help="episodes over all tasks and policies")
+    fuzz.add_argument("--seed", type=int, default=0)
+    fuzz.add_argument("--json", default=None, help="also write the counts as JSON here")
+
+    mismatch = commands.add_parser("mismatch", help="guarantees under a plant that differs from the model")
+    mismatch.add_argument("--episodes", type=int, default=1)
+    mismatch.add_argument("--seed", type=int, default=0)
+    mismatch.add_argument("--json", default=None, help="also write the figures as JSON here")
     return parser
 
 
@@ -84,6 +97,18 @@ def main(argv: list[str] | None = None) -> int:
         print_summary(result)
         if args.out:
             print(f"wrote {write_json(result, args.out).resolve()}")
+    elif args.command == "bench":
+        from training.bench import run_bench
+
+        run_bench(json_path=args.json, quick=args.quick)
+    elif args.command == "fuzz":
+        from training.fuzz import run_fuzz
+
+        run_fuzz(episodes=args.episodes, seed=args.seed, json_path=args.json)
+    elif args.command == "mismatch":
+        from training.mismatch import run_mismatch
+
+        run_mismatch(json_path=args.json, episodes=args.episodes, seed=args.seed)
     return 0
 
 

@@ -73,12 +73,14 @@ def evaluate(
     if start not in STARTS:
         raise ValueError(f"start must be one of {STARTS}, got {start!r}")
     env_kwargs = dict(env_kwargs or {})
+    if E_max is not None:  # the task's limit; the filter follows it
+        env_kwargs["E_max"] = E_max
     if policy == "model":
         if model is None:
             raise ValueError("policy 'model' needs --model PATH")
         env, act = _model_policy(env_id, filter, model, seed, E_max)
     elif policy == "scripted":
-        env = make_filtered(env_id, filter=filter, E_max=E_max, **env_kwargs)
+        env = make_filtered(env_id, filter=filter, **env_kwargs)
         act = None
     else:
         raise ValueError(f"policy must be 'scripted' or 'model', got {policy!r}")

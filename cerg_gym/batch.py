@@ -1,0 +1,156 @@
+"""Batched filtering: one call filters the states of many envs that share one safety spec (DESIGN §5).
+
+:class:`BatchGovernor` holds ``count`` independent :class:`~cerg_gym.governor.Governor` states over one
+robot, law, constraint set and config, and one shared predictor. A tick of the whole batch makes at most
+two ``predict_batch`` calls (run on the predictor's threads where it has them):
+
+1. every governor's first candidate (its Euler step of eq. 7; its held ``v`` when the step is zero);
+2. for the governors whose first candidate failed certification, all their halvings *and* their held
+   ``v`` at once (speculatively: on threads this costs no more latency than one prediction).
+
+Each governor then takes, exactly as :meth:`Governor.step` does, the first certified candidate in order,
+else holds ``v`` with the margins of ``v`` from its measured state. So the results are those of ``count``
+independent governors, bit for bit (``tests/test_batch.py``), and the certification argument is
+unchanged: every applied ``v`` has a non-negative margin predicted from its own env's measured state.
+
+For a Gymnasium vector env: build one ``BatchGovernor.from_spec(spec, num_envs, config)`` from the task's
+``safety_spec``; at every vector step read each sub-env's ``measured_state()`` (``vec_env.call``), call
+``step(qs, qds, actions)``, step the vector env with the ``v`` of the results, and after an autoreset
+call ``reset_one(i, q, qd)`` for the sub-envs that restarted.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from cerg_gym.config import GovernorConfig
+from cerg_gym.constraints import Constraint, HalfSpace
+from cerg_gym.controllers import ControllerLaw
+from cerg_gym.errors import ConfigError, InputError
+from cerg_gym.governor import Evaluation, Governor, GovernorResult, Tick, default_predictor, governed_points
+from cerg_gym.prediction import Predictor
+from cerg_gym.robot import RobotModel
+
+
+class BatchGovernor:
+    """``count`` governors sharing one spec, filtered together.
+
+    Args:
+        robot, law, hard, soft, config: as for :class:`Governor`, shared by every member.
+        count: number of governed envs, >= 1.
+        nthread: threads of the shared default predictor's ``predict_batch`` (``None``: one per CPU;
+            0 or 1: the calling thread). Ignored when ``predictor`` is given.
+        predictor: a predictor to share (it must record the constrained points); defaults to
+            ``default_predictor`` with ``nthread``.
+
+    Attributes:
+        governors: the members, in env order (each usable alone, e.g. to read ``v``).
+        predictor: the shared predictor.
+    """
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        law: ControllerLaw,
+        hard: Sequence[Constraint],
+        soft: Sequence[HalfSpace] = (),
+        config: GovernorConfig | None = None,
+        count: int = 1,
+        *,
+        nthread: int | None = None,
+        predictor: Predictor | None = None,
+    ) -> None:
+        if not isinstance(count, int) or isinstance(count, bool) or count < 1:
+            raise ConfigError(f"count must be an integer >= 1, got {count!r}")
+        config = GovernorConfig() if config is None else config
+        if predictor is None:
+            constrained = tuple(hard) + tuple(soft) if config.mode != "erg" else tuple(hard)
+            predictor = default_predictor(robot, law, config, governed_points(constrained), nthread=nthread)
+        self.predictor = predictor
+        self.governors = tuple(Governor(robot, law, hard, soft, config, predictor=predictor) for _ in range(count))
+        self.robot, self.config = robot, config
+
+    @classmethod
+    def from_spec(cls, spec, count: int, config: GovernorConfig | None = None, *, nthread: int | None = None,
+                  **overrides) -> BatchGovernor:
+        """A batch for ``count`` envs of one task from its ``SafetySpec`` (``spec.governor_config(config,
+        **overrides)`` gives the parameters, as ``CERGWrapper`` does)."""
+        governor_config = spec.governor_config(config, **overrides)
+        return cls(spec.robot, spec.law, spec.hard, spec.soft, governor_config, count, nthread=nthread)
+
+    def __len__(self) -> int:
+        return len(self.governors)
+
+    # ------------------------------------------------------------------ inputs
+    def _rows(self, x, name: str) -> np.ndarray:
+        array = np.asarray(x, dtype=float)
+        if array.shape != (len(self), self.robot.n):
+            raise InputError(f"{name} must have shape ({len(self)}, {self.robot.n}), got shape {array.shape}")
+        return array
+
+    # ------------------------------------------------------------------ state
+    @property
+    def v(self) -> np.ndarray:
+        """Every member's applied reference [rad]; shape (count, n)."""
+        return np.array([governor.v for governor in self.governors])
+
+    def reset(self, qs: np.ndarray, qds: np.ndarray | None = None) -> list[Evaluation]:
+        """Start every member at its measured ``qs[i]`` (``qds`` default zero), evaluated in one batch."""
+        qs = self._rows(qs, "qs")
+        qds = np.zeros_like(qs) if qds is None else self._rows(qds, "qds")
+        for i, (q, qd) in enumerate(zip(qs, qds)):  # InputError naming the member before predicting
+            self.robot.check_q(q, f"qs[{i}]"), self.robot.check_q(qd, f"qds[{i}]")
+        trajectories = self.predictor.predict_batch(qs, qds, qs)
+        return [governor.reset(q, qd, trajectory) for governor, q, qd, trajectory in zip(self.governors, qs, qds, trajectories)]
+
+    def reset_one(self, index: int, q: np.ndarray, qd: np.ndarray | None = None) -> Evaluation:
+        """Restart member ``index`` alone (an env that autoreset)."""
+        return self.governors[index].reset(q, qd)
+
+    # ------------------------------------------------------------------ one tick of the batch
+    def step(self, qs: np.ndarray, qds: np.ndarray, rs: np.ndarray, dt: float | None = None) -> list[GovernorResult]:
+        """One tick of every member from its measured ``(qs[i], qds[i])`` towards ``rs[i]``; shapes
+        (count, n). Returns what ``count`` independent :meth:`Governor.step` calls would."""
+        qs, qds, rs = self._rows(qs, "qs"), self._rows(qds, "qds"), self._rows(rs, "rs")
+        ticks: list[Tick] = [g.begin_tick(q, qd, r, dt) for g, q, qd, r in zip(self.governors, qs, qds, rs)]
+        firsts = [tick.candidates[0] if tick.candidates else tick.v_old for tick in ticks]
+        trajectories = self.predictor.predict_batch(
+            np.array([t.q for t in ticks]), np.array([t.qd for t in ticks]), np.array(firsts)
+        )
+        results: list[GovernorResult | None] = [None] * len(ticks)
+        pending = []
+        for i, (governor, tick, first, trajectory) in enumerate(zip(self.governors, ticks, firsts, trajectories)):
+            evaluation = governor.evaluate_trajectory(tick.q, tick.qd, first, trajectory)
+            if not tick.candidates:  # v does not move: this was the held v's own evaluation
+                results[i] = governor.finish_tick(tick, None, evaluation)
+            elif evaluation.delta >= 0.0:
+                results[i] = governor.finish_tick(tick, first, evaluation)
+            else:
+                pending.append(i)
+        if pending:
+            # the remaining halvings and the held v of every failed member, in one batch
+            queue = [(i, v) for i in pending for v in (*ticks[i].candidates[1:], ticks[i].v_old)]
+            trajectories = self.predictor.predict_batch(
+                np.array([ticks[i].q for i, _ in queue]), np.array([ticks[i].qd for i, _ in queue]),
+                np.array([v for _, v in queue]),
+            )
+            position = 0
+            for i in pending:
+                governor, tick = self.governors[i], ticks[i]
+                options = (*tick.candidates[1:], tick.v_old)
+                for offset, v in enumerate(options):
+                    evaluation = governor.evaluate_trajectory(tick.q, tick.qd, v, trajectories[position + offset])
+                    is_hold = offset == len(options) - 1
+                    if is_hold or evaluation.delta >= 0.0:
+                        results[i] = governor.finish_tick(tick, None if is_hold else v, evaluation)
+                        break
+                position += len(options)
+        return results  # type: ignore[return-value]  (every member was finished above)
+
+    def close(self) -> None:
+        """Stop the shared predictor's threads, if it has any."""
+        close = getattr(self.predictor, "close", None)
+        if close is not None:
+            close()

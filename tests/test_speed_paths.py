@@ -1,0 +1,147 @@
+"""The fast paths compute what the readable ones do: constraint maxima, margins, energies, the field."""
+
+from __future__ import annotations
+
+from types import MappingProxyType
+
+import numpy as np
+import pytest
+
+from cerg_gym import GovernorConfig, HalfSpace, JointRange, JointSpeed, JointTorque
+from cerg_gym import chain_kernel
+from cerg_gym.controllers import JointPD
+from cerg_gym.fast_prediction import ChainPredictor
+from cerg_gym.governor import Governor
+from cerg_gym.margins import trajectory_margin
+from cerg_gym.prediction import ReferencePredictor, Trajectory
+from envs import panda_model as pm
+
+PANDA_LAW = JointPD(kp=[600, 600, 600, 600, 250, 150, 50], kd=[50, 50, 50, 20, 20, 20, 10])
+WALL = HalfSpace(pm.TCP, normal=(1.0, 0.0, 0.0), offset=0.45, name="wall")
+HARD = (JointRange(), JointSpeed(), JointTorque())
+needs_numba = pytest.mark.skipif(not chain_kernel.AVAILABLE, reason="the chain kernel needs numba")
+
+
+@pytest.fixture(scope="module")
+def panda():
+    return pm.build_panda_robot()
+
+
+def _slow_margin(robot, law, constraints, trajectory, v, terminal_energy, kappa):
+    """The margin exactly as first written: per constraint, per-sample values, a strict-less scan."""
+    best, label, terminal = np.inf, "", False
+    for constraint in constraints:
+        values = constraint.values(robot, trajectory)
+        along = np.where(np.all(np.isfinite(values), axis=0), -np.max(values, axis=0), -np.inf)
+        candidates = [(along, False)]
+        if terminal_energy is not None:
+            candidates.append((-constraint.terminal(robot, law, v, terminal_energy), True))
+        for margins, is_terminal in candidates:
+            margins = np.where(np.isnan(margins), -np.inf, margins)
+            index = int(np.argmin(margins))
+            if margins[index] < best or not label:
+                best, terminal = float(margins[index]), is_terminal
+                label = constraint.labels(robot)[index]
+    return kappa * best, label, terminal
+
+
+def _reference_trajectories(panda, count, rng, steps=150):
+    predictor = ReferencePredictor(panda, PANDA_LAW, 0.002, steps, (pm.TCP,))
+    lower, upper = np.maximum(panda.q_lower, -np.pi), np.minimum(panda.q_upper, np.pi)
+    for _ in range(count):
+        q = rng.uniform(lower, upper)
+        v = np.clip(q + rng.uniform(-0.5, 0.5, panda.n), panda.q_lower, panda.q_upper)
+        qd = rng.uniform(-0.8, 0.8, panda.n) * panda.qd_max
+        yield predictor.predict(q, qd, v), v
+
+
+def test_maxima_are_the_maxima_of_the_values_bit_for_bit(panda):
+    for trajectory, _ in _reference_trajectories(panda, 5, np.random.default_rng(0)):
+        for constraint in (*HARD, WALL):
+            np.testing.assert_array_equal(
+                constraint.maxima(panda, trajectory), np.max(constraint.values(panda, trajectory), axis=0)
+            )
+
+
+def test_the_vectorised_margin_is_the_per_sample_margin(panda):
+    rng = np.random.default_rng(1)
+    for trajectory, v in _reference_trajectories(panda, 6, rng):
+        for constraints in (HARD, (WALL,), (*HARD, WALL)):
+            for energy in (None, 0.0, float(rng.uniform(0.01, 5.0))):
+                margin = trajectory_margin(panda, PANDA_LAW, constraints, trajectory, v, energy, 2.0)
+                assert (margin.value, margin.binding, margin.at_terminal) == _slow_margin(
+                    panda, PANDA_LAW, constraints, trajectory, v, energy, 2.0
+                )
+
+
+@pytest.mark.filterwarnings("ignore:invalid value encountered")
+def test_a_non_finite_sample_takes_the_per_sample_path_and_certifies_nothing(panda):
+    trajectory, v = next(_reference_trajectories(panda, 1, np.random.default_rng(2)))
+    for column, bad in ((0, np.inf), (3, -np.inf), (5, np.nan)):
+        q = np.array(trajectory.q)
+        q[40:, column] = bad
+        broken = Trajectory(q, trajectory.qd, trajectory.u, trajectory.points, trajectory.dt)
+        assert not broken.extremes.finite
+        margin = trajectory_margin(panda, PANDA_LAW, HARD, broken, v, 0.1, 2.0)
+        assert margin.value == -np.inf
+        assert (margin.value, margin.binding, margin.at_terminal) == _slow_margin(
+            panda, PANDA_LAW, HARD, broken, v, 0.1, 2.0
+        )
+    points = {pm.TCP: np.where(np.arange(151)[:, None] > 70, -np.inf, trajectory.points[pm.TCP])}
+    broken = Trajectory(trajectory.q, trajectory.qd, trajectory.u, MappingProxyType(points), trajectory.dt)
+    assert trajectory_margin(panda, PANDA_LAW, (WALL,), broken, v, 0.1, 2.0).value == -np.inf
+
+
+@needs_numba
+def test_a_governor_on_the_chain_kernel_filters_the_panda_as_on_the_reference(panda):
+    """Ticks of a Panda governor towards the wall (cerg mode, energy limited): the same v, margins and
+    binding terms with either predictor; the plant follows the certified prediction."""
+    config = GovernorConfig(E_max=0.5, horizon=0.3, prediction_dt=0.002)
+    fast = ChainPredictor(panda, PANDA_LAW, config.prediction_dt, config.prediction_steps, (pm.TCP,), nthread=0)
+    governors = [Governor(panda, PANDA_LAW, HARD, (WALL,), config),
+                 Governor(panda, PANDA_LAW, HARD, (WALL,), config, predictor=fast)]
+    assert isinstance(governors[0].predictor, ChainPredictor)  # "auto" picks the kernel
+    governors[0].predictor = ReferencePredictor(panda, PANDA_LAW, config.prediction_dt, config.prediction_steps, (pm.TCP,))
+    q = np.array([0.0, 0.3, 0.0, -1.8, 0.0, 2.1, 0.8])
+    qd = np.zeros(7)
+    target = np.array([0.0, 0.9, 0.0, -1.2, 0.0, 2.1, 0.8])  # reaches forward, into the wall
+    for governor in governors:
+        governor.reset(q, qd)
+    ticks = round(config.dt / config.prediction_dt)
+    for _ in range(25):
+        reference, native = (governor.step(q, qd, target) for governor in governors)
+        np.testing.assert_allclose(native.v, reference.v, rtol=0, atol=1e-9)
+        assert abs(native.evaluation.delta - reference.evaluation.delta) <= 1e-9
+        assert native.evaluation.binding == reference.evaluation.binding
+        assert native.evaluation.energy == pytest.approx(reference.evaluation.energy, abs=1e-10)
+        q, qd = native.evaluation.trajectory.q[ticks].copy(), native.evaluation.trajectory.qd[ticks].copy()
+    assert np.linalg.norm(native.v - governors[1].v) == 0.0
+    assert np.linalg.norm(native.v - np.array([0.0, 0.3, 0.0, -1.8, 0.0, 2.1, 0.8])) > 0.05, "v moved"
+
+
+def test_the_field_is_reused_only_for_the_same_v_and_r(panda):
+    governor = Governor(panda, PANDA_LAW, HARD, (WALL,), GovernorConfig(predictor="reference", horizon=0.02))
+    v = np.array([0.0, 0.3, 0.0, -1.8, 0.0, 2.1, 0.8])
+    first = governor.field(v, v + 0.2)
+    again = governor.field(v, v + 0.2)
+    np.testing.assert_array_equal(first, again)
+    again += 1.0  # the caller's copy: the cache is not aliased
+    np.testing.assert_array_equal(governor.field(v, v + 0.2), first)
+    other = governor.field(v, v - 0.2)
+    assert not np.array_equal(other, first)
+
+
+@pytest.mark.slow
+def test_the_quick_bench_reports_every_measurement(tmp_path):
+    import json
+
+    from training.bench import run_bench
+
+    report = run_bench(tmp_path / "bench.json", quick=True, tasks=("cerg_gym/PandaPush-v0",))
+    written = json.loads((tmp_path / "bench.json").read_text())
+    task = written["tasks"]["cerg_gym/PandaPush-v0"]
+    for key in ("speedup", "predictor_max_abs_diff", "wrapped_throughput_ratio", "batch_scaling", "tick_fast"):
+        assert key in task
+    assert task["predictor_max_abs_diff"] <= 1e-8
+    assert set(written["machine"]) >= {"platform", "cpu", "cores"} and written["peak_memory_mib"] > 0
+    assert report["targets"].keys() == written["targets"].keys()

@@ -1,0 +1,294 @@
+"""``cerg-gym bench``: what the filter costs next to the simulation it protects (DESIGN §5, issue 6).
+
+For each Panda task at its default settings (``safety_spec.governor_config()``):
+
+* ``tick_*``: governor tick median and p95 [µs] with the reference predictor and with the fast default
+  one (and the MuJoCo rollout, for comparison), on the same recorded ticks of a scripted episode: each
+  tick is replayed from the recorded governor state, so every predictor filters exactly the same
+  inputs. ``speedup`` is reference median / fast median, at equal horizon and step.
+* ``predictor_max_abs_diff``: the largest ``|q_fast - q_reference|`` [rad] over the trajectories of the
+  recorded states (same model, dt and steps); the speed, torque and point differences are listed too.
+* ``throughput``: env steps per second, bare and CERG-wrapped, the same recorded actions in the same run,
+  alternated; ``wrapped_throughput_ratio`` = wrapped / bare.
+* ``batch_scaling``: member ticks per second of a :class:`~cerg_gym.batch.BatchGovernor` of 1, 2 and 8
+  envs on 1 and 2 threads.
+
+Timings are wall-clock medians over ``repeats`` runs; CPU-time medians of the calling thread are listed
+beside them, because a loaded machine (other processes on the same cores) inflates wall time. The
+machine is named (platform, CPU model, cores, load average before and after) with the peak memory.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import resource
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+PANDA_TASKS = ("cerg_gym/PandaWallSlide-v0", "cerg_gym/PandaWipe-v0", "cerg_gym/PandaPush-v0")
+TARGETS = {
+    "speedup": 10.0,
+    "predictor_max_abs_diff": 1e-8,
+    "wrapped_throughput_ratio": 0.5,
+    "tick_fast_median_us": 500.0,
+    "batch_8_two_threads_over_one": 1.6,
+}
+
+
+def _versions() -> dict:
+    import mujoco
+    import pinocchio
+
+    from cerg_gym import chain_kernel
+
+    versions = {"python": platform.python_version(), "numpy": np.__version__, "mujoco": mujoco.__version__,
+                "pinocchio": pinocchio.__version__}
+    if chain_kernel.AVAILABLE:
+        versions["numba"] = chain_kernel.numba.__version__
+    return versions
+
+
+def machine_info() -> dict:
+    """Platform, CPU model (``/proc/cpuinfo``), core count, load average and library versions."""
+    cpu = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {
+        "platform": platform.platform(),
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "load_average": [round(x, 2) for x in os.getloadavg()],
+        **_versions(),
+    }
+
+
+# ---------------------------------------------------------------------------------------------- recording
+def _record_episode(env_id: str, steps: int, seed: int = 0):
+    """Run the task's scripted policy through the CERG wrapper; return the env, per-tick records
+    ``(q, qd, r, v, last evaluation)`` and the actions."""
+    import cerg_gym
+
+    env = cerg_gym.make(env_id, filter="cerg")
+    base = env.unwrapped
+    policy = base.scripted_policy()
+    obs, _ = env.reset(seed=seed)
+    governor = env.governor
+    records, actions = [], []
+    for _ in range(steps):
+        action = np.asarray(policy(obs), dtype=float)
+        q, qd = base.measured_state()
+        records.append((q, qd, action, governor.v, governor._last))
+        actions.append(action)
+        obs, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            obs, _ = env.reset()
+    return env, records, actions
+
+
+def _time_ticks(governor, records, repeats: int) -> dict:
+    """Replay ``records`` through ``governor``, each tick from its recorded state; medians over runs."""
+    medians, p95s, cpu, cpu95 = [], [], [], []
+    for _ in range(repeats):
+        wall, thread = [], []
+        for q, qd, r, v, last in records:
+            governor._v, governor._last = v, last  # the recorded state: every predictor sees the same tick
+            governor._field_cache = None
+            w0, c0 = time.perf_counter(), time.thread_time()
+            governor.step(q, qd, r)
+            thread.append(time.thread_time() - c0)
+            wall.append(time.perf_counter() - w0)
+        medians.append(np.median(wall))
+        p95s.append(np.percentile(wall, 95))
+        cpu.append(np.median(thread))
+        cpu95.append(np.percentile(thread, 95))
+    return {
+        "median_us": round(float(np.median(medians)) * 1e6, 1),
+        "p95_us": round(float(np.median(p95s)) * 1e6, 1),
+        "cpu_median_us": round(float(np.median(cpu)) * 1e6, 1),
+        "cpu_p95_us": round(float(np.median(cpu95)) * 1e6, 1),
+        "ticks": len(records),
+        "repeats": repeats,
+    }
+
+
+def _predictor_difference(governor_fast, governor_reference, records) -> dict:
+    worst = {"q_rad": 0.0, "qd_rad_s": 0.0, "u_Nm": 0.0, "points_m": 0.0}
+    for q, qd, r, v, _ in records:
+        fast = governor_fast.predictor.predict(q, qd, v)
+        reference = governor_reference.predictor.predict(q, qd, v)
+        worst["q_rad"] = max(worst["q_rad"], float(np.max(np.abs(fast.q - reference.q))))
+        worst["qd_rad_s"] = max(worst["qd_rad_s"], float(np.max(np.abs(fast.qd - reference.qd))))
+        worst["u_Nm"] = max(worst["u_Nm"], float(np.max(np.abs(fast.u - reference.u))))
+        for point in reference.points:
+            worst["points_m"] = max(worst["points_m"], float(np.max(np.abs(fast.points[point] - reference.points[point]))))
+    return worst
+
+
+def _throughput(env_id: str, actions, repeats: int) -> dict:
+    """Env steps per second, bare and CERG-wrapped, the same actions, alternated run by run."""
+    import cerg_gym
+
+    envs = {"bare": cerg_gym.make(env_id, filter="none"), "cerg": cerg_gym.make(env_id, filter="cerg")}
+    rates: dict[str, list[float]] = {"bare": [], "cerg": []}
+    for _ in range(repeats):
+        for name, env in envs.items():
+            env.reset(seed=0)
+            start = time.perf_counter()
+            for action in actions:
+                _, _, terminated, truncated, _ = env.step(action)
+                if terminated or truncated:
+                    env.reset()
+            rates[name].append(len(actions) / (time.perf_counter() - start))
+    for env in envs.values():
+        env.close()
+    bare, wrapped = float(np.median(rates["bare"])), float(np.median(rates["cerg"]))
+    return {"bare_steps_per_s": round(bare, 1), "cerg_steps_per_s": round(wrapped, 1),
+            "wrapped_throughput_ratio": round(wrapped / bare, 3), "steps": len(actions), "repeats": repeats}
+
+
+def _batch_scaling(spec, config, records, batch_ticks: int, repeats: int) -> dict:
+    from cerg_gym.batch import BatchGovernor
+
+    results = {}
+    for threads in (1, 2):
+        for count in (1, 2, 8):
+            batch = BatchGovernor(spec.robot, spec.law, spec.hard, spec.soft, config, count, nthread=threads)
+            rates = []
+            for _ in range(repeats):
+                rows = [records[(7 * i) % len(records)] for i in range(count)]
+                batch.reset(np.array([row[0] for row in rows]), np.array([row[1] for row in rows]))
+                start = time.perf_counter()
+                for t in range(batch_ticks):
+                    rows = [records[(t + 7 * i) % len(records)] for i in range(count)]
+                    batch.step(np.array([row[0] for row in rows]), np.array([row[1] for row in rows]),
+                               np.array([row[2] for row in rows]))
+                rates.append(count * batch_ticks / (time.perf_counter() - start))
+            batch.close()
+            results[f"batch_{count}_threads_{threads}"] = round(float(np.median(rates)), 1)
+    results["batch_8_two_threads_over_one"] = round(results["batch_8_threads_2"] / results["batch_8_threads_1"], 3)
+    return results
+
+
+# ---------------------------------------------------------------------------------------------- the bench
+def bench_task(env_id: str, quick: bool = False) -> dict:
+    """Every measurement of one task (see the module docstring)."""
+    from cerg_gym.governor import Governor
+
+    episode_steps = 60 if quick else 150
+    env, records, actions = _record_episode(env_id, episode_steps)
+    spec = env.unwrapped.safety_spec
+    config = env.governor.config
+    env.close()
+    fast = Governor(spec.robot, spec.law, spec.hard, spec.soft, config)
+    reference = Governor(spec.robot, spec.law, spec.hard, spec.soft, replace(config, predictor="reference"))
+    rollout = Governor(spec.robot, spec.law, spec.hard, spec.soft, replace(config, predictor="rollout"))
+    reference_records = records[:: 6 if quick else 3]
+    result = {
+        "horizon_s": config.horizon,
+        "prediction_dt_s": config.prediction_dt,
+        "prediction_steps": config.prediction_steps,
+        "fast_predictor": type(fast.predictor).__name__,
+        "tick_reference": _time_ticks(reference, reference_records, 1 if quick else 3),
+        "tick_fast": _time_ticks(fast, records, 3 if quick else 7),
+        "tick_rollout": _time_ticks(rollout, records, 1 if quick else 3),
+    }
+    result["speedup"] = round(result["tick_reference"]["median_us"] / result["tick_fast"]["median_us"], 2)
+    result["speedup_cpu"] = round(result["tick_reference"]["cpu_median_us"] / result["tick_fast"]["cpu_median_us"], 2)
+    difference = _predictor_difference(fast, reference, records[:: 30 if quick else 10])
+    result["predictor_max_abs_diff"] = difference["q_rad"]
+    result["predictor_differences"] = difference
+    result["throughput"] = _throughput(env_id, actions[: 60 if quick else 150], 2 if quick else 5)
+    result["wrapped_throughput_ratio"] = result["throughput"]["wrapped_throughput_ratio"]
+    result["batch_scaling"] = _batch_scaling(spec, config, records, 10 if quick else 30, 1 if quick else 3)
+    return result
+
+
+def _targets(tasks: dict) -> dict:
+    checks = {}
+    for env_id, task in tasks.items():
+        values = {
+            "speedup": (task["speedup"], ">="),
+            "predictor_max_abs_diff": (task["predictor_max_abs_diff"], "<="),
+            "wrapped_throughput_ratio": (task["wrapped_throughput_ratio"], ">="),
+            "tick_fast_median_us": (task["tick_fast"]["median_us"], "<="),
+            "batch_8_two_threads_over_one": (task["batch_scaling"]["batch_8_two_threads_over_one"], ">="),
+        }
+        checks[env_id] = {
+            name: {"value": value, "target": TARGETS[name], "met": value >= TARGETS[name] if sense == ">=" else value <= TARGETS[name]}
+            for name, (value, sense) in values.items()
+        }
+    return checks
+
+
+def format_table(report: dict) -> str:
+    """The bench as a plain-text table, one column per task."""
+    tasks = report["tasks"]
+    names = [env_id.split("/")[-1].replace("-v0", "") for env_id in tasks]
+    rows = [
+        ("horizon / step", lambda t: f"{t['horizon_s']} s / {t['prediction_dt_s'] * 1e3:g} ms ({t['prediction_steps']})"),
+        ("tick reference median [us]", lambda t: f"{t['tick_reference']['median_us']:.0f}"),
+        ("tick reference p95 [us]", lambda t: f"{t['tick_reference']['p95_us']:.0f}"),
+        ("tick mujoco rollout median [us]", lambda t: f"{t['tick_rollout']['median_us']:.0f}"),
+        ("tick fast median [us]", lambda t: f"{t['tick_fast']['median_us']:.0f}"),
+        ("tick fast p95 [us]", lambda t: f"{t['tick_fast']['p95_us']:.0f}"),
+        ("tick fast median / p95, CPU time [us]", lambda t: f"{t['tick_fast']['cpu_median_us']:.0f} / {t['tick_fast']['cpu_p95_us']:.0f}"),
+        ("speedup (wall / CPU)", lambda t: f"{t['speedup']:.1f} / {t['speedup_cpu']:.1f}"),
+        ("predictor max |dq| [rad]", lambda t: f"{t['predictor_max_abs_diff']:.1e}"),
+        ("env steps/s bare", lambda t: f"{t['throughput']['bare_steps_per_s']:.0f}"),
+        ("env steps/s cerg", lambda t: f"{t['throughput']['cerg_steps_per_s']:.0f}"),
+        ("wrapped throughput ratio", lambda t: f"{t['wrapped_throughput_ratio']:.2f}"),
+        ("batch ticks/s 1 / 2 / 8, 1 thread", lambda t: " / ".join(f"{t['batch_scaling'][f'batch_{c}_threads_1']:.0f}" for c in (1, 2, 8))),
+        ("batch ticks/s 1 / 2 / 8, 2 threads", lambda t: " / ".join(f"{t['batch_scaling'][f'batch_{c}_threads_2']:.0f}" for c in (1, 2, 8))),
+        ("batch 8: 2 threads / 1", lambda t: f"{t['batch_scaling']['batch_8_two_threads_over_one']:.2f}"),
+    ]
+    width = max(len(label) for label, _ in rows) + 2
+    columns = [[fmt(task) for task in tasks.values()] for _, fmt in rows]
+    col_width = max([len(n) for n in names] + [len(cell) for cells in columns for cell in cells]) + 2
+    lines = ["".ljust(width) + "".join(n.rjust(col_width) for n in names)]
+    for (label, _), cells in zip(rows, columns):
+        lines.append(label.ljust(width) + "".join(cell.rjust(col_width) for cell in cells))
+    machine = report["machine"]
+    lines.append("")
+    lines.append(f"machine: {machine['cpu']}, {machine['cores']} cores, {machine['platform']}; "
+                 f"load average {machine['load_average']} -> {report['load_average_after']}; "
+                 f"peak memory {report['peak_memory_mib']:.0f} MiB")
+    missed = [f"{env_id.split('/')[-1]}: {name} = {check['value']:.3g} (target {check['target']:g})"
+              for env_id, checks in report["targets"].items() for name, check in checks.items() if not check["met"]]
+    lines.append("targets: all met" if not missed else "targets missed: " + "; ".join(missed))
+    return "\n".join(lines)
+
+
+def run_bench(json_path: str | os.PathLike | None = None, quick: bool = False, tasks=PANDA_TASKS) -> dict:
+    """Run the bench over ``tasks`` (the three Panda tasks), print the table, write JSON to ``json_path``
+    when given, and return the report dictionary. ``quick`` runs fewer and shorter repetitions."""
+    from cerg_gym.wrapper import load_env_plugins
+
+    load_env_plugins()
+    machine = machine_info()
+    started = time.perf_counter()
+    results = {env_id: bench_task(env_id, quick=quick) for env_id in tasks}
+    report = {
+        "machine": machine,
+        "quick": quick,
+        "tasks": results,
+        "targets": _targets(results),
+        "load_average_after": [round(x, 2) for x in os.getloadavg()],
+        "peak_memory_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,  # ru_maxrss is KiB on Linux
+        "seconds": round(time.perf_counter() - started, 1),
+    }
+    print(format_table(report))
+    if json_path is not None:
+        path = Path(json_path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(report, indent=2))
+    return report
