@@ -125,13 +125,33 @@ def _resolve_mesh(uri: str, urdf: Path) -> Path:
     return path.resolve()
 
 
+def parse_urdf(path: Path) -> ET.Element:
+    """The root ``<robot>`` element of the Panda URDF at ``path``; :class:`ModelError` if it does not parse."""
+    try:
+        return ET.parse(path).getroot()
+    except ET.ParseError as error:
+        raise ModelError(f"cannot parse the Panda URDF {path}: {error}") from error
+
+
+def write_cached(target: Path, content: bytes) -> Path:
+    """Write ``content`` to the cache file ``target`` atomically (a temporary file in the same directory,
+    then ``os.replace``), so concurrent processes never read a partial file; returns ``target``. Raises
+    :class:`ModelError` naming the file when it cannot be written."""
+    handle = tempfile.NamedTemporaryFile(dir=target.parent, prefix=f".{target.stem}_", suffix=".tmp", delete=False)
+    try:
+        with handle:
+            handle.write(content)
+        os.chmod(handle.name, 0o644)  # mkstemp creates 0600; the file is not secret
+        os.replace(handle.name, target)
+    except OSError as error:
+        Path(handle.name).unlink(missing_ok=True)
+        raise ModelError(f"cannot write the Panda URDF cache file {target}: {error}") from error
+    return target
+
+
 def _rewrite(source: Path) -> bytes:
     """The cached URDF's content: absolute STL meshes, fixed fingers, no ``<dynamics>``."""
-    try:
-        tree = ET.parse(source)
-    except ET.ParseError as error:
-        raise ModelError(f"cannot parse the Panda URDF {source}: {error}") from error
-    robot = tree.getroot()
+    robot = parse_urdf(source)
 
     for link in robot.iter("link"):
         for kind in ("collision", "visual"):
@@ -206,17 +226,7 @@ def panda_urdf_path() -> Path:
     target = directory / f"panda_{key.hexdigest()[:16]}.urdf"
     if target.is_file():
         return target
-    content = _rewrite(source)
-    handle = tempfile.NamedTemporaryFile(dir=directory, prefix=".panda_", suffix=".urdf.tmp", delete=False)
-    try:
-        with handle:
-            handle.write(content)
-        os.chmod(handle.name, 0o644)  # mkstemp creates 0600; the file is not secret
-        os.replace(handle.name, target)
-    except OSError as error:
-        Path(handle.name).unlink(missing_ok=True)
-        raise ModelError(f"cannot write the Panda URDF cache file {target}: {error}") from error
-    return target
+    return write_cached(target, _rewrite(source))
 
 
 # ---------------------------------------------------------------------------------------------- governor

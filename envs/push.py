@@ -15,8 +15,9 @@ Scene (world frame: the robot base at the origin, ``x`` forward, ``z`` up; all l
   so they do not touch side by side).
 * Pusher: a massless rigid rod (capsule, radius ``ROD_RADIUS``) along the flange's ``z`` axis ending in a
   sphere of radius ``PUSHER_RADIUS`` whose centre is ``PUSHER_LENGTH`` beyond the flange: the point
-  :data:`PUSHER`. It is massless so that the governor's Pinocchio model, which does not carry it, stays
-  exact (a 3D-printed or carbon rod of a few grams would shift gravity by < 0.05 N m). During the push the
+  :data:`PUSHER`, and the origin of the governor's tool frame ``"pusher"``
+  (:func:`envs.panda_tasks.panda_robot_with_tool`, a massless link: the arm's ``M`` and ``g`` are the
+  bare Panda's; a 3D-printed or carbon rod of a few grams would shift gravity by < 0.05 N m). During the push the
   rod points ``PUSH_PITCH`` below the horizontal, like a cue, so the hand stays clear of the table and the
   tower; whatever the rod's angle, the sphere meets the vertical face with a horizontal normal.
 
@@ -57,15 +58,17 @@ follow the tower. The force that pressing against an immovable face could build 
 
 Controller and constraints
 --------------------------
-Joint PD + gravity (paper eq. 4) with Franka's joint-impedance example stiffness
-``Kp = [600, 600, 600, 600, 250, 150, 50] N m/rad`` and damping ``Kd = [50, 50, 50, 50, 20, 20, 10]``
-N m s/rad. With armature 0.1 kg m^2, over 400 seeded configurations in the joint range, the diagonal
-damping ratios ``Kd / (2 sqrt(Kp M_ii))`` are 0.5-2.4 on joints 1-4 and 1.6-2.2 on joints 5-7 (joint 4
-with ``Kd = 20`` would be 0.4-0.5, a 20-25 % overshoot, so it gets Franka's 50); the largest eigenvalue
-of ``M^-1 Kd`` is 430 1/s and of ``sqrt(M^-1 Kp)`` 72 rad/s, so semi-implicit Euler is stable for steps
-below 2 / 430 s = 4.6 ms (plant: 1 ms; prediction: ``PREDICTION_DT`` = 2 ms, whose pusher path differs
-from a 1 ms prediction by 1.4 mm after a hard 0.6 s transient). Hard constraints: joint range, joint
-speed and actuator torque (Franka's published limits).
+``controller="joint"`` (default; see :class:`envs.panda_tasks.PandaTaskEnv`): joint PD + gravity (paper
+eq. 4) with Franka's joint-impedance example gains, :data:`envs.panda_tasks.PANDA_KP` and ``PANDA_KD``
+(``Kp = [600, 600, 600, 600, 250, 150, 50] N m/rad``, ``Kd = [50, 50, 50, 50, 20, 20, 10] N m s/rad``;
+the damping and step-size analysis is there). The governor predicts at 2 ms over :data:`HORIZON` (0.6 s:
+three time constants of the slowest closed-loop pole, joint 7 at about 5 1/s; at 2 ms the pusher path
+differs from a 1 ms prediction by 1.4 mm after a hard 0.6 s transient).
+``controller="cartesian_impedance"``: the paper's ungoverned baseline on the pusher frame, with one of the
+two tunings of :data:`IMPEDANCE` selected by ``impedance=``: ``"gentle"`` (default), tuned for gentle
+pushing, or ``"slow"``, a slower tuning (the paper: the gentle one violates joint speed limits from distant
+starts; the slower one fails to transition smoothly and topples the tower).
+Hard constraints: joint range, joint speed and actuator torque (Franka's published limits).
 
 Observation (23,), float64
 --------------------------
@@ -101,24 +104,30 @@ arm pushes), then back off.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from types import MappingProxyType
 
 import gymnasium as gym
 import mujoco
 import numpy as np
-import pinocchio as pin
 
-from cerg_gym.constraints import HalfSpace, JointRange, JointSpeed, JointTorque
-from cerg_gym.controllers import JointPD
+from cerg_gym.constraints import HalfSpace
 from cerg_gym.errors import ConfigError, InputError
-from cerg_gym.robot import PointRef, RobotModel
-from cerg_gym.spec import SafetySpec
+from cerg_gym.robot import PointRef
 from envs import panda_model as pm
-from envs.base import ArmContactEnv, Contact
+from envs.base import Contact
+from envs.panda_tasks import (
+    PandaTaskEnv,
+    add_stage,
+    cartesian_impedance,
+    add_table,
+    colour_robot,
+    panda_robot_with_tool,
+    robot_geoms,
+    solve_ik,
+    surface_contact,
+)
 
 # ---------------------------------------------------------------------------------------------- constants
-PHYSICS_DT = pm.TIMESTEP  # [s]
-CONTROL_DT = 0.01  # [s]
-
 BLOCK_LENGTH, BLOCK_WIDTH, BLOCK_HEIGHT = 0.075, 0.025, 0.015  # [m], a real Jenga block
 WOOD_DENSITY = 650.0  # [kg/m^3], maple / alder
 BLOCK_GAP = 0.0005  # [m] between neighbouring blocks of a level
@@ -130,20 +139,20 @@ CONTACT_SOLIMP = (0.95, 0.99, 0.001, 0.5, 2.0)  # MuJoCo's impedance (d0, dwidth
 IMPRATIO = 10.0  # MuJoCo's frictional-to-normal impedance ratio, with elliptic friction cones
 SLEEP_TOLERANCE = 1e-4  # [m/s], speeds below which a body at rest may be put to sleep (MuJoCo's default 1e-3)
 
-TABLE_TOP = 0.0  # [m]
+TABLE_TOP = 0.0  # [m]: the robot's base, as envs.panda_tasks.add_table puts it
 TABLE_HEIGHT = 0.75  # [m], table top above the floor
+TABLE_SIZE = (1.3, 1.2, 0.04)  # [m], top x, y, thickness
+TABLE_CENTRE_X = 0.35  # [m]
 TOWER_XY = (0.65, 0.0)  # [m], tower centre on the table
 
 PUSHER_LENGTH = 0.16  # [m], flange to the centre of the pusher sphere, along the flange z axis
 PUSHER_RADIUS = 0.01  # [m]
 ROD_RADIUS = 0.006  # [m]
 PUSHER = PointRef(pm.FLANGE_FRAME, (0.0, 0.0, PUSHER_LENGTH))
+TOOL_BODY = "pusher"  # the MuJoCo body of the pusher and the governor's tool frame (at PUSHER)
 PUSH_PITCH = np.radians(70.0)  # [rad], the rod's angle below the horizontal while pushing
 
-KP = (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)  # [N m/rad]
-KD = (50.0, 50.0, 50.0, 50.0, 20.0, 20.0, 10.0)  # [N m s/rad]
-PREDICTION_DT = 0.002  # [s]
-HORIZON = 0.6  # [s]
+HORIZON = 0.6  # [s], the governor's prediction horizon (the module docstring)
 
 # The arm turned away from the tower, elbow up: far from every push pose in joint space.
 Q_DISTANT = np.array([-1.9, -0.3, 0.0, -1.6, 0.0, 1.4, 0.785])
@@ -152,120 +161,24 @@ Q_DISTANT.setflags(write=False)
 START_MODES = ("nominal", "distant")
 
 
-# ---------------------------------------------------------------------------------------------- IK
-def solve_ik(
-    robot: RobotModel,
-    point: PointRef,
-    target: np.ndarray,
-    q_init: np.ndarray,
-    *,
-    axis: np.ndarray | None = None,
-    posture: np.ndarray | None = None,
-    posture_gain: float = 0.1,
-    damping: float = 1e-3,
-    iterations: int = 500,
-    tolerance: float = 1e-6,
-    max_step: float = 0.2,
-) -> np.ndarray:
-    """Damped-least-squares inverse kinematics of a point, with an optional pointing direction.
-
-    Minimises ``|p(q) - target|`` and, when ``axis`` is given, aligns the ``z`` axis of ``point.frame``
-    with ``axis`` (the error ``z(q) x axis``); in the null space of that task it pulls ``q`` towards
-    ``posture``. Each iteration is ``dq = J' (J J' + damping^2 I)^-1 e + (I - J^+ J) posture_gain
-    (posture - q)`` over the joints not pressed against a limit (a joint at a limit that the step would
-    push out is locked for that iteration), shortened to at most ``max_step``; then ``q`` is clipped to
-    the joint range. Deterministic: the same inputs give the same answer.
-
-    Args:
-        robot: the arm model.
-        point: the point to place.
-        target: its world position [m], shape (3,).
-        q_init: the start of the iteration [rad], shape (n,).
-        axis: desired world direction of the frame's ``z`` axis, shape (3,) (normalised here), or None.
-        posture: configuration [rad] favoured in the null space, shape (n,); defaults to ``q_init``.
-        posture_gain: null-space step towards ``posture`` per iteration, in (0, 1].
-        damping: damping ``lambda`` of the least squares [m], > 0.
-        iterations: the iteration budget, >= 1.
-        tolerance: the task error [m] (and [rad] for the axis) at which to stop, > 0.
-        max_step: the largest step [rad] per iteration, > 0.
-
-    Returns:
-        The configuration [rad], shape (n,), inside the joint range.
-
-    Raises:
-        InputError: malformed ``target``, ``axis`` or configurations.
-        ConfigError: a parameter out of range, or the target not reached within the budget (the
-            message gives the residual).
-    """
-    target = np.asarray(target, dtype=float)
-    if target.shape != (3,) or not np.all(np.isfinite(target)):
-        raise InputError(f"IK target must be a finite 3-vector [m], got {target!r}")
-    if not (0 < posture_gain <= 1 and damping > 0 and tolerance > 0 and max_step > 0 and int(iterations) >= 1):
-        raise ConfigError(
-            f"IK needs 0 < posture_gain <= 1, damping > 0, tolerance > 0, max_step > 0, iterations >= 1; got "
-            f"posture_gain={posture_gain!r}, damping={damping!r}, tolerance={tolerance!r}, "
-            f"max_step={max_step!r}, iterations={iterations!r}"
-        )
-    q = np.clip(robot.check_q(q_init, "q_init"), robot.q_lower, robot.q_upper)
-    posture = q.copy() if posture is None else robot.check_q(posture, "posture")
-    if axis is not None:
-        axis = np.asarray(axis, dtype=float)
-        if axis.shape != (3,) or not np.all(np.isfinite(axis)) or np.linalg.norm(axis) < 1e-9:
-            raise InputError(f"IK axis must be a non-zero finite 3-vector, got {axis!r}")
-        axis = axis / np.linalg.norm(axis)
-    frame = robot.frame_id(point.frame)
-    rows = 3 if axis is None else 6
-    error_norm = np.inf
-    for _ in range(int(iterations)):
-        position = robot.position(q, point)
-        jac = robot.jacobian(q, point)
-        error = target - position
-        if axis is not None:
-            z_axis = robot.data.oMf[frame].rotation[:, 2]  # placement updated by robot.position
-            angular = pin.computeFrameJacobian(
-                robot.model, robot.data, q, frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-            )[3:]
-            # d(z x a)/dt = (w x z) x a = skew(a) skew(z) w
-            jac = np.vstack([jac, pin.skew(axis) @ pin.skew(z_axis) @ angular])
-            error = np.concatenate([error, -np.cross(z_axis, axis)])
-        error_norm = float(np.linalg.norm(error))
-        if error_norm < tolerance:
-            return q
-        step = _dls_step(robot, q, jac, error, posture, posture_gain, damping, rows)
-        norm = float(np.linalg.norm(step))
-        if norm > max_step:
-            step *= max_step / norm
-        q = np.clip(q + step, robot.q_lower, robot.q_upper)
-    raise ConfigError(
-        f"IK did not reach target {target.tolist()} m (axis {None if axis is None else axis.tolist()}) "
-        f"in {iterations} iterations: residual {error_norm:.3g}"
-    )
-
-
-def _dls_step(robot, q, jac, error, posture, posture_gain, damping, rows) -> np.ndarray:
-    """One damped-least-squares step [rad], shape (n,), locking joints that a step would push out of range."""
-    free = np.ones(robot.n, dtype=bool)
-    at_lower, at_upper = q <= robot.q_lower + 1e-9, q >= robot.q_upper - 1e-9
-    for _ in range(robot.n):
-        masked = jac * free
-        step = masked.T @ np.linalg.solve(masked @ masked.T + damping**2 * np.eye(rows), error)
-        null = np.eye(robot.n) - np.linalg.pinv(masked, rcond=1e-6) @ masked
-        step += free * (null @ (posture_gain * (posture - q)))
-        blocked = free & ((at_lower & (step < 0)) | (at_upper & (step > 0)))
-        if not np.any(blocked):
-            return step
-        free &= ~blocked
-    return np.zeros(robot.n)
-
-
 def push_axis(pitch: float = PUSH_PITCH) -> np.ndarray:
     """The rod's world direction while pushing: towards ``+x``, ``pitch`` [rad] below the horizontal."""
     return np.array([np.cos(pitch), 0.0, -np.sin(pitch)])
 
 
-def push_law() -> JointPD:
-    """The task's controller law: joint PD + gravity with :data:`KP`, :data:`KD` (module docstring)."""
-    return JointPD(kp=KP, kd=KD)
+# The Cartesian impedance baselines (controller="cartesian_impedance", impedance=...) on the pusher frame,
+# the sphere's centre. Pushing needs little force: the tower slides at 0.25 * 0.66 kg * 9.81 = 1.6 N, and the
+# push reference lies 3 cm beyond where the face ends up, so even 100 N/m pushes with 3 N at the end.
+# * "gentle" (default): Franka's example defaults, 200 N/m and 10 N m/rad, translationally overdamped
+#   (ratio 2 on 6 kg, 139 N s/m) so that the sphere creeps onto the face: critically damped, the scripted
+#   approach from the nominal start exceeds joint 6's speed limit by 22 %.
+# * "slow": the gentle tuning slowed down until the scripted policy from the distant start keeps within the
+#   joint speed limits, as the paper's slower tuning was meant to: half the stiffness (100 N/m), damping
+#   ratio 3 translationally (147 N s/m) and rotationally (13.4 N m s/rad).
+IMPEDANCE = MappingProxyType({
+    "gentle": cartesian_impedance(TOOL_BODY, 200.0, 10.0, translational_ratio=2.0),
+    "slow": cartesian_impedance(TOOL_BODY, 100.0, 10.0, translational_ratio=3.0, rotational_ratio=3.0),
+})
 
 
 # ---------------------------------------------------------------------------------------------- the env
@@ -285,7 +198,7 @@ class TowerState:
     separation: float
 
 
-class PandaPushEnv(ArmContactEnv):
+class PandaPushEnv(PandaTaskEnv):
     """The Panda pushes a Jenga tower along a table. See the module docstring for the scene, spaces,
     reward and the soft surface.
 
@@ -306,8 +219,13 @@ class PandaPushEnv(ArmContactEnv):
         sleep: let MuJoCo put bodies at rest to sleep (its island sleeping, ``SLEEP_TOLERANCE``): a tower
             nobody touches is frozen until a contact wakes it, which makes free motion about 4 times
             faster. ``False`` simulates every block at every step (the stability test uses both).
-        render_mode, width, height: see :class:`envs.base.ArmContactEnv`.
+        controller, impedance, render_mode, width, height: see :class:`envs.panda_tasks.PandaTaskEnv`
+            (tunings: :data:`IMPEDANCE`, ``"gentle"`` by default).
     """
+
+    IMPEDANCE = IMPEDANCE
+    DEFAULT_IMPEDANCE = "gentle"
+    CAMERA = "side"
 
     def __init__(
         self,
@@ -389,50 +307,34 @@ class PandaPushEnv(ArmContactEnv):
         return blocks
 
     def _build(self) -> None:
-        robot = pm.build_panda_robot()
         spec = pm.build_panda_spec()
         spec.modelname = "panda_push"
-        spec.option.timestep = PHYSICS_DT
         spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
         spec.option.impratio = IMPRATIO
         if self.sleep:
             spec.option.enableflags |= int(mujoco.mjtEnableBit.mjENBL_SLEEP)
             spec.option.sleep_tolerance = SLEEP_TOLERANCE
-        world = spec.worldbody
-        spec.visual.headlight.ambient = [0.3, 0.3, 0.3]
-        world.add_light(name="key", pos=[0.4, -0.6, 1.6], dir=[0.1, 0.35, -1.0], diffuse=[0.7, 0.7, 0.7],
-                        castshadow=True)
-        world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[3.0, 3.0, 0.05],
-                       pos=[0.3, 0.0, TABLE_TOP - TABLE_HEIGHT], rgba=[0.55, 0.57, 0.6, 1.0])
-        table_half = np.array([0.65, 0.6, 0.02])
-        table_centre = np.array([0.35, 0.0, TABLE_TOP - table_half[2]])
+        colour_robot(spec)
         contact = dict(solref=list(CONTACT_SOLREF), solimp=list(CONTACT_SOLIMP), condim=3)
-        world.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_BOX, size=table_half, pos=table_centre,
-                       rgba=[0.85, 0.85, 0.82, 1.0], friction=[TABLE_FRICTION, 0.005, 0.0001], priority=1, **contact)
-        leg_half = np.array([0.03, 0.03, (TABLE_HEIGHT - 2 * table_half[2]) / 2])
-        for sx in (-1, 1):
-            for sy in (-1, 1):
-                world.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=leg_half, contype=0, conaffinity=0,
-                               pos=table_centre + [sx * (table_half[0] - 0.05), sy * (table_half[1] - 0.05),
-                                                   -table_half[2] - leg_half[2]],
-                               rgba=[0.4, 0.4, 0.42, 1.0])
+        add_table(spec, TABLE_SIZE, TABLE_CENTRE_X, TABLE_HEIGHT, rgba=(0.85, 0.85, 0.82, 1.0),
+                  friction=[TABLE_FRICTION, 0.005, 0.0001], priority=1, **contact)
         for number, (name, centre, half) in enumerate(self._block_layout()):
-            body = world.add_body(name=name, pos=centre)
+            body = spec.worldbody.add_body(name=name, pos=centre)
             body.add_freejoint(name=name)
             shade = 0.04 * ((number * 7) % 3)  # varied wood tones make the block boundaries visible
             body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, size=half, density=WOOD_DENSITY,
                           friction=[WOOD_FRICTION, 0.005, 0.0001], rgba=[0.80 - shade, 0.62 - shade, 0.40, 1.0],
                           **contact)
-        flange = spec.body(pm.FLANGE_FRAME)
+        tool = spec.body(pm.FLANGE_FRAME).add_body(name=TOOL_BODY, pos=[0.0, 0.0, 0.0])
         pusher = dict(contype=pm.ROBOT_CONTYPE, conaffinity=pm.ROBOT_CONAFFINITY, density=0.0, mass=0.0,
                       friction=[PUSHER_FRICTION, 0.005, 0.0001], priority=2, rgba=[0.2, 0.2, 0.22, 1.0], **contact)
-        flange.add_geom(name="pusher_rod", type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[ROD_RADIUS, 0, 0],
-                        fromto=[0, 0, 0, 0, 0, PUSHER_LENGTH - PUSHER_RADIUS], **pusher)
-        flange.add_geom(name="pusher_tip", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[PUSHER_RADIUS, 0, 0],
-                        pos=[0, 0, PUSHER_LENGTH], **pusher)
-        flange.add_site(name="pusher", pos=[0, 0, PUSHER_LENGTH], size=[0.004, 0, 0], rgba=[1, 0.2, 0.1, 1])
-        eye, look = np.array([0.75, -1.25, 0.5]), np.array([0.4, 0.0, 0.15])
-        world.add_camera(name="side", pos=eye, quat=_look_at(eye, look), fovy=45.0)
+        tool.add_geom(name="pusher_rod", type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[ROD_RADIUS, 0, 0],
+                      fromto=[0, 0, 0, 0, 0, PUSHER_LENGTH - PUSHER_RADIUS], **pusher)
+        tool.add_geom(name="pusher_tip", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[PUSHER_RADIUS, 0, 0],
+                      pos=[0, 0, PUSHER_LENGTH], **pusher)
+        tool.add_site(name="pusher", pos=[0, 0, PUSHER_LENGTH], size=[0.004, 0, 0], rgba=[1, 0.2, 0.1, 1])
+        add_stage(spec, self._size, self.CAMERA, camera_pos=[0.75, -1.25, 0.5], camera_target=[0.4, 0.0, 0.15],
+                  floor_z=TABLE_TOP - TABLE_HEIGHT)
         self.model = pm.compile_panda(spec)
         self.data = mujoco.MjData(self.model)
 
@@ -441,33 +343,14 @@ class PandaPushEnv(ArmContactEnv):
         self._block_bodies = np.array([model.body(name).id for name, _, _ in self._block_layout()])
         self._block_qpos = np.array([model.joint(name).qposadr[0] for name, _, _ in self._block_layout()])
         self._top_qpos = int(self._block_qpos[3 * (self.levels - 1) + 1])  # the top level's middle block
-        # the robot's geoms (the pusher included) are those of the bodies under the arm's base
-        robot_bodies = np.flatnonzero(model.body_rootid == model.body("panda_link0").id)
-        self._robot_geom = np.isin(model.geom_bodyid, robot_bodies)
-        self._block_geom = np.isin(model.geom_bodyid, self._block_bodies)
-        self._force_buffer = np.zeros(6)
-
-        law = push_law()
-        self._safety_spec = SafetySpec(
-            robot=robot,
-            law=law,
-            hard=(JointRange(), JointSpeed(), JointTorque()),
-            soft=(self.face,),
-            E_max=self._E_max,
-            control_dt=CONTROL_DT,
-            physics_dt=PHYSICS_DT,
-            # delta_s must exceed the push distance because the face plane stays where the tower started
-            # (module docstring); 2 ms prediction steps are stable (eig(M^-1 Kd) <= 430 1/s < 2 / 2 ms) and
-            # a 0.6 s horizon covers the slowest closed-loop pole (joint 7, about 5 rad/s) three times
-            governor_defaults={
-                "delta_s": self.push_distance + 0.02,
-                "horizon": HORIZON,
-                "prediction_dt": PREDICTION_DT,
-            },
+        self._robot_geoms = robot_geoms(model)  # the pusher's included
+        self._block_geoms = np.flatnonzero(np.isin(model.geom_bodyid, self._block_bodies))
+        robot = panda_robot_with_tool(model, TOOL_BODY, frame=pm.FLANGE_FRAME, tip=PUSHER.offset)
+        # delta_s must exceed the push distance because the face plane stays where the tower started
+        # (module docstring)
+        self._safety_spec = self._panda_safety_spec(
+            robot, (self.face,), self._E_max, delta_s=self.push_distance + 0.02, horizon=HORIZON
         )
-
-    def _camera(self):
-        return "side"
 
     # ------------------------------------------------------------------ state
     # Read from qpos, not from MuJoCo's xpos: after mj_step the position-dependent arrays still describe
@@ -524,20 +407,9 @@ class PandaPushEnv(ArmContactEnv):
         return q, np.zeros(robot.n)
 
     def _contact(self) -> Contact:
-        data = self.data
-        count = data.ncon
-        if count == 0:
-            self._force = 0.0
-            return Contact(False, 0.0)
-        geoms = data.contact.geom[:count]
-        robot, block = self._robot_geom[geoms], self._block_geom[geoms]
-        pairs = np.flatnonzero((robot[:, 0] & block[:, 1]) | (robot[:, 1] & block[:, 0]))
-        force = 0.0
-        for index in pairs:
-            mujoco.mj_contactForce(self.model, data, int(index), self._force_buffer)
-            force += self._force_buffer[0]  # normal component, contact frame [N]
-        self._force = float(force)
-        return Contact(bool(pairs.size), self._force)
+        contact = surface_contact(self.model, self.data, self._block_geoms, self._robot_geoms)
+        self._force = contact.force
+        return contact
 
     def _observation(self):
         q, qd = self.measured_state()
@@ -573,18 +445,6 @@ class PandaPushEnv(ArmContactEnv):
     def scripted_policy(self) -> ScriptedPushPolicy:
         """Approach the face and push through it (see :class:`ScriptedPushPolicy`)."""
         return ScriptedPushPolicy(self)
-
-
-def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """Quaternion (w, x, y, z) of a MuJoCo camera at ``eye`` looking at ``target`` with ``+z`` up."""
-    forward = (target - eye) / np.linalg.norm(target - eye)
-    right = np.cross(forward, [0.0, 0.0, 1.0])
-    right /= np.linalg.norm(right)
-    up = np.cross(right, forward)
-    rotation = np.column_stack([right, up, -forward])  # camera x, y, z (it looks along -z)
-    quat = np.zeros(4)
-    mujoco.mju_mat2Quat(quat, rotation.reshape(-1))
-    return quat
 
 
 # ---------------------------------------------------------------------------------------------- policy

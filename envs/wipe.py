@@ -9,7 +9,7 @@ Scene (robot base frame = world frame, z up, metres):
   ``z = BOARD_TOP`` (0.015);
 * an eraser fixed to the hand below the fingertips (:data:`ERASER_SIZE`, 0.12 x 0.05 x 0.04 m): a pine block
   with a 10 mm wool-felt pad, 0.11 kg in all; its long side is along the hand's x axis. Its mass is carried
-  by the governor's model too (:func:`envs.wall_slide.panda_robot_with_tool`);
+  by the governor's model too (:func:`envs.panda_tasks.panda_robot_with_tool`);
 * dirt: :data:`MARKER_ROWS` x :data:`MARKER_COLUMNS` ink dots on a 0.2 x 0.55 m patch of the board (the part
   the arm reaches with the eraser flat, robosuite's Wipe task likewise dirties only part of its table).
 
@@ -34,8 +34,10 @@ start); ``start_noise`` [rad] perturbs either uniformly (seeded by ``reset``).
 Scripted policy: :class:`WipeScriptedPolicy` (``env.scripted_policy()``) sweeps three overlapping passes
 with the pad pressed 1 cm below the surface, then revisits any marker it missed.
 
-Controller: :func:`envs.wall_slide.panda_joint_pd` (Franka's joint-impedance example gains, joint 4 damped
-more).
+Controller (``controller=``, see :class:`envs.panda_tasks.PandaTaskEnv`): ``"joint"`` (default),
+:func:`envs.panda_tasks.panda_joint_pd` (Franka's joint-impedance example gains, joint 4 damped more),
+governed by the CERG; or ``"cartesian_impedance"``, the paper's ungoverned baseline on the eraser's frame
+(the felt face's centre) with the tuning :data:`IMPEDANCE` (``impedance="default"``).
 
 Observation (20 + N,), float64, N = number of markers: ``q`` [rad] (7), ``qd`` [rad/s] (7), felt-face centre
 position [m] (3), board penetration ``s`` [m] (1, negative above the board), normal contact force on the
@@ -57,28 +59,27 @@ about 17 J unfiltered, so the ERG exceeds all three.
 
 from __future__ import annotations
 
+from types import MappingProxyType
+
 import gymnasium as gym
 import mujoco
 import numpy as np
 
-from cerg_gym.constraints import HalfSpace, JointRange, JointSpeed, JointTorque
+from cerg_gym.constraints import HalfSpace
 from cerg_gym.errors import ConfigError
 from cerg_gym.robot import PointRef
-from cerg_gym.spec import SafetySpec
 from envs import panda_model as pm
-from envs.base import ArmContactEnv, Contact
-from envs.wall_slide import (
-    CONTROL_DT,
+from envs.base import Contact
+from envs.panda_tasks import (
     HAND_FRAME,
-    PANDA_GOVERNOR_DEFAULTS,
-    PHYSICS_DT,
-    START_MARGIN,
+    PandaTaskEnv,
     add_stage,
+    cartesian_impedance,
+    add_table,
     colour_robot,
     home_rotation,
-    panda_joint_pd,
-    robot_geoms,
     panda_robot_with_tool,
+    robot_geoms,
     solve_ik,
     surface_contact,
 )
@@ -104,6 +105,7 @@ PINE_DENSITY = 500.0  # [kg/m^3]
 FELT_DENSITY = 300.0  # [kg/m^3]
 TOOL_Z = ERASER_TOP + ERASER_SIZE[2]  # [m] along the hand z axis: the felt's face
 TOOL = PointRef(HAND_FRAME, (0.0, 0.0, TOOL_Z))
+TOOL_BODY = "eraser"  # the MuJoCo body and the governor's tool frame (at TOOL)
 # Contact of the felt with the board: MuJoCo soft contact with a 50 ms time constant (critically damped) and
 # impedance 0.9-0.95 over 2 mm. Pressing the eraser down with the PD law gives a quasi-static stiffness of
 # about 8e5 N/m (the tests measure it): pressed wool felt, E ~ 1.3 MPa over 0.006 m^2 and 10 mm. That is
@@ -142,6 +144,13 @@ REWARD_DISTANCE = 0.05
 REWARD_EXCESS_FORCE = 0.01
 EXCESS_FORCE = 50.0  # [N]
 REWARD_CLEAN = 10.0
+# The Cartesian impedance baseline (controller="cartesian_impedance") on the eraser's frame, the felt face's
+# centre. 1000 N/m, the top of Franka's example range: the scripted sweep's waypoints lie PRESS_DEPTH (1 cm)
+# below the surface, so the pad presses with about 10 N, twice robosuite's 5 N wiping threshold (at 500 N/m
+# it would press with 5 N, right at it); the lateral lag behind the reference from felt friction (0.3) is
+# then about 3 mm. Critically damped (on 6 kg). 30 N m/rad rotationally keeps the pad flat: an edge load of
+# 5 N at the pad's 6 cm half-length tilts it by 0.01 rad.
+IMPEDANCE = MappingProxyType({"default": cartesian_impedance(TOOL_BODY, 1000.0, 30.0)})
 
 
 def marker_grid() -> np.ndarray:
@@ -154,7 +163,7 @@ def marker_grid() -> np.ndarray:
     return grid
 
 
-class PandaWipeEnv(ArmContactEnv):
+class PandaWipeEnv(PandaTaskEnv):
     """The Panda wiping dirt markers off a whiteboard with an eraser. See the module docstring.
 
     Args:
@@ -164,15 +173,20 @@ class PandaWipeEnv(ArmContactEnv):
         wipe_force: normal force [N] > 0 the pad must press with to clear a marker.
         success_fraction: fraction in (0, 1] of markers cleared for success (and termination).
         start_noise: half-width [rad] >= 0 of a uniform perturbation of the start at reset.
-        render_mode, width, height: see :class:`envs.base.ArmContactEnv`.
+        controller, impedance, render_mode, width, height: see :class:`envs.panda_tasks.PandaTaskEnv`
+            (tunings: :data:`IMPEDANCE`).
 
     Attributes:
         markers: world positions [m] of the dirt markers, shape (N, 3), read-only.
         dirty: which markers remain, shape (N,), bool (reset by ``reset``).
         board: the soft constraint (the writing surface).
         tool_rotation: the eraser-flat orientation of the hand used by the starts and the scripted policy.
-        start_configuration, distant_configuration: the two starts [rad], shape (7,).
+        start_configuration, distant_configuration: the two starts [rad], shape (7,), read-only.
     """
+
+    IMPEDANCE = IMPEDANCE
+    DEFAULT_IMPEDANCE = "default"
+    CAMERA = "front"
 
     def __init__(
         self,
@@ -200,28 +214,20 @@ class PandaWipeEnv(ArmContactEnv):
         robot = self.safety_spec.robot
         self.tool_rotation = home_rotation(robot)  # eraser flat, long side along world x
         hover = np.array([SWEEP_X[0], SWEEP_Y[0], BOARD_TOP + HOVER_HEIGHT])
-        self.start_configuration = solve_ik(robot, TOOL, hover, rotation=self.tool_rotation)
-        self.start_configuration.setflags(write=False)
-        self.distant_configuration = np.clip(
-            self.start_configuration + DISTANT_OFFSET, robot.q_lower + START_MARGIN, robot.q_upper - START_MARGIN
-        )
-        self.distant_configuration.setflags(write=False)
+        self._set_starts(solve_ik(robot, TOOL, hover, rotation=self.tool_rotation), DISTANT_OFFSET)
         count = len(self.markers)
         low = np.concatenate([np.full(19, -np.inf), np.zeros(1 + count)])
         high = np.concatenate([np.full(19, np.inf), np.ones(1 + count)])
         self.observation_space = gym.spaces.Box(low, high, dtype=np.float64)
         self.dirty = np.ones(count, dtype=bool)
-        self._cleared_in_step = 0
-        self._pad_force = 0.0
-        self._contact_now = Contact(False, 0.0)
-        self._clean_rewarded = False
+        self._clear_task_state()
 
     # ------------------------------------------------------------------ scene
     def _build(self) -> None:
         spec = pm.build_panda_spec()
         spec.modelname = "panda_wipe"
         colour_robot(spec)
-        eraser = spec.body(HAND_FRAME).add_body(name="eraser", pos=[0.0, 0.0, 0.0])
+        eraser = spec.body(HAND_FRAME).add_body(name=TOOL_BODY, pos=[0.0, 0.0, 0.0])
         length, width, height = ERASER_SIZE
         block = height - ERASER_PAD
         eraser.add_geom(
@@ -238,18 +244,7 @@ class PandaWipeEnv(ArmContactEnv):
         )
         eraser.add_site(name="felt_face", pos=[0.0, 0.0, TOOL_Z], size=[0.004, 0.0, 0.0], rgba=[1, 1, 0, 1])
 
-        table_x, table_y, table_z = TABLE_SIZE
-        spec.worldbody.add_geom(
-            name="table", type=mujoco.mjtGeom.mjGEOM_BOX, size=[table_x / 2, table_y / 2, table_z / 2],
-            pos=[TABLE_CENTRE_X, 0.0, -table_z / 2], rgba=[0.55, 0.4, 0.28, 1.0], friction=list(TABLE_FRICTION),
-        )
-        leg = (TABLE_HEIGHT - table_z) / 2
-        for sx in (-1, 1):
-            for sy in (-1, 1):
-                spec.worldbody.add_geom(
-                    type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.03, 0.03, leg], rgba=[0.45, 0.32, 0.22, 1.0],
-                    pos=[TABLE_CENTRE_X + sx * (table_x / 2 - 0.06), sy * (table_y / 2 - 0.06), -table_z - leg],
-                )
+        add_table(spec, TABLE_SIZE, TABLE_CENTRE_X, TABLE_HEIGHT, friction=list(TABLE_FRICTION))
         board_x, board_y, board_z = BOARD_SIZE
         spec.worldbody.add_geom(
             name="board", type=mujoco.mjtGeom.mjGEOM_BOX, size=[board_x / 2, board_y / 2, board_z / 2],
@@ -261,8 +256,10 @@ class PandaWipeEnv(ArmContactEnv):
                 name=f"marker{index}", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[MARKER_RADIUS, 0.0005, 0.0],
                 pos=[position[0], position[1], BOARD_TOP + 0.0005], rgba=[0.1, 0.2, 0.65, 1.0],
             )
-        add_stage(spec, self._size, "front", camera_pos=[1.45, -0.95, 0.85], camera_target=[0.42, 0.0, 0.1])
-        spec.geom("floor").pos = [0.0, 0.0, -TABLE_HEIGHT]
+        add_stage(
+            spec, self._size, self.CAMERA, camera_pos=[1.45, -0.95, 0.85], camera_target=[0.42, 0.0, 0.1],
+            floor_z=-TABLE_HEIGHT,
+        )
         self.model = pm.compile_panda(spec)
         self.data = mujoco.MjData(self.model)
         self._surface_geoms = np.array([self.model.geom("board").id, self.model.geom("table").id])
@@ -272,41 +269,23 @@ class PandaWipeEnv(ArmContactEnv):
         self._face_site = self.model.site("felt_face").id
         self._marker_sites = np.array([self.model.site(f"marker{i}").id for i in range(len(self.markers))])
         self._marker_rgba = self.model.site_rgba[self._marker_sites].copy()
-        robot = panda_robot_with_tool(self.model, "eraser")
-        self._safety_spec = SafetySpec(
-            robot=robot,
-            law=panda_joint_pd(),
-            hard=(JointRange(), JointSpeed(), JointTorque()),
-            soft=(self.board,),
-            E_max=self._E_max,
-            control_dt=CONTROL_DT,
-            physics_dt=PHYSICS_DT,
-            governor_defaults={**PANDA_GOVERNOR_DEFAULTS, "delta_s": self._delta_s},
-        )
-
-    def _camera(self):
-        return "front"
+        robot = panda_robot_with_tool(self.model, TOOL_BODY, tip=TOOL.offset)
+        self._safety_spec = self._panda_safety_spec(robot, (self.board,), self._E_max, delta_s=self._delta_s)
 
     # ------------------------------------------------------------------ task hooks
     def _initial_state(self, options):
-        start = options.get("start", "paper")
-        if start == "paper":
-            q = self.start_configuration.copy()
-        elif start == "distant":
-            q = self.distant_configuration.copy()
-        else:
-            raise ConfigError(f"options['start'] must be 'paper' or 'distant', got {start!r}")
-        robot = self.safety_spec.robot
-        if self.start_noise > 0:
-            q = q + self.np_random.uniform(-self.start_noise, self.start_noise, size=robot.n)
-        q = np.clip(q, robot.q_lower + START_MARGIN, robot.q_upper - START_MARGIN)
+        q = self._paper_or_distant_start(options)
+        self._clear_task_state()
+        return q, np.zeros(self.safety_spec.robot.n)
+
+    def _clear_task_state(self) -> None:
+        """Every marker dirty again (and drawn), no contact, no reward pending."""
         self.dirty[:] = True
         self.model.site_rgba[self._marker_sites] = self._marker_rgba
         self._cleared_in_step = 0
         self._pad_force = 0.0
         self._contact_now = Contact(False, 0.0)
         self._clean_rewarded = False
-        return q, np.zeros(robot.n)
 
     def _contact(self) -> Contact:
         self._contact_now = surface_contact(self.model, self.data, self._surface_geoms, self._robot_geoms)

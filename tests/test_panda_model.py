@@ -217,3 +217,56 @@ def test_scene_geoms_collide_with_the_robot():
     robot_bodies = {model.body(name).id for name in (pm.HAND_BODY, "panda_leftfinger", "panda_rightfinger")}
     touching = {int(model.geom_bodyid[g]) for g in data.contact.geom[: data.ncon].ravel()}
     assert touching & robot_bodies, f"contacts between bodies {touching}"
+
+
+# ------------------------------------------------------------------------------------------------ shared task helpers
+def test_a_tool_is_one_fixed_link_whose_frame_is_its_working_point(plant):
+    """``panda_tasks.panda_robot_with_tool``: the tool's mass and inertia move into the governor's model (as a
+    link of a derived URDF, the model's ``source``); the link's frame sits at the tip, oriented as its parent;
+    a massless tool adds a frame and no inertia."""
+    from envs import panda_tasks as pt
+
+    spec = pm.build_panda_spec()
+    heavy = spec.body(pm.HAND_BODY).add_body(name="weight")
+    heavy.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.02, 0.03, 0.04], pos=[0.01, 0.0, 0.15], mass=0.3,
+                   contype=pm.ROBOT_CONTYPE, conaffinity=pm.ROBOT_CONAFFINITY)
+    light = spec.body(pm.FLANGE_FRAME).add_body(name="marker")
+    light.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.01, 0, 0], pos=[0, 0, 0.1], mass=0.0, density=0.0,
+                   contype=pm.ROBOT_CONTYPE, conaffinity=pm.ROBOT_CONAFFINITY)
+    model = pm.compile_panda(spec)
+    data = mujoco.MjData(model)
+    bare = pm.build_panda_robot()
+    weighted = pt.panda_robot_with_tool(model, "weight", tip=(0.0, 0.0, 0.2))
+    marked = pt.panda_robot_with_tool(model, "marker", frame=pm.FLANGE_FRAME, tip=(0.0, 0.0, 0.1))
+    assert "<inertial>" not in Path(marked.source).read_text().split('name="marker"')[1].split("</link>")[0]
+    for q in _configurations(bare, count=5):
+        data.qpos[:] = q
+        mujoco.mj_forward(model, data)
+        mass = np.zeros((model.nv, model.nv))
+        mujoco.mj_fullM(model, data, mass)
+        np.testing.assert_allclose(weighted.mass(q), mass, atol=TOL)
+        np.testing.assert_allclose(weighted.gravity(q), data.qfrc_bias, atol=TOL)
+        np.testing.assert_allclose(marked.mass(q), bare.mass(q), atol=1e-12)
+        rotation, position = weighted.frame_pose(q, "weight")
+        np.testing.assert_allclose(position, bare.position(q, PointRef(pm.HAND_BODY, (0.0, 0.0, 0.2))), atol=1e-12)
+        np.testing.assert_allclose(rotation, bare.frame_pose(q, pm.HAND_BODY)[0], atol=1e-12)
+        np.testing.assert_allclose(marked.frame_pose(q, "marker")[1],
+                                   bare.position(q, PointRef(pm.FLANGE_FRAME, (0.0, 0.0, 0.1))), atol=1e-12)
+
+
+def test_ik_meets_position_orientation_and_axis_tasks_and_refuses_both(robot):
+    from cerg_gym.errors import InputError
+    from envs import panda_tasks as pt
+
+    tcp = pm.TCP
+    home_rotation = pt.home_rotation(robot)
+    target = robot.position(pm.Q_HOME, tcp) + np.array([0.1, -0.1, -0.05])
+    q = pt.solve_ik(robot, tcp, target, rotation=home_rotation)
+    np.testing.assert_allclose(robot.position(q, tcp), target, atol=1e-7)
+    np.testing.assert_allclose(robot.frame_pose(q, tcp.frame)[0], home_rotation, atol=1e-7)
+    axis = np.array([1.0, 0.0, -1.0]) / np.sqrt(2.0)
+    q = pt.solve_ik(robot, tcp, target, axis=axis)
+    np.testing.assert_allclose(robot.frame_pose(q, tcp.frame)[0][:, 2], axis, atol=1e-7)
+    assert np.all(q >= robot.q_lower + pt.START_MARGIN) and np.all(q <= robot.q_upper - pt.START_MARGIN)
+    with pytest.raises(InputError, match="not both"):
+        pt.solve_ik(robot, tcp, target, rotation=home_rotation, axis=axis)

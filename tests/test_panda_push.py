@@ -16,7 +16,7 @@ import pytest  # noqa: E402
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
 from cerg_gym.constraints import HalfSpace, JointRange, JointSpeed, JointTorque  # noqa: E402
-from cerg_gym.errors import CERGError, ConfigError, InputError  # noqa: E402
+from cerg_gym.errors import CERGError, ConfigError, InputError, ModelError  # noqa: E402
 from envs import panda_model as pm  # noqa: E402
 from envs.push import (  # noqa: E402
     PUSHER,
@@ -27,8 +27,8 @@ from envs.push import (  # noqa: E402
     PandaPushEnv,
     push_axis,
     scripted_policy,
-    solve_ik,
 )
+from envs.panda_tasks import solve_ik  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -230,7 +230,7 @@ def test_ik_reaches_position_and_axis_deterministically(env):
     z_axis = robot.data.oMf[robot.frame_id(PUSHER.frame)].rotation[:, 2]
     np.testing.assert_allclose(z_axis, axis, atol=1e-6)
     assert np.all(first >= robot.q_lower) and np.all(first <= robot.q_upper)
-    with pytest.raises(ConfigError, match="IK did not reach"):
+    with pytest.raises(ModelError, match="IK did not reach"):
         solve_ik(robot, PUSHER, np.array([2.0, 0.0, 0.0]), pm.Q_HOME)
     with pytest.raises(InputError, match="target"):
         solve_ik(robot, PUSHER, np.array([np.nan, 0.0, 0.0]), pm.Q_HOME)

@@ -21,6 +21,7 @@ from cerg_gym.constraints import HalfSpace, JointRange, JointSpeed, JointTorque 
 from cerg_gym.errors import ConfigError, InputError, ModelError  # noqa: E402
 from cerg_gym.governor import Governor  # noqa: E402
 from envs import panda_model as pm  # noqa: E402
+from envs import panda_tasks as pt  # noqa: E402
 from envs import wall_slide as ws  # noqa: E402
 from envs import wipe as wp  # noqa: E402
 from envs.policies import scripted_policy  # noqa: E402
@@ -131,7 +132,7 @@ def test_spec_is_the_papers_setup(env):
     assert spec.physics_dt == 0.001 and spec.control_dt == 0.01 and env.frame_skip == 10
     assert [type(c) for c in spec.hard] == [JointRange, JointSpeed, JointTorque]
     assert len(spec.soft) == 1 and isinstance(spec.soft[0], HalfSpace)
-    assert spec.law.kp == ws.PANDA_KP and spec.law.kd == ws.PANDA_KD
+    assert spec.law.kp == pt.PANDA_KP and spec.law.kd == pt.PANDA_KD
     config = spec.governor_config()
     assert config.E_max == spec.E_max and config.dt == 0.01
     assert config.prediction_dt == 0.002 and config.horizon == 1.0
@@ -172,12 +173,12 @@ def test_starts_are_in_free_motion_and_the_distant_one_is_far(env):
 def test_ik_reaches_the_papers_end_effector_reference(wall):
     robot = wall.safety_spec.robot
     np.testing.assert_allclose(robot.position(wall.task_reference, ws.TOOL), ws.EE_REFERENCE, atol=1e-6)
-    rotation = ws.frame_rotation(robot, wall.task_reference, ws.HAND_FRAME)
+    rotation = pt.frame_rotation(robot, wall.task_reference, pt.HAND_FRAME)
     np.testing.assert_allclose(rotation[:, 2], [0.0, 0.0, -1.0], atol=1e-6)  # the probe points down
     np.testing.assert_allclose(robot.position(wall.start_configuration, ws.TOOL), [0.0, -0.3, 0.59], atol=1e-6)
-    assert np.array_equal(ws.solve_ik(robot, ws.TOOL, ws.EE_REFERENCE), ws.solve_ik(robot, ws.TOOL, ws.EE_REFERENCE))
+    assert np.array_equal(pt.solve_ik(robot, ws.TOOL, ws.EE_REFERENCE), pt.solve_ik(robot, ws.TOOL, ws.EE_REFERENCE))
     with pytest.raises(ModelError, match="did not reach"):
-        ws.solve_ik(robot, ws.TOOL, [2.0, 0.0, 0.0])
+        pt.solve_ik(robot, ws.TOOL, [2.0, 0.0, 0.0])
 
 
 # ------------------------------------------------------------------------------------------------ contact
@@ -185,9 +186,9 @@ def _settle(env, target, start, point, rotation, steps=200):
     """Hold the IK reference of ``target`` from the IK pose of ``start``; the contact's force [N] and
     largest penetration [m] at the end."""
     robot = env.safety_spec.robot
-    reference = ws.solve_ik(robot, point, target, rotation=rotation)
+    reference = pt.solve_ik(robot, point, target, rotation=rotation)
     env.reset(seed=0)
-    env.data.qpos[env._qpos_index] = ws.solve_ik(robot, point, start, rotation=rotation)
+    env.data.qpos[env._qpos_index] = pt.solve_ik(robot, point, start, rotation=rotation)
     mujoco.mj_forward(env.model, env.data)
     for _ in range(steps):
         _, _, _, _, info = env.step(reference)
@@ -196,7 +197,7 @@ def _settle(env, target, start, point, rotation, steps=200):
 
 
 def test_wall_stiffness_is_as_documented(wall):
-    rotation, x = ws.home_rotation(wall.safety_spec.robot), ws.WALL_X - ws.PROBE_TIP_RADIUS
+    rotation, x = pt.home_rotation(wall.safety_spec.robot), ws.WALL_X - ws.PROBE_TIP_RADIUS
     (f1, d1), (f2, d2) = (
         _settle(wall, [x + depth, 0.0, 0.59], [x - 0.002, 0.0, 0.59], ws.TOOL, rotation) for depth in (0.005, 0.02)
     )
@@ -217,7 +218,7 @@ def test_a_marker_is_wiped_only_under_the_pressing_pad(wipe):
     robot, marker = wipe.safety_spec.robot, 2 * wp.MARKER_COLUMNS + 5  # a marker in the middle row
     x, y, _ = wipe.markers[marker]
     for depth, wiped in ((-0.01, False), (0.01, True)):  # hovering 1 cm above, then pressed 1 cm deep
-        reference = ws.solve_ik(robot, wp.TOOL, [x, y, wp.BOARD_TOP - depth], rotation=wipe.tool_rotation)
+        reference = pt.solve_ik(robot, wp.TOOL, [x, y, wp.BOARD_TOP - depth], rotation=wipe.tool_rotation)
         wipe.reset(seed=0)
         wipe.data.qpos[wipe._qpos_index] = reference
         mujoco.mj_forward(wipe.model, wipe.data)

@@ -110,6 +110,11 @@ def table_one(results: dict, runs: list[Run]) -> tuple[str, list[dict]]:
     rows = []
     for (task, controller), paper in PAPER_TABLE.items():
         episodes = _episodes(results, runs, task, controller)
+        if not episodes:
+            rows.append({"task": task, "controller": controller, "episodes": 0, "rates": None, "measured": None,
+                         "paper": paper, "disagreements": ["not run"]})
+            lines.append(f"| {task} | {controller} | 0 | not run | not run | not run | {''.join(map(_mark, paper))} | not run |")
+            continue
         rates = table_rates(episodes)
         measured = tuple(rate == 1.0 for rate in rates)
         disagreements = [name for name, m, p in zip(("task done", "E_max limited", "constraints enforced"), measured, paper) if m != p]
@@ -288,7 +293,9 @@ def two_link_section(results: dict) -> str:
 def table_notes(rows: list[dict]) -> str:
     notes = []
     for row in rows:
-        if row["disagreements"]:
+        if row["rates"] is None:
+            notes.append(f"* {row['task']}, {row['controller']}: not run.")
+        elif row["disagreements"]:
             notes.append(f"* {row['task']}, {row['controller']}: measured {', '.join(row['disagreements'])} "
                          f"differs from the paper (rates {', '.join(f'{r:.2f}' for r in row['rates'])}).")
     return "\n".join(notes) if notes else "Every cell agrees with the paper."
