@@ -12,6 +12,7 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
 import numpy as np
+import pinocchio as pin
 
 from cerg_gym.errors import ConfigError, ModelError
 from cerg_gym.robot import PointRef, RobotModel
@@ -208,6 +209,7 @@ class CartesianImpedance(ControllerLaw):
     rotational_damping: float
     nullspace_stiffness: float = 10.0
     nullspace_damping: float = 3.0
+    _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         for name in ("translational_stiffness", "rotational_stiffness", "translational_damping",
@@ -222,11 +224,16 @@ class CartesianImpedance(ControllerLaw):
     def _stiffness(self) -> np.ndarray:
         return np.repeat([self.translational_stiffness, self.rotational_stiffness], 3)
 
-    def _pose_error(self, robot, q, v) -> np.ndarray:
-        import pinocchio as pin
+    def _target(self, robot, v) -> tuple[np.ndarray, np.ndarray]:
+        # v is held over many physics steps: keep the pose of the last one
+        key = (id(robot), v.tobytes())
+        if self._cache.get("key") != key:
+            self._cache.update(key=key, pose=robot.frame_pose(v, self.frame))
+        return self._cache["pose"]
 
+    def _pose_error(self, robot, q, v) -> np.ndarray:
         rotation, position = robot.frame_pose(q, self.frame)
-        target_rotation, target_position = robot.frame_pose(v, self.frame)
+        target_rotation, target_position = self._target(robot, np.asarray(v, dtype=float))
         return np.concatenate([target_position - position, pin.log3(target_rotation @ rotation.T)])
 
     def torque(self, robot, q, qd, v):
