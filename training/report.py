@@ -309,7 +309,7 @@ def write_report(out_dir: str | Path = "reports", quick: bool = False, progress=
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     started = time.time()
     runs = suite()
-    episodes = 1 if quick else 2
+    episodes = 1 if quick else 3
     jobs = len(two_link_experiment.CASES) + sum(len(run.starts) for run in runs) + 1
     bar = tqdm(total=jobs, desc="report", unit="run", disable=progress is not None)
 
