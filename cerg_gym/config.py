@@ -8,7 +8,7 @@ from dataclasses import dataclass, fields
 from cerg_gym.errors import ConfigError
 
 MODES = ("cerg", "erg", "erg-strict")
-PREDICTORS = ("auto", "rollout", "reference")
+PREDICTORS = ("auto", "chain", "rollout", "reference")
 
 
 @dataclass(frozen=True)
@@ -38,8 +38,9 @@ class GovernorConfig:
             to lie inside the constraints (DESIGN §3). Turning it off gives up the guarantee.
         max_backtracks: halvings of a step of ``v`` whose candidate fails certification, >= 0, before
             the governor holds its last certified ``v``.
-        predictor: ``"rollout"`` (native ``mujoco.rollout``, JointPD only), ``"reference"`` (the Python
-            oracle on Pinocchio) or ``"auto"``: rollout where the law supports it.
+        predictor: ``"chain"`` (the compiled symplectic-Euler kernel, JointPD on a revolute chain),
+            ``"rollout"`` (native ``mujoco.rollout``, JointPD only), ``"reference"`` (the Python oracle on
+            Pinocchio) or ``"auto"``: the fastest of these that supports the law.
     """
 
     mode: str = "cerg"

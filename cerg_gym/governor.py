@@ -130,12 +130,17 @@ def default_predictor(
     ``"auto"`` takes the fastest one that supports the law: the compiled :class:`ChainPredictor` (JointPD
     on a revolute chain, with numba), else the native :class:`RolloutPredictor` (JointPD on a robot built
     from a file), else the :class:`ReferencePredictor`. ``"rollout"`` insists on the MuJoCo rollout.
-    ``nthread`` is the native predictors' thread count for ``predict_batch``.
+    ``"chain"`` insists on the compiled kernel. ``nthread`` is the native predictors' thread count for
+    ``predict_batch``.
     """
     dt, steps = config.prediction_dt, config.prediction_steps
     native = isinstance(law, JointPD) and robot.source is not None
     if config.predictor == "rollout" and not native:
         raise ConfigError(f"the rollout predictor needs a JointPD law on a robot built from a file, got {law!r}")
+    if config.predictor == "chain":
+        if not chain_kernel.AVAILABLE:
+            raise ConfigError("the chain predictor needs numba, which is not importable here")
+        return ChainPredictor(robot, law, dt, steps, points, nthread=nthread)
     if config.predictor == "auto" and isinstance(law, JointPD) and chain_kernel.AVAILABLE:
         try:
             return ChainPredictor(robot, law, dt, steps, points, nthread=nthread)
