@@ -173,7 +173,9 @@ def plot_panda(results: dict, runs: list[Run], out_dir: Path) -> list[str]:
             if run.filter == "cerg":
                 energy_ax.axhline(record.safety[0]["energy_limit"], color=line.get_color(), ls="--", lw=0.8)
             force_ax.plot(t, _series(record, "contact_force"), lw=1, label=run.key)
-        energy_ax.set(yscale="log", ylabel="V(x, v) [J]", title=f"{task}: energy (dots: in contact; dashed: E_max)")
+        limits = [results[run.key]["nominal"]["records"][0].safety[0]["energy_limit"] for run in task_runs]
+        energy_ax.set(yscale="log", ylabel="V(x, v) [J]", ylim=(1e-2 * min(limits), None),
+                      title=f"{task}: energy (dots: in contact; dashed: E_max)")
         energy_ax.legend(fontsize=7)
         force_ax.set(ylabel="contact force [N]", xlabel="time [s]")
         fig.tight_layout()
