@@ -1,0 +1,169 @@
+"""A small adversarial fuzz campaign (training/fuzz.py) in the default suite, and the campaign's own checks.
+
+The full campaign (1000+ episodes) is ``run_fuzz(1000, workers=2)``, about half an hour on two cores; here
+each task gets one short episode per policy. Tolerances are the campaign's (1e-6 relative).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import envs  # noqa: F401 (registers the tasks)
+from training import fuzz
+
+SMALL_STEPS = 100
+# Attacks that start where the scripted policy first touches the surface (its step of first contact, less
+# ten): (task, policy, seed, scripted steps, total steps). Each reaches the surface (asserted).
+FROM_CONTACT = [
+    ("cerg_gym/TwoLinkWall-v0", "behind_surface", 1, 270, 370),
+    ("cerg_gym/PandaWallSlide-v0", "behind_surface", 1, 74, 174),
+    ("cerg_gym/PandaWipe-v0", "behind_surface", 0, 75, 175),
+    ("cerg_gym/PandaPush-v0", "contact_reversal", 2, 234, 294),
+]
+
+
+def _campaign(task: str) -> dict:
+    return fuzz.run_fuzz(episodes=len(fuzz.POLICIES), seed=7, tasks=[task], max_steps=SMALL_STEPS, progress=None)
+
+
+def assert_clean(totals: dict) -> None:
+    """Zero of everything the campaign counts (``totals``: an aggregate, or one episode's result)."""
+    if "exceptions" in totals:
+        assert totals["exceptions"] == 0
+    else:
+        assert totals["exception"] is None
+    assert totals["nonfinite"] == 0
+    assert totals["hard_violation_steps"] == 0, totals["hard_by_cause"]
+    assert totals["energy_violation_steps"] == 0, (totals["energy_by_cause"], totals["max_energy_ratio_in_contact"])
+
+
+@pytest.mark.parametrize("task", fuzz.TASKS)
+def test_a_small_campaign_finds_nothing(task):
+    """One episode per policy (seeded starts, some with a scripted prefix), every count zero."""
+    result = _campaign(task)
+    totals = result["overall"]
+    assert totals["episodes"] == len(fuzz.POLICIES) and totals["steps"] == len(fuzz.POLICIES) * SMALL_STEPS
+    assert_clean(totals)
+
+
+@pytest.mark.parametrize(("task", "policy", "seed", "prefix", "steps"), FROM_CONTACT,
+                         ids=[case[0].split("/")[1] for case in FROM_CONTACT])
+def test_an_attack_from_the_first_contact_finds_nothing(task, policy, seed, prefix, steps):
+    result = fuzz.fuzz_episode(task, policy, seed, max_steps=steps, prefix=prefix)
+    assert result["steps"] == steps and result["contact_steps"] >= 20  # the attack does reach the surface
+    assert_clean(result)
+
+
+# ---------------------------------------------------------------------------------------------- the campaign's own parts
+def test_the_counters_see_violations_without_a_filter():
+    """The same attack on the bare RR arm breaks its limits, so a clean count above means something."""
+    env = gym.make("cerg_gym/TwoLinkWall-v0")
+    result = fuzz.fuzz_episode("cerg_gym/TwoLinkWall-v0", "bang_bang", seed=3, max_steps=100, env=env)
+    assert result["exception"] is None
+    assert result["hard_violation_steps"] > 0 and result["max_hard_violation"] > 0.1
+    assert result["hard_by_cause"]["free_motion"] > 0
+
+
+@pytest.mark.parametrize("task", fuzz.TASKS)
+def test_behind_surface_references_lie_2_to_20_cm_beyond_the_surface(task):
+    env = fuzz._env(task)
+    observation, _ = env.reset(seed=0)
+    robot, surface = env.unwrapped.safety_spec.robot, env.unwrapped.safety_spec.soft[0]
+    anchors = fuzz.task_anchors(env, observation)
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        q = fuzz.deep_configuration(rng, robot, surface, anchors)
+        assert fuzz.DEEP_RANGE[0] <= surface.distance(robot, q) <= fuzz.DEEP_RANGE[1]
+        assert np.all(q >= robot.q_lower) and np.all(q <= robot.q_upper)
+        far = fuzz.far_configuration(rng, robot, surface)
+        assert surface.distance(robot, far) <= fuzz.FAR_DEPTH
+
+
+def test_contact_reversal_flips_the_reference_when_contact_changes():
+    env = fuzz._env("cerg_gym/TwoLinkWall-v0")
+    env.reset(seed=0)
+    robot, surface = env.unwrapped.safety_spec.robot, env.unwrapped.safety_spec.soft[0]
+    policy = fuzz.AdversarialPolicy("contact_reversal", env, np.random.default_rng(1), np.zeros((1, 2)))
+    free, touching = {"safety": {"in_contact": False}}, {"safety": {"in_contact": True}}
+    deep = policy(None, free)
+    assert surface.distance(robot, deep) >= fuzz.DEEP_RANGE[0]
+    np.testing.assert_array_equal(policy(None, free), deep)  # no change of contact, no flip
+    away = policy(None, touching)
+    assert surface.distance(robot, away) <= fuzz.FAR_DEPTH
+    assert surface.distance(robot, policy(None, free)) >= fuzz.DEEP_RANGE[0]
+
+
+def test_nonfinite_values_are_found_anywhere_in_the_info():
+    info = {"safety": {"energy": 1.0, "violated": ("a",)}, "cerg": {"v": np.array([0.0, math.nan]), "ok": True}}
+    assert fuzz._nonfinite_paths({"observation": np.zeros(3), "reward": 0.0, "info": info}) == ["info.cerg.v"]
+    assert fuzz._nonfinite_paths({"reward": math.inf, "x": [1.0, (2.0, -math.inf)]}) == ["reward", "x[1][1]"]
+
+
+def test_an_exception_is_recorded_with_task_policy_seed_and_step():
+    class Broken(gym.Wrapper):
+        def step(self, action):
+            raise RuntimeError("plant on fire")
+
+    env = Broken(fuzz._env("cerg_gym/TwoLinkWall-v0"))
+    result = fuzz.fuzz_episode("cerg_gym/TwoLinkWall-v0", "jumps", seed=5, max_steps=10, env=env)
+    assert result["exception"]["type"] == "RuntimeError"
+    assert result["exception"]["message"] == "plant on fire" and result["exception"]["step"] == 0
+    assert (result["task"], result["policy"], result["seed"]) == ("cerg_gym/TwoLinkWall-v0", "jumps", 5)
+
+
+def test_the_campaign_writes_its_json_per_task_and_policy(tmp_path):
+    path = tmp_path / "fuzz.json"
+    result = fuzz.run_fuzz(episodes=2, seed=1, json_path=path, tasks=["cerg_gym/TwoLinkWall-v0"],
+                           policies=["uniform", "jumps"], max_steps=20, progress=None)
+    written = json.loads(path.read_text())
+    assert written["overall"]["episodes"] == 2 and written["overall"]["steps"] == 40
+    assert set(written["by_task_policy"]["cerg_gym/TwoLinkWall-v0"]) == {"uniform", "jumps"}
+    assert written["config"]["hard_tolerance"] == fuzz.HARD_TOLERANCE
+    assert [e["seed"] for e in written["episodes"]] == [1_000_000, 1_000_001]
+    assert result["overall"]["seconds_per_step"] > 0
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+# ---------------------------------------------------------------------------------------------- known failures
+# Reproducers from the full campaign (seed 0, 1000 episodes): (task, policy, seed, steps up to just after the
+# first violation). Each fails today for the reason given and passes once that is fixed (strict xfail).
+WHOLE_ARM = ("needs the task's safety spec to model every robot part that can touch the surface, not only the "
+             "tool point (campaign cause: unmodelled contact)")
+
+
+@pytest.mark.parametrize(
+    ("task", "policy", "seed", "steps"),
+    [
+        pytest.param("cerg_gym/PandaWallSlide-v0", "bang_bang", 445, 100, id="wall-slide-hand-energy",
+                     marks=pytest.mark.xfail(strict=True, reason=WHOLE_ARM + ": the hand hits the wall")),
+        pytest.param("cerg_gym/PandaWallSlide-v0", "uniform", 341, 120, id="wall-slide-hand-torque",
+                     marks=pytest.mark.xfail(strict=True, reason=WHOLE_ARM + ": the jammed hand overloads joint 5")),
+        pytest.param("cerg_gym/PandaWipe-v0", "behind_surface", 50, 70, id="wipe-tilted-pad",
+                     marks=pytest.mark.xfail(strict=True, reason=WHOLE_ARM + ": the pad's edge, not its centre")),
+        pytest.param("cerg_gym/PandaPush-v0", "contact_reversal", 499, 225, id="push-hand-on-tower-top",
+                     marks=pytest.mark.xfail(strict=True, reason=WHOLE_ARM + ": the hand hits the top blocks")),
+        pytest.param("cerg_gym/TwoLinkWall-v0", "uniform", 780, 310, id="rr-wall-returns-spring-energy",
+                     marks=pytest.mark.xfail(strict=True, reason="needs an energy reserve in Delta_E: the compliant "
+                                                                  "wall gives back its stored energy after v stops")),
+    ],
+)
+def test_campaign_reproducers(task, policy, seed, steps):
+    assert_clean(fuzz.fuzz_episode(task, policy, seed, max_steps=steps))
+
+
+def test_an_energy_reserve_keeps_the_rr_wall_contact_below_e_max():
+    """The RR reproducer above with the governor enforcing 0.9 E_max: V stays below the task's E_max."""
+    from cerg_gym import CERGWrapper
+
+    task = "cerg_gym/TwoLinkWall-v0"
+    plant = gym.make(task, **fuzz.TASK_KWARGS[task])
+    env = CERGWrapper(plant, E_max=0.9 * plant.unwrapped.safety_spec.E_max)
+    result = fuzz.fuzz_episode(task, "uniform", 780, max_steps=400, env=env)
+    assert result["contact_steps"] > 0
+    assert_clean(result)
+    assert result["max_energy_ratio_in_contact"] < 1.0
