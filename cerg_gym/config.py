@@ -64,7 +64,9 @@ class GovernorConfig:
             raise ConfigError(f"mode must be one of {MODES}, got {self.mode!r}")
         for field in fields(self):
             value = getattr(self, field.name)
-            if field.type == "float" and not (isinstance(value, (int, float)) and math.isfinite(value)):
+            if field.type == "float" and (
+                isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value))
+            ):
                 raise ConfigError(f"{field.name} must be a finite number, got {value!r}")
         for name in ("E_max", "kappa_h", "kappa_s", "kappa_E", "eta", "delta_s", "dt", "prediction_dt", "horizon"):
             if getattr(self, name) <= 0:

@@ -42,8 +42,8 @@ class SafetySpec:
     governor_defaults: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if not self.E_max > 0:
-            raise ConfigError(f"E_max must be > 0 [J], got {self.E_max!r}")
+        if not (self.E_max > 0 and self.E_max < float("inf")):
+            raise ConfigError(f"E_max must be > 0 [J] and finite, got {self.E_max!r}")
         if not self.physics_dt > 0 or not self.control_dt >= self.physics_dt:
             raise ConfigError(f"need control_dt >= physics_dt > 0, got {self.control_dt!r}, {self.physics_dt!r}")
 

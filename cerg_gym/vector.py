@@ -15,6 +15,7 @@ import numpy as np
 from cerg_gym.batch import BatchGovernor
 from cerg_gym.config import GovernorConfig
 from cerg_gym.errors import ConfigError, InputError
+from cerg_gym.wrapper import check_references
 
 
 class CERGVectorWrapper(gym.vector.VectorWrapper):
@@ -50,9 +51,9 @@ class CERGVectorWrapper(gym.vector.VectorWrapper):
         return obs, info
 
     def step(self, actions):
-        actions = np.asarray(actions, dtype=float)
-        if actions.shape != (self.num_envs, self._n):
-            raise InputError(f"actions must have shape ({self.num_envs}, {self._n}), got shape {actions.shape}")
+        actions = check_references(actions, (self.num_envs, self._n))
+        if not np.all(np.isfinite(actions)):
+            raise InputError(f"actions must be finite, got {actions}")
         qs, qds = self._states()
         # a sub-env that ended last step restarts now and ignores its action: keep its governor still
         references = np.where(self._restarting[:, None], self.governor.v, actions)
@@ -70,6 +71,7 @@ class CERGVectorWrapper(gym.vector.VectorWrapper):
             "feasible": np.array([r.feasible for r in results]),
             "held": np.array([r.held for r in results]),
             "correction": np.array([r.correction for r in results]),
+            "clipped": np.array([r.clipped for r in results]),
         }
         return obs, rewards, terminated, truncated, info
 

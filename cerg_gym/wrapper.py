@@ -11,11 +11,22 @@ import gymnasium as gym
 import numpy as np
 
 from cerg_gym.config import MODES, GovernorConfig
-from cerg_gym.errors import ConfigError, InputError
+from cerg_gym.errors import ConfigError, InputError, UnsafeStateError
 from cerg_gym.governor import Governor, GovernorResult
 
 NONFINITE_POLICIES = ("raise", "hold")
 FILTERS = ("none", *MODES)  # what a caller may ask for: no filter, or a governor mode
+
+
+def check_references(action, shape: tuple[int, ...]) -> np.ndarray:
+    """``action`` as a float array of ``shape``, or ``InputError`` naming what was received (shape,
+    dtype). Non-finite values are left for the caller's policy."""
+    array = np.asarray(action)
+    if array.shape != shape:
+        raise InputError(f"action must be a joint reference of shape {shape}, got shape {array.shape}: {action!r}")
+    if array.dtype == bool or not np.issubdtype(array.dtype, np.number) or np.iscomplexobj(array):
+        raise InputError(f"action must be real numbers, got dtype {array.dtype}: {action!r}")
+    return array.astype(float)
 
 
 def merge_safety(infos: list[dict]) -> dict:
@@ -96,12 +107,7 @@ class CERGWrapper(gym.Wrapper):
 
     def _check_action(self, action) -> tuple[np.ndarray | None, bool]:
         """The reference as floats, or ``None`` with a flag when a non-finite one is to be held."""
-        array = np.asarray(action)
-        if array.shape != (self._n,):
-            raise InputError(f"action must be a joint reference of shape ({self._n},), got shape {array.shape}: {action!r}")
-        if array.dtype == bool or not np.issubdtype(array.dtype, np.number) or np.iscomplexobj(array):
-            raise InputError(f"action must be real numbers, got dtype {array.dtype}: {action!r}")
-        array = array.astype(float)
+        array = check_references(action, (self._n,))
         if np.all(np.isfinite(array)):
             return array, False
         if self.nonfinite == "raise":
@@ -110,6 +116,11 @@ class CERGWrapper(gym.Wrapper):
 
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
+        if info["safety"]["hard_violation"] > 0:
+            raise UnsafeStateError(
+                f"the start state already violates {', '.join(info['safety']['violated'])} "
+                f"(by {info['safety']['hard_violation']:.3g} of its limit): no reference can certify it"
+            )
         q, qd = self.env.unwrapped.measured_state()
         evaluation = self.governor.reset(q, qd)
         start = GovernorResult(self.governor.v, evaluation.delta >= 0, False, 0.0, False, evaluation)

@@ -25,6 +25,9 @@ from cerg_gym.prediction import Trajectory
 from cerg_gym.spec import SafetySpec
 
 
+_DIVERGENCE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQPOS)
+
+
 @dataclass(frozen=True)
 class Contact:
     """Contact with the task's soft surfaces during one physics step: ``force`` [N] is the normal
@@ -137,6 +140,7 @@ class ArmContactEnv(gym.Env):
         n, steps = robot.n, self.frame_skip
         qs, qds, us = np.empty((steps, n)), np.empty((steps, n)), np.empty((steps, n))
         energies, forces, touching = np.empty(steps), np.empty(steps), np.zeros(steps, dtype=bool)
+        diverged_before = self._divergence_warnings()
         for k in range(steps):
             q, qd = self.measured_state()
             u = law.torque(robot, q, qd, v)
@@ -148,7 +152,9 @@ class ArmContactEnv(gym.Env):
             us[k] = u
             energies[k] = law.energy(robot, qs[k], qds[k], v)
             forces[k], touching[k] = contact.force, contact.touching
-        if not (np.all(np.isfinite(qs)) and np.all(np.isfinite(qds)) and np.all(np.isfinite(us))):
+        # MuJoCo resets a diverged state to qpos0 and counts a warning: that step is no physics either
+        diverged = self._divergence_warnings() > diverged_before
+        if diverged or not (np.all(np.isfinite(qs)) and np.all(np.isfinite(qds)) and np.all(np.isfinite(us))):
             # an unstable simulation ends the episode; the agent never sees a NaN
             self.last_safety = {**self.last_safety, "unstable": True}
             info = {"safety": self.last_safety, "is_success": False, "unstable": True}
@@ -171,6 +177,9 @@ class ArmContactEnv(gym.Env):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+    def _divergence_warnings(self) -> int:
+        return sum(int(self.data.warning[w].number) for w in _DIVERGENCE_WARNINGS)
 
     def _camera(self) -> int | str:
         return -1

@@ -85,7 +85,7 @@ class TwoLinkWallEnv(ArmContactEnv):
         start_noise: float = 0.0,
         **kwargs,
     ) -> None:
-        if not wall_stiffness > 0 or not wall_damping >= 0:
+        if not (0 < wall_stiffness < np.inf and 0 <= wall_damping < np.inf):
             raise ConfigError(f"need K > 0 and B >= 0, got K={wall_stiffness!r}, B={wall_damping!r}")
         if controller not in TWO_LINK_GOVERNOR:
             raise ConfigError(f"controller must be 'joint' or 'end_effector', got {controller!r}")

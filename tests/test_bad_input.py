@@ -198,7 +198,6 @@ def test_env_settings_outside_their_bounds_raise_at_construction(env_id, kwargs,
         gym.make(env_id, **kwargs)
 
 
-@pytest.mark.xfail(strict=True, reason="needs SafetySpec (and TwoLinkWallEnv's K, B) to refuse infinite values")
 @pytest.mark.parametrize("kwargs", [{"E_max": math.inf}, {"wall_stiffness": math.inf}, {"wall_damping": math.inf}])
 def test_rr_env_refuses_infinite_settings(kwargs):
     with pytest.raises(ConfigError):
@@ -245,7 +244,6 @@ def test_the_env_reports_a_start_that_violates_a_hard_constraint(env_id):
     assert any(name.startswith("joint_speed") for name in info["safety"]["violated"])
 
 
-@pytest.mark.xfail(strict=True, reason="needs CERGWrapper.reset to refuse a start that violates a hard constraint")
 @pytest.mark.parametrize("env_id", TASKS)
 def test_the_wrapper_refuses_a_start_that_violates_a_hard_constraint(env_id):
     env = CERGWrapper(too_fast_start(gym.make(env_id)))
@@ -282,8 +280,6 @@ def test_the_vector_wrapper_refuses_non_finite_actions(vector_env):
 
 
 @pytest.mark.filterwarnings("ignore:Casting complex values")
-@pytest.mark.xfail(strict=True, reason="needs CERGVectorWrapper.step to check the dtype as CERGWrapper does "
-                                       "(strings raise ValueError, complex and bool are cast silently)")
 @pytest.mark.parametrize("action", [np.array([["a", "b"], ["c", "d"]]), np.array([[1 + 1j, 0], [0, 0]]),
                                     np.array([[True, False], [False, True]])], ids=["strings", "complex", "bools"])
 def test_the_vector_wrapper_refuses_a_wrong_dtype(vector_env, action):
@@ -292,7 +288,6 @@ def test_the_vector_wrapper_refuses_a_wrong_dtype(vector_env, action):
         vector_env.step(action)
 
 
-@pytest.mark.xfail(strict=True, reason="needs CERGVectorWrapper's info['cerg'] to report 'clipped' as CERGWrapper does")
 def test_the_vector_wrapper_shows_clipping(vector_env):
     vector_env.reset(seed=0)
     _, _, _, _, info = vector_env.step(np.array([[10.0, 0.0], [0.0, 0.0]]))

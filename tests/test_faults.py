@@ -102,8 +102,6 @@ def run_into(fault: str, env: gym.Env, steps: int = 20):
     return outputs
 
 
-@pytest.mark.xfail(strict=True, reason="needs ArmContactEnv.step to treat MuJoCo's BADQACC/BADQVEL/BADQPOS warnings "
-                                       "(it auto-resets the state to qpos0) as an unstable simulation")
 @pytest.mark.parametrize("fault", FAULTS)
 def test_a_diverging_simulation_ends_the_episode_as_unstable(fault):
     assert_unstable_end(*run_into(fault, CERGWrapper(Faulty())))

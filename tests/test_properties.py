@@ -207,6 +207,9 @@ def invalid_settings(draw):
     if name == "delta_h":  # in (0, zeta), zeta = 0.3 by default
         return {name: draw(st.one_of(st.floats(max_value=0.0), st.floats(min_value=0.3), st.just(math.nan),
                                      not_a_number))}
+    if name == "margin":  # a robustness margin in [0, delta_h) (proposed in issue 7), delta_h = 0.1 by default
+        return {name: draw(st.one_of(st.floats(max_value=-1e-9), st.floats(min_value=0.1), st.just(math.nan),
+                                     not_a_number))}
     if name == "mode":
         return {name: draw(st.text(max_size=12).filter(lambda s: s not in MODES))}
     if name == "predictor":
@@ -235,7 +238,6 @@ def test_governor_config_accepts_values_inside_its_bounds(config):
     assert rebuilt.prediction_steps >= 1
 
 
-@pytest.mark.xfail(strict=True, reason="needs GovernorConfig to reject bools as numbers (True is an int)")
 @pytest.mark.parametrize("name", POSITIVE + ("zeta",))
 def test_governor_config_rejects_bools_as_numbers(name):
     with pytest.raises(ConfigError, match=name):
