@@ -88,7 +88,21 @@ def _state_offset(model: mujoco.MjModel, component: mujoco.mjtState) -> int:
     raise ModelError(f"state component {component!r} is not a single mjtState bit")
 
 
-class RolloutPredictor(Predictor):
+class _RebuiltWhenUnpickled:
+    """Native predictors hold MuJoCo objects, compiled kernels and threads: a pickle keeps only the
+    constructor's arguments and an unpickled copy is built anew (in a SubprocVecEnv worker, say)."""
+
+    def __getstate__(self) -> dict:
+        return {
+            "robot": self.robot, "law": self.law, "dt": self.dt, "steps": self.steps,
+            "points": self.points, "nthread": self.nthread,
+        }
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(**state)
+
+
+class RolloutPredictor(_RebuiltWhenUnpickled, Predictor):
     """The reference predictor's trajectories from one native ``mujoco.rollout`` call.
 
     Args:
@@ -368,16 +382,6 @@ class RolloutPredictor(Predictor):
             rows[:, self._q_cols], rows[:, self._qd_cols], rows[:, self._u_cols], MappingProxyType(points), self.dt
         )
 
-    # ------------------------------------------------------------------ pickling: rebuilt from the arguments
-    def __getstate__(self) -> dict:
-        return {
-            "robot": self.robot, "law": self.law, "dt": self.dt, "steps": self.steps,
-            "points": self.points, "nthread": self.nthread,
-        }
-
-    def __setstate__(self, state: dict) -> None:
-        self.__init__(**state)
-
     def close(self) -> None:
         """Stop the thread pool of :meth:`predict_batch` (it restarts if needed again)."""
         if self._pool is not None:
@@ -451,7 +455,7 @@ def chain_parameters(robot: RobotModel, law: JointPD, points: Sequence[PointRef]
     return params
 
 
-class ChainPredictor(Predictor):
+class ChainPredictor(_RebuiltWhenUnpickled, Predictor):
     """The reference predictor's trajectories from a compiled kernel (:mod:`cerg_gym.chain_kernel`).
 
     Symplectic Euler of the JointPD closed loop on a revolute chain, with the law's energy ``V(x_k, v)``
@@ -589,16 +593,6 @@ class ChainPredictor(Predictor):
             rows[:, :n], rows[:, n : 2 * n], rows[:, 2 * n : 3 * n], MappingProxyType(points), self.dt,
             energy=rows[:, 3 * n], known_extremes=extremes,
         )
-
-    # ------------------------------------------------------------------ pickling: rebuilt from the arguments
-    def __getstate__(self) -> dict:
-        return {
-            "robot": self.robot, "law": self.law, "dt": self.dt, "steps": self.steps,
-            "points": self.points, "nthread": self.nthread,
-        }
-
-    def __setstate__(self, state: dict) -> None:
-        self.__init__(**state)
 
     def close(self) -> None:
         """Stop the threads of :meth:`predict_batch` (they restart if needed again)."""
