@@ -144,12 +144,14 @@ WHOLE_ARM = ("needs the task's safety spec to model every robot part that can to
         pytest.param("cerg_gym/PandaWallSlide-v0", "uniform", 341, 120, id="wall-slide-hand-torque",
                      marks=pytest.mark.xfail(strict=True, reason=WHOLE_ARM + ": the jammed hand overloads joint 5")),
         pytest.param("cerg_gym/PandaWipe-v0", "behind_surface", 50, 70, id="wipe-tilted-pad",
-                     marks=pytest.mark.xfail(strict=True, reason=WHOLE_ARM + ": the pad's edge, not its centre")),
+                     marks=pytest.mark.xfail(strict=True, reason="needs PandaWipe's spec to constrain the felt pad's "
+                                             "four corners too (4 corner HalfSpaces clear all 15 campaign episodes)")),
         pytest.param("cerg_gym/PandaPush-v0", "contact_reversal", 499, 225, id="push-hand-on-tower-top",
                      marks=pytest.mark.xfail(strict=True, reason=WHOLE_ARM + ": the hand hits the top blocks")),
         pytest.param("cerg_gym/TwoLinkWall-v0", "uniform", 780, 310, id="rr-wall-returns-spring-energy",
-                     marks=pytest.mark.xfail(strict=True, reason="needs an energy reserve in Delta_E: the compliant "
-                                                                  "wall gives back its stored energy after v stops")),
+                     marks=pytest.mark.xfail(strict=True, reason="needs a robustness margin in the DSMs (GovernorConfig."
+                                             "margin = 0.1, delta_h = 0.15 clears all 10 campaign episodes): the compliant "
+                                             "wall gives back its stored spring energy after v stops")),
     ],
 )
 def test_campaign_reproducers(task, policy, seed, steps):
