@@ -234,9 +234,6 @@ def test_training_killed_after_a_checkpoint_resumes_and_keeps_every_row(killed_a
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="needs train() to checkpoint its safety totals and to drop the episodes.csv rows of the "
-                          "steps re-run after the checkpoint (episode numbers continue)")
 def test_training_killed_after_a_checkpoint_loses_no_counts(killed_and_resumed):
     run_dir = killed_and_resumed["run_dir"]
     summary = json.loads((run_dir / "summary.json").read_text())

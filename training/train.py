@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -151,6 +152,45 @@ def _safety_callback(run_dir: Path):
     return SafetyCallback()
 
 
+def _totals_path(checkpoints: Path, timesteps: int) -> Path:
+    return checkpoints / f"safety_totals_{timesteps}_steps.json"
+
+
+def _checkpoint_callback(safety, save_freq: int, path: Path, replay_buffer: bool):
+    """SB3's checkpoints, each with the safety totals counted up to it (so a killed run loses none)."""
+    from stable_baselines3.common.callbacks import CheckpointCallback
+
+    class SafetyCheckpoint(CheckpointCallback):
+        def _on_step(self) -> bool:
+            if self.n_calls % self.save_freq == 0:
+                target = _totals_path(Path(self.save_path), self.num_timesteps)
+                staging = target.with_suffix(".tmp")
+                staging.write_text(json.dumps(safety.totals))
+                os.replace(staging, target)
+            return super()._on_step()
+
+    return SafetyCheckpoint(save_freq, str(path), name_prefix="model", save_replay_buffer=replay_buffer)
+
+
+def _restore_totals(safety, checkpoint: Path, run_dir: Path, timesteps: int) -> bool:
+    """Resume the safety totals of ``checkpoint`` and drop the ``episodes.csv`` rows of the steps that
+    will be run again; ``False`` when the checkpoint has no totals (an older run)."""
+    totals = _totals_path(checkpoint.parent, timesteps)
+    if not totals.exists():
+        return False
+    safety.totals.update(json.loads(totals.read_text()))
+    episodes = run_dir / "episodes.csv"
+    rows = [r for r in csv.DictReader(episodes.open(newline="")) if int(r["timesteps"]) <= timesteps] if episodes.exists() else []
+    staging = episodes.with_suffix(".tmp")
+    with staging.open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=EPISODE_FIELDS)
+        writer.writeheader()
+        writer.writerows(rows)
+    os.replace(staging, episodes)
+    safety.totals["episodes"] = len(rows)
+    return True
+
+
 def run_directory(root: str | Path, env_id: str, filter: str, algo: str, seed: int) -> Path:
     name = f"{env_id.split('/')[-1]}-{filter}-{algo}-seed{seed}"
     return Path(root) / re.sub(r"[^A-Za-z0-9_.-]", "_", name)
@@ -179,7 +219,7 @@ def train(
 ) -> Path:
     """Train ``algo`` on ``env_id`` behind ``filter``; returns the run directory."""
     from stable_baselines3 import PPO, SAC
-    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+    from stable_baselines3.common.callbacks import CallbackList
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
@@ -211,8 +251,8 @@ def train(
         kwargs.update(algo_kwargs or {})
         model = algorithm("MlpPolicy", env, seed=seed, verbose=0, tensorboard_log=str(run_dir / "tensorboard"), **kwargs)
     safety = _safety_callback(run_dir)
-    checkpoints = CheckpointCallback(max(checkpoint_every // n_envs, 1), str(run_dir / "checkpoints"), name_prefix="model",
-                                     save_replay_buffer=(algo == "sac"))
+    restored = checkpoint is not None and _restore_totals(safety, checkpoint, run_dir, model.num_timesteps)
+    checkpoints = _checkpoint_callback(safety, max(checkpoint_every // n_envs, 1), run_dir / "checkpoints", algo == "sac")
     remaining = max(steps - model.num_timesteps, 0)
     model.learn(remaining, callback=CallbackList([safety, checkpoints]), progress_bar=progress_bar,
                 reset_num_timesteps=checkpoint is None, tb_log_name="run")
@@ -221,7 +261,7 @@ def train(
     summary = {"env_id": env_id, "filter": filter, "algo": algo, "seed": seed, "timesteps": int(model.num_timesteps),
                "resumed_from": str(checkpoint) if checkpoint else None, **safety.totals}
     previous = run_dir / "summary.json"
-    if checkpoint is not None and previous.exists():  # counts of the earlier part of the run
+    if checkpoint is not None and previous.exists() and not restored:  # a run checkpointed without totals
         before = json.loads(previous.read_text())
         for key in ("steps", "hard_violation_steps", "contact_steps", "contact_steps_over_limit", "episodes"):
             summary[key] += before.get(key, 0)
