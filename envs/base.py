@@ -130,7 +130,8 @@ class ArmContactEnv(gym.Env):
         mujoco.mj_forward(self.model, self.data)
         self._v = np.array(q, dtype=float)
         self.last_safety = self._measure_still()
-        return self._observation(), {"safety": self.last_safety}
+        self._last_observation = self._observation()
+        return self._last_observation.copy(), {"safety": self.last_safety}
 
     def step(self, action):
         v = self._check_action(action)
@@ -155,15 +156,15 @@ class ArmContactEnv(gym.Env):
         # MuJoCo resets a diverged state to qpos0 and counts a warning: that step is no physics either
         diverged = self._divergence_warnings() > diverged_before
         if diverged or not (np.all(np.isfinite(qs)) and np.all(np.isfinite(qds)) and np.all(np.isfinite(us))):
-            # an unstable simulation ends the episode; the agent never sees a NaN
+            # an unstable simulation ends the episode; the agent sees the last real observation, no NaN
             self.last_safety = {**self.last_safety, "unstable": True}
             info = {"safety": self.last_safety, "is_success": False, "unstable": True}
-            observation = np.nan_to_num(self._observation(), nan=0.0, posinf=0.0, neginf=0.0)
-            return observation, 0.0, False, True, info
+            return self._last_observation.copy(), 0.0, False, True, info
         self.last_safety = self._measure(qs, qds, us, energies, forces, touching)
         reward, success, failed = self._reward()
         info = {"safety": self.last_safety, "is_success": bool(success), "unstable": False, **self._task_info()}
-        return self._observation(), float(reward), bool(failed), False, info
+        self._last_observation = self._observation()
+        return self._last_observation.copy(), float(reward), bool(failed), False, info
 
     def render(self):
         if self.render_mode != "rgb_array":
