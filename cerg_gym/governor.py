@@ -235,12 +235,12 @@ class Governor:
         predictor, or one batch of it): no further prediction. ``V`` comes from the trajectory where the
         predictor records it (``Trajectory.energy``), else from the law."""
         robot, law, config = self.robot, self.law, self.config
-        if trajectory.energy is not None:
-            energy, final_energy = float(trajectory.energy[0]), float(trajectory.energy[-1])
-        else:
-            energy = law.energy(robot, q, qd, v)
-            final_energy = law.energy(robot, trajectory.q[-1], trajectory.qd[-1], v) if config.terminal_closure else None
-        terminal_energy = final_energy if config.terminal_closure else None
+        recorded = trajectory.energy
+        energy = float(recorded[0]) if recorded is not None else law.energy(robot, q, qd, v)
+        terminal_energy = None
+        if config.terminal_closure:
+            terminal_energy = (float(recorded[-1]) if recorded is not None
+                               else law.energy(robot, trajectory.q[-1], trajectory.qd[-1], v))
         hard = trajectory_margin(robot, law, self.hard_constraints, trajectory, v, terminal_energy, config.kappa_h)
         if self.active_soft:
             soft = trajectory_margin(robot, law, self.active_soft, trajectory, v, terminal_energy, config.kappa_s)
