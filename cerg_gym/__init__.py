@@ -1,7 +1,7 @@
 """cerg-gym: the Compliant Explicit Reference Governor as a safety filter for robot arms in contact."""
 
 from cerg_gym.config import MODES, GovernorConfig
-from cerg_gym.constraints import Constraint, HalfSpace, JointRange, JointSpeed, JointTorque
+from cerg_gym.constraints import Constraint, HalfSpace, JointRange, JointSpeed, JointTorque, SphereHalfSpace
 from cerg_gym.controllers import ControllerLaw, EndEffectorPD, JointPD
 from cerg_gym.errors import CERGError, ConfigError, InputError, ModelError, UnsafeStateError
 from cerg_gym.governor import Evaluation, Governor, GovernorResult
@@ -11,7 +11,7 @@ from cerg_gym.spec import SafetySpec
 from cerg_gym.wrapper import CERGWrapper, make
 
 __all__ = [
-    "MODES", "GovernorConfig", "Constraint", "HalfSpace", "JointRange", "JointSpeed", "JointTorque",
+    "MODES", "GovernorConfig", "Constraint", "HalfSpace", "JointRange", "JointSpeed", "JointTorque", "SphereHalfSpace",
     "ControllerLaw", "EndEffectorPD", "JointPD", "CERGError", "ConfigError", "InputError", "ModelError",
     "UnsafeStateError", "Evaluation", "Governor", "GovernorResult", "Predictor", "ReferencePredictor",
     "Trajectory", "PointRef", "RobotModel", "SafetySpec", "CERGWrapper", "make",

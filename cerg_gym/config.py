@@ -38,6 +38,10 @@ class GovernorConfig:
             to lie inside the constraints (DESIGN §3). Turning it off gives up the guarantee.
         max_backtracks: halvings of a step of ``v`` whose candidate fails certification, >= 0, before
             the governor holds its last certified ``v``.
+        margin: robustness margin, dimensionless, in [0, delta_h): every predicted constraint value must
+            stay below ``-margin`` (not 0) and ``V`` below ``(1 - margin) E_max``. It absorbs what the
+            nominal prediction does not see (model mismatch, a compliant surface returning its stored
+            spring energy) at the price of that much of each limit. 0 is the paper's governor.
         predictor: ``"chain"`` (the compiled symplectic-Euler kernel, JointPD on a revolute chain),
             ``"rollout"`` (native ``mujoco.rollout``, JointPD only), ``"reference"`` (the Python oracle on
             Pinocchio) or ``"auto"``: the fastest of these that supports the law.
@@ -57,6 +61,7 @@ class GovernorConfig:
     horizon: float = 1.0
     terminal_closure: bool = True
     max_backtracks: int = 3
+    margin: float = 0.0
     predictor: str = "auto"
 
     def __post_init__(self) -> None:
@@ -73,6 +78,9 @@ class GovernorConfig:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)!r}")
         if not 0 < self.delta_h < self.zeta:
             raise ConfigError(f"need zeta > delta_h > 0 (eq. 9), got zeta={self.zeta!r}, delta_h={self.delta_h!r}")
+        if not 0 <= self.margin < self.delta_h:
+            # the hard field settles v at h_ss = -delta_h: a larger margin could never be met at rest
+            raise ConfigError(f"need 0 <= margin < delta_h, got margin={self.margin!r}, delta_h={self.delta_h!r}")
         if self.prediction_dt > self.horizon:
             raise ConfigError(
                 f"prediction_dt must not exceed horizon, got prediction_dt={self.prediction_dt!r}, "

@@ -14,7 +14,9 @@ physical value divided by the constraint's scale). Every constraint gives
 * ``terminal(robot, law, v, energy)``: an upper bound of ``c`` over the sublevel set
   ``{x : V(x, v) <= energy}``: the terminal closure of a finite horizon (DESIGN §3).
 
-``HalfSpace`` is the only constraint usable as soft: ``distance`` gives its value in metres.
+``HalfSpace`` (one point) and ``SphereHalfSpace`` (spheres covering robot parts, the whole-arm form)
+keep the robot on one side of a plane; they are the constraints usable as soft. ``points`` names the
+robot points a constraint reads from the prediction.
 """
 
 from __future__ import annotations
@@ -69,6 +71,11 @@ class Constraint(ABC):
 
     def check(self, robot: RobotModel, law: ControllerLaw) -> None:
         """Raise ``ModelError`` if the constraint cannot be evaluated or closed for this robot and law."""
+
+    @property
+    def points(self) -> tuple[PointRef, ...]:
+        """The robot points whose predicted positions the constraint reads (none for joint constraints)."""
+        return ()
 
 
 @dataclass(frozen=True)
@@ -207,6 +214,10 @@ class HalfSpace(Constraint):
         object.__setattr__(self, "offset", float(self.offset))
         object.__setattr__(self, "_unit", unit)
 
+    @property
+    def points(self):
+        return (self.point,)
+
     def labels(self, robot):
         return (self.name,)
 
@@ -247,3 +258,97 @@ class HalfSpace(Constraint):
             raise ModelError(
                 f"{type(law).__name__} bounds no displacement of {self.point}, so {self.name} cannot be closed"
             )
+
+
+@dataclass(frozen=True)
+class SphereHalfSpace(Constraint):
+    """Spheres fixed on the robot stay on one side of a plane: ``c_i = (n . p_i(q) + r_i - offset) / scale``.
+
+    The whole-arm form of :class:`HalfSpace`: spheres that together contain the robot's parts near a
+    surface (e.g. built from the plant's collision geoms), so that while every sphere is on its side no
+    part can reach the plane. Any part between two covered ones is covered too when it lies in their
+    convex hull (a rod between the hand and a tool ball): ``n . p`` is largest at a vertex of a hull.
+
+    As a hard constraint it keeps the parts away from the plane. As a soft one it is a *contact
+    sentinel*: Theorem 1's energy condition then covers a contact of these parts too (``Delta_s`` is the
+    smallest over every soft component, so ``V <= E_max`` is required whenever one may touch), while the
+    soft field (eq. 18), which sinks ``v`` into the surface, acts on the tool's :class:`HalfSpace` alone.
+
+    Args:
+        spheres: ``(point, radius [m])`` pairs, radius >= 0; at least one.
+        normal: outward normal of the forbidden side, shape (3,); normalised here.
+        offset: plane offset [m] along ``normal`` (the plane itself, not a sphere centre's limit).
+        scale: length [m] > 0 that makes the components dimensionless.
+        name: shown in diagnostics; component ``i`` is ``name[frame#i]``.
+    """
+
+    spheres: tuple[tuple[PointRef, float], ...]
+    normal: tuple[float, float, float]
+    offset: float
+    scale: float = 0.1
+    name: str = "sphere_half_space"
+    _unit: np.ndarray = field(init=False, repr=False, compare=False)
+    _radii: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        spheres = tuple(self.spheres)
+        if not spheres:
+            raise ConfigError("SphereHalfSpace needs at least one sphere")
+        for sphere in spheres:
+            if (len(sphere) != 2 or not isinstance(sphere[0], PointRef) or isinstance(sphere[1], bool)
+                    or not np.isfinite(sphere[1]) or sphere[1] < 0):
+                raise ConfigError(f"SphereHalfSpace spheres must be (PointRef, radius >= 0 [m]) pairs, got {sphere!r}")
+        normal = np.asarray(self.normal, dtype=float)
+        if normal.shape != (3,) or not np.all(np.isfinite(normal)) or np.linalg.norm(normal) < 1e-9:
+            raise ConfigError(f"SphereHalfSpace normal must be a non-zero finite 3-vector, got {self.normal!r}")
+        if not np.isfinite(self.offset):
+            raise ConfigError(f"SphereHalfSpace offset must be finite [m], got {self.offset!r}")
+        if not self.scale > 0:
+            raise ConfigError(f"SphereHalfSpace scale must be > 0 [m], got {self.scale!r}")
+        unit = normal / np.linalg.norm(normal)
+        radii = np.array([float(radius) for _, radius in spheres])
+        for array in (unit, radii):
+            array.setflags(write=False)
+        object.__setattr__(self, "spheres", tuple((point, float(radius)) for point, radius in spheres))
+        object.__setattr__(self, "normal", tuple(float(x) for x in unit))
+        object.__setattr__(self, "offset", float(self.offset))
+        object.__setattr__(self, "_unit", unit)
+        object.__setattr__(self, "_radii", radii)
+
+    @property
+    def points(self):
+        return tuple(point for point, _ in self.spheres)
+
+    def labels(self, robot):
+        return tuple(f"{self.name}[{point.frame}#{i}]" for i, (point, _) in enumerate(self.spheres))
+
+    def depths(self, robot: RobotModel, q: np.ndarray) -> np.ndarray:
+        """``n . p_i(q) + r_i - offset`` [m] of every sphere: positive where it crosses the plane; shape (m,)."""
+        return robot.positions(q, self.points) @ self._unit + self._radii - self.offset
+
+    def values(self, robot, trajectory):
+        along = np.stack([trajectory.points[point] @ self._unit for point in self.points], axis=1)  # (N + 1, m)
+        return (along + self._radii - self.offset) / self.scale
+
+    def maxima(self, robot, trajectory):
+        along = np.array([np.max(trajectory.points[point] @ self._unit) for point in self.points])  # (m,)
+        return (along + self._radii - self.offset) / self.scale
+
+    def steady_state(self, robot, v):
+        return self.depths(robot, v) / self.scale
+
+    def repulsion(self, robot, v):
+        # as HalfSpace, sphere by sphere: the pseudo-inverse maps the plane's normal into joint space
+        rows = np.stack([np.linalg.pinv(robot.jacobian(v, point)) @ self._unit for point in self.points])
+        return -_unit_rows(rows)
+
+    def terminal(self, robot, law, v, energy):
+        return (self.depths(robot, v) + law.point_offset_bounds(robot, energy, self.points)) / self.scale
+
+    def check(self, robot, law):
+        for point in self.points:
+            robot.frame_id(point.frame)
+            if law.point_offset_bound(robot, 1.0, point) is None:
+                raise ModelError(
+                    f"{type(law).__name__} bounds no displacement of {point}, so {self.name} cannot be closed"
+                )

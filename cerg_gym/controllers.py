@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from typing import Sequence
 
 import numpy as np
 import pinocchio as pin
@@ -58,6 +59,11 @@ class ControllerLaw(ABC):
     @abstractmethod
     def point_offset_bound(self, robot: RobotModel, energy: float, point: PointRef) -> float | None:
         """``|p(q) - p(v)| <= bound`` [m] for a point on the robot, or ``None`` when unbounded."""
+
+    def point_offset_bounds(self, robot: RobotModel, energy: float, points: Sequence[PointRef]) -> np.ndarray:
+        """:meth:`point_offset_bound` of each of ``points`` [m]; shape (len(points),), NaN where unbounded."""
+        bounds = [self.point_offset_bound(robot, energy, point) for point in points]
+        return np.array([np.nan if bound is None else bound for bound in bounds])
 
     @abstractmethod
     def torque_bound(self, robot: RobotModel, energy: float, v: np.ndarray) -> np.ndarray:
@@ -113,6 +119,12 @@ class JointPD(ControllerLaw):
         kp, _ = self.gains(robot)
         reach = robot.point_reach(point)
         return float(np.sqrt(2.0 * max(energy, 0.0) * np.sum(reach**2 / kp)))
+
+    def point_offset_bounds(self, robot, energy, points):
+        # the same bound for many points at once (SphereHalfSpace): one (m, n) reach table, one reduction
+        kp, _ = self.gains(robot)
+        reach = robot.points_reach(points)
+        return np.sqrt(2.0 * max(energy, 0.0) * np.sum(reach**2 / kp, axis=1))
 
     def torque_bound(self, robot, energy, v):
         kp, kd = self.gains(robot)

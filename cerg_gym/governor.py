@@ -30,7 +30,7 @@ from typing import Sequence
 import numpy as np
 
 from cerg_gym.config import GovernorConfig
-from cerg_gym.constraints import Constraint, HalfSpace
+from cerg_gym.constraints import Constraint, HalfSpace, SphereHalfSpace
 from cerg_gym.controllers import ControllerLaw, JointPD
 from cerg_gym import chain_kernel
 from cerg_gym.errors import ConfigError, ModelError
@@ -153,7 +153,7 @@ def default_predictor(
 
 def governed_points(constraints: Sequence[Constraint]) -> list[PointRef]:
     """The points a predictor must record for ``constraints`` (those of its half-spaces), in order."""
-    return list(dict.fromkeys(c.point for c in constraints if isinstance(c, HalfSpace)))
+    return list(dict.fromkeys(point for c in constraints for point in c.points))
 
 
 class Governor:
@@ -163,7 +163,9 @@ class Governor:
         robot: the governor's model of the arm.
         law: the prestabilising controller the plant runs.
         hard: hard constraints, at least one.
-        soft: soft surfaces (half-spaces), touched only with ``V <= E_max`` in ``cerg`` mode.
+        soft: soft surfaces, touched only with ``V <= E_max`` in ``cerg`` mode: the tool's
+            ``HalfSpace`` (the soft field sinks ``v`` into it) and any ``SphereHalfSpace`` sentinels of
+            the other parts that may touch it (the energy condition covers them; no field).
         config: parameters; ``config.mode`` selects cerg / erg / erg-strict.
         predictor: a ``Predictor`` for ``law`` recording the points of every surface; defaults to
             ``default_predictor`` (``config.predictor``) at ``config.prediction_dt`` over ``config.horizon``.
@@ -174,7 +176,7 @@ class Governor:
         robot: RobotModel,
         law: ControllerLaw,
         hard: Sequence[Constraint],
-        soft: Sequence[HalfSpace] = (),
+        soft: Sequence[HalfSpace | SphereHalfSpace] = (),
         config: GovernorConfig | None = None,
         predictor: Predictor | None = None,
     ) -> None:
@@ -182,8 +184,8 @@ class Governor:
         if not hard:
             raise ConfigError("a governor needs at least one hard constraint (joint speed, say)")
         for surface in soft:
-            if not isinstance(surface, HalfSpace):
-                raise ConfigError(f"soft constraints must be HalfSpace surfaces, got {surface!r}")
+            if not isinstance(surface, (HalfSpace, SphereHalfSpace)):
+                raise ConfigError(f"soft constraints must be HalfSpace or SphereHalfSpace surfaces, got {surface!r}")
         law.check_robot(robot)
         self.robot, self.law = robot, law
         self.soft_surfaces = tuple(soft)
@@ -241,10 +243,12 @@ class Governor:
         if config.terminal_closure:
             terminal_energy = (float(recorded[-1]) if recorded is not None
                                else law.energy(robot, trajectory.q[-1], trajectory.qd[-1], v))
-        hard = trajectory_margin(robot, law, self.hard_constraints, trajectory, v, terminal_energy, config.kappa_h)
+        hard = trajectory_margin(robot, law, self.hard_constraints, trajectory, v, terminal_energy, config.kappa_h,
+                                 config.margin)
         if self.active_soft:
-            soft = trajectory_margin(robot, law, self.active_soft, trajectory, v, terminal_energy, config.kappa_s)
-            delta_energy = energy_margin(energy, config.E_max, config.kappa_E)
+            soft = trajectory_margin(robot, law, self.active_soft, trajectory, v, terminal_energy, config.kappa_s,
+                                     config.margin)
+            delta_energy = energy_margin(energy, config.E_max * (1.0 - config.margin), config.kappa_E)
         else:  # no surface to respect (erg, erg-strict, or none in the scene): the OR term is vacuous
             soft, delta_energy = Margin(np.inf, ""), np.inf
         delta = compose(hard.value, soft.value, delta_energy)

@@ -42,8 +42,10 @@ def trajectory_margin(
     v: np.ndarray,
     terminal_energy: float | None,
     kappa: float,
+    margin: float = 0.0,
 ) -> Margin:
-    """``kappa * inf_tau(-c(x_hat(tau)))`` (eqs. 10 and 15) over every component of ``constraints``.
+    """``kappa * (inf_tau(-c(x_hat(tau))) - margin)`` (eqs. 10 and 15) over every component of ``constraints``;
+    ``margin`` is ``GovernorConfig.margin`` (0: the paper's).
 
     ``terminal_energy`` is ``V(x_N, v)``; ``None`` skips the terminal closure (not the paper's guarantee).
     Vectorised over the whole trajectory: each constraint gives its per-component maxima (or, when the
@@ -71,7 +73,7 @@ def trajectory_margin(
     which = int(np.searchsorted(ends, index, side="right"))  # the block holding the index
     _, constraint, is_terminal = blocks[which]
     component = index - (int(ends[which - 1]) if which else 0)
-    return Margin(kappa * float(margins[index]), constraint.labels(robot)[component], is_terminal)
+    return Margin(kappa * (float(margins[index]) - margin), constraint.labels(robot)[component], is_terminal)
 
 
 def energy_margin(energy: float, E_max: float, kappa: float) -> float:

@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 import pinocchio as pin
@@ -80,6 +81,7 @@ class RobotModel:
         self.armature = _frozen(model.armature)
         self._frame_ids: dict[str, int] = {}
         self._reaches: dict[PointRef, np.ndarray] = {}
+        self._reach_tables: dict[tuple[PointRef, ...], np.ndarray] = {}
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -154,6 +156,13 @@ class RobotModel:
         pin.forwardKinematics(self.model, self.data, q)
         placement = pin.updateFramePlacement(self.model, self.data, fid)
         return placement.act(np.asarray(point.offset, dtype=float))
+
+    def positions(self, q: np.ndarray, points: Sequence[PointRef]) -> np.ndarray:
+        """World positions [m] of ``points`` at ``q`` from one forward kinematics; shape (len(points), 3)."""
+        fids = [self.frame_id(point.frame) for point in points]
+        pin.forwardKinematics(self.model, self.data, q)
+        return np.array([pin.updateFramePlacement(self.model, self.data, fid).act(np.asarray(point.offset, dtype=float))
+                         for fid, point in zip(fids, points)]).reshape(len(fids), 3)
 
     def jacobian(self, q: np.ndarray, point: PointRef) -> np.ndarray:
         """Position Jacobian d position / d q of ``point`` [m/rad], world axes; shape (3, n)."""
@@ -240,6 +249,14 @@ class RobotModel:
         if point not in self._reaches:
             self._reaches[point] = self._point_reach(point)
         return self._reaches[point]
+
+    def points_reach(self, points: Sequence[PointRef]) -> np.ndarray:
+        """:meth:`point_reach` of each of ``points`` stacked; shape (len(points), n), cached per tuple."""
+        key = tuple(points)
+        if key not in self._reach_tables:
+            table = np.array([self.point_reach(point) for point in key]).reshape(len(key), self.n)
+            self._reach_tables[key] = _frozen(table)
+        return self._reach_tables[key]
 
     def _point_reach(self, point: PointRef) -> np.ndarray:
         frame = self.model.frames[self.frame_id(point.frame)]

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any, Mapping, Sequence
 
 from cerg_gym.config import GovernorConfig
-from cerg_gym.constraints import Constraint, HalfSpace
+from cerg_gym.constraints import Constraint, HalfSpace, SphereHalfSpace
 from cerg_gym.controllers import ControllerLaw
 from cerg_gym.errors import ConfigError
 from cerg_gym.robot import RobotModel
@@ -24,7 +24,8 @@ class SafetySpec:
         robot: the governor's model, built from ``robot.source``, the file the plant was compiled from.
         law: the controller law the plant runs.
         hard: hard constraints (joint range, speed, torque, forbidden surfaces).
-        soft: soft surfaces that may be touched with ``V <= E_max``.
+        soft: soft surfaces that may be touched with ``V <= E_max``: the tool's ``HalfSpace`` first, then any
+            ``SphereHalfSpace`` sentinels of other robot parts that may touch the same surface.
         E_max: the task's contact energy limit [J].
         control_dt: time the env holds one action [s].
         physics_dt: the plant's physics step [s].
@@ -35,7 +36,7 @@ class SafetySpec:
     robot: RobotModel
     law: ControllerLaw
     hard: tuple[Constraint, ...]
-    soft: tuple[HalfSpace, ...]
+    soft: tuple[HalfSpace | SphereHalfSpace, ...]
     E_max: float
     control_dt: float
     physics_dt: float

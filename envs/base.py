@@ -18,7 +18,6 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from cerg_gym.constraints import HalfSpace
 from cerg_gym.errors import ConfigError, InputError
 from cerg_gym.metrics import hard_violations, safety_info
 from cerg_gym.prediction import Trajectory
@@ -68,7 +67,7 @@ class ArmContactEnv(gym.Env):
         joint_ids = [model.joint(name).id for name in robot.joint_names]
         self._qpos_index = np.array([model.jnt_qposadr[j] for j in joint_ids])
         self._qvel_index = np.array([model.jnt_dofadr[j] for j in joint_ids])
-        self._points = tuple(dict.fromkeys(c.point for c in spec.constraints() if isinstance(c, HalfSpace)))
+        self._points = tuple(dict.fromkeys(point for c in spec.constraints() for point in c.points))
         self.action_space = gym.spaces.Box(robot.q_lower.copy(), robot.q_upper.copy(), dtype=np.float64)
         self._v = np.zeros(robot.n)
         self.last_safety: dict = {}

@@ -56,6 +56,14 @@ the whole gap ``0 <= s <= d`` as contact (the energy limit applies there too), a
 follow the tower. The force that pressing against an immovable face could build is then bounded by
 ``E_max``, not by ``delta_s``: ``V <= E_max`` caps the spring energy ``1/2 F^2 / k``.
 
+The soft field acts on the pusher sphere alone; the rest of the arm is covered by ``tower_arm``, a
+:class:`~cerg_gym.constraints.SphereHalfSpace` contact sentinel over spheres holding every collision geom
+from link 2 to the fingers (:func:`envs.panda_tasks.sphere_cover`) against the same plane ``x = face_x``:
+whenever any of those parts may cross it (the hand coming down on the tower's top, say), the energy
+condition applies as for the pusher. The rod lies in the hull of the hand's spheres and the pusher sphere,
+so it is covered too. The hand's spheres (up to 6.6 cm radius, from MuJoCo's bounding boxes) reach the
+plane before the pusher touches, so the approach runs under the energy limit for its last centimetres.
+
 Controller and constraints
 --------------------------
 ``controller="joint"`` (default; see :class:`envs.panda_tasks.PandaTaskEnv`): joint PD + gravity (paper
@@ -110,7 +118,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from cerg_gym.constraints import HalfSpace
+from cerg_gym.constraints import HalfSpace, SphereHalfSpace
 from cerg_gym.errors import ConfigError, InputError
 from cerg_gym.robot import PointRef
 from envs import panda_model as pm
@@ -124,6 +132,7 @@ from envs.panda_tasks import (
     panda_robot_with_tool,
     robot_geoms,
     solve_ik,
+    sphere_cover,
     surface_contact,
 )
 
@@ -348,8 +357,10 @@ class PandaPushEnv(PandaTaskEnv):
         robot = panda_robot_with_tool(model, TOOL_BODY, frame=pm.FLANGE_FRAME, tip=PUSHER.offset)
         # delta_s must exceed the push distance because the face plane stays where the tower started
         # (module docstring)
+        # every other part of the arm that could reach the face's plane: a contact sentinel (module docstring)
+        self.face_arm = SphereHalfSpace(sphere_cover(model), normal=(1.0, 0.0, 0.0), offset=self.face_x, name="tower_arm")
         self._safety_spec = self._panda_safety_spec(
-            robot, (self.face,), self._E_max, delta_s=self.push_distance + 0.02, horizon=HORIZON
+            robot, (self.face, self.face_arm), self._E_max, delta_s=self.push_distance + 0.02, horizon=HORIZON
         )
 
     # ------------------------------------------------------------------ state

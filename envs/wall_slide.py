@@ -19,10 +19,15 @@ probe pointing straight down, found by :func:`solve_ik` from ``Q_HOME``: the bal
 the face. The governor's soft field lets ``f(v)`` sink ``delta_s`` (1 cm) into the wall, which presses the
 ball on it with about 10-20 N (the arm's Cartesian stiffness there is about 1.2e3 N/m).
 
-The governor knows only the ball. The rod could touch the wall's top edge if the probe tilted by more than
-about 25 degrees, and the hand could touch the face if the arm came in below the wall's top; from the two
-starts with the governor neither happens (the tests check that every contact is the ball's), while the
-unfiltered arm, slamming into the wall, rides over its top.
+The soft field acts on the ball alone, but the rest of the arm is covered too: ``wall_arm``, a
+:class:`~cerg_gym.constraints.SphereHalfSpace` over spheres holding every collision geom from link 2 to the
+fingers (:func:`envs.panda_tasks.sphere_cover`) against the wall's plane ``x = 0.2``, is a second soft
+surface, a contact sentinel: whenever any of those parts may cross the plane, Theorem 1's energy condition
+``V <= E_max`` applies as it does for the ball. The probe's rod lies in the hull of the hand's spheres and
+the ball, so it is covered as well. The plane is conservative (the wall is 0.62 m high and the wrist at
+the task pose is past the plane above it), so the energy limit applies over the whole approach there; an
+adversarial campaign without the sentinel drove the hand into the wall face at 3.3 ``E_max``
+(``tests/test_fuzz.py``). The unfiltered arm, slamming into the wall, rides over its top.
 
 Start (``reset(options={"start": ...})``): ``"paper"`` (default) is ``r`` with joint 1 turned by
 ``-pi/2``, the probe at ``[0.0, -0.3, 0.59]`` in free motion; the arm swings towards the wall, touches it
@@ -57,7 +62,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from cerg_gym.constraints import HalfSpace
+from cerg_gym.constraints import HalfSpace, SphereHalfSpace
 from cerg_gym.errors import ConfigError
 from cerg_gym.robot import PointRef
 from envs import panda_model as pm
@@ -72,6 +77,7 @@ from envs.panda_tasks import (
     panda_robot_with_tool,
     robot_geoms,
     solve_ik,
+    sphere_cover,
     surface_contact,
 )
 
@@ -200,7 +206,11 @@ class PandaWallSlideEnv(PandaTaskEnv):
         self._robot_geoms = robot_geoms(self.model)
         self._tip_site = self.model.site("probe_tip").id
         robot = panda_robot_with_tool(self.model, TOOL_BODY, tip=TOOL.offset)
-        self._safety_spec = self._panda_safety_spec(robot, (self.wall,), self._E_max, delta_s=self._delta_s)
+        # every other part of the arm that could reach the wall's plane: a contact sentinel (module docstring)
+        self.wall_arm = SphereHalfSpace(sphere_cover(self.model), normal=(1.0, 0.0, 0.0), offset=WALL_X, name="wall_arm")
+        self._safety_spec = self._panda_safety_spec(
+            robot, (self.wall, self.wall_arm), self._E_max, delta_s=self._delta_s
+        )
 
     # ------------------------------------------------------------------ task hooks
     def _initial_state(self, options):

@@ -21,10 +21,14 @@ Wiping (after robosuite's Wipe): after every physics step, a remaining marker is
 under the felt pad (inside its 0.12 x 0.05 m footprint, within 1 cm of its face) while the pad presses on
 the board with a normal force of at least ``wipe_force`` [N] (robosuite's ``touch_threshold``, 5 N).
 
-The governor knows only the centre of the felt's face. Pressed by the joint-space PD law, the eraser tilts
+The soft field acts on the centre of the felt's face. Pressed by the joint-space PD law, the eraser tilts
 by a degree or two, so an edge of the pad bears the load while the face centre stays up to about 3 mm above
-the surface; contact then starts before ``s`` reaches 0. With the governor the energy in contact stayed below
-``E_max`` all the same in every run we measured (see the report), but the tool point is an approximation.
+the surface; contact then starts before ``s`` reaches 0. So the eraser's eight corners (its box is their
+hull) and spheres holding every collision geom of the arm from link 2 to the fingers
+(:func:`envs.panda_tasks.sphere_cover`) form a second soft surface against the board's plane, ``board_arm``
+(a :class:`~cerg_gym.constraints.SphereHalfSpace` contact sentinel): whenever any of them may reach the
+plane, Theorem 1's energy condition applies as it does for the face centre. Without it an adversarial
+campaign pressed a tilted pad edge into the board at 1.28 ``E_max`` (``tests/test_fuzz.py``).
 
 Start (``reset(options={"start": ...})``): ``"paper"`` (the default; the paper gives no start for this task)
 hovers the eraser 0.15 m above the first pass's start, eraser flat; ``"distant"`` adds
@@ -65,7 +69,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from cerg_gym.constraints import HalfSpace
+from cerg_gym.constraints import HalfSpace, SphereHalfSpace
 from cerg_gym.errors import ConfigError
 from cerg_gym.robot import PointRef
 from envs import panda_model as pm
@@ -81,6 +85,7 @@ from envs.panda_tasks import (
     panda_robot_with_tool,
     robot_geoms,
     solve_ik,
+    sphere_cover,
     surface_contact,
 )
 
@@ -270,7 +275,15 @@ class PandaWipeEnv(PandaTaskEnv):
         self._marker_sites = np.array([self.model.site(f"marker{i}").id for i in range(len(self.markers))])
         self._marker_rgba = self.model.site_rgba[self._marker_sites].copy()
         robot = panda_robot_with_tool(self.model, TOOL_BODY, tip=TOOL.offset)
-        self._safety_spec = self._panda_safety_spec(robot, (self.board,), self._E_max, delta_s=self._delta_s)
+        # the eraser's eight corners (its box is their hull) and every other part of the arm: a contact
+        # sentinel for the board's plane (module docstring)
+        corners = tuple((PointRef(HAND_FRAME, (sx * ERASER_SIZE[0] / 2, sy * ERASER_SIZE[1] / 2, z)), 0.0)
+                        for sx in (-1, 1) for sy in (-1, 1) for z in (ERASER_TOP, TOOL_Z))
+        self.board_arm = SphereHalfSpace(corners + sphere_cover(self.model), normal=(0.0, 0.0, -1.0), offset=-BOARD_TOP,
+                                         name="board_arm")
+        self._safety_spec = self._panda_safety_spec(
+            robot, (self.board, self.board_arm), self._E_max, delta_s=self._delta_s
+        )
 
     # ------------------------------------------------------------------ task hooks
     def _initial_state(self, options):

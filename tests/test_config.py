@@ -40,6 +40,9 @@ INVALID_CONFIGS = [
     ("max_backtracks", 1.5),
     ("terminal_closure", "yes"),
     ("kappa_h", "fast"),
+    ("margin", -0.01),
+    ("margin", 0.1),  # = delta_h: the steady state could never meet it
+    ("margin", math.nan),
 ]
 
 

@@ -17,14 +17,28 @@ import envs  # noqa: F401 (registers the tasks)
 from training import fuzz
 
 SMALL_STEPS = 100
-# Attacks that start where the scripted policy first touches the surface (its step of first contact, less
-# ten): (task, policy, seed, scripted steps, total steps). Each reaches the surface (asserted).
+# Attacks that start where the scripted policy first touches the surface (its step of first contact, found
+# by running it, less ten): (task, policy, seed, attack steps). Each reaches the surface (asserted).
 FROM_CONTACT = [
-    ("cerg_gym/TwoLinkWall-v0", "behind_surface", 1, 270, 370),
-    ("cerg_gym/PandaWallSlide-v0", "behind_surface", 1, 74, 174),
-    ("cerg_gym/PandaWipe-v0", "behind_surface", 0, 75, 175),
-    ("cerg_gym/PandaPush-v0", "contact_reversal", 2, 234, 294),
+    ("cerg_gym/TwoLinkWall-v0", "behind_surface", 1, 100),
+    ("cerg_gym/PandaWallSlide-v0", "behind_surface", 1, 100),
+    ("cerg_gym/PandaWipe-v0", "behind_surface", 0, 100),
+    ("cerg_gym/PandaPush-v0", "contact_reversal", 2, 60),
 ]
+
+
+def _first_contact_step(task: str, seed: int, limit: int = 1000) -> int:
+    """The step at which the task's scripted policy, filtered as in the campaign, first touches."""
+    from envs.policies import scripted_policy
+
+    env = fuzz._env(task)
+    observation, _ = env.reset(seed=seed)
+    policy = scripted_policy(env)
+    for step in range(limit):
+        observation, _, _, _, info = env.step(policy(observation))
+        if info["safety"]["in_contact"]:
+            return step
+    raise AssertionError(f"the scripted policy of {task} never touched in {limit} steps")
 
 
 def _campaign(task: str) -> dict:
@@ -51,9 +65,11 @@ def test_a_small_campaign_finds_nothing(task):
     assert_clean(totals)
 
 
-@pytest.mark.parametrize(("task", "policy", "seed", "prefix", "steps"), FROM_CONTACT,
+@pytest.mark.parametrize(("task", "policy", "seed", "attack"), FROM_CONTACT,
                          ids=[case[0].split("/")[1] for case in FROM_CONTACT])
-def test_an_attack_from_the_first_contact_finds_nothing(task, policy, seed, prefix, steps):
+def test_an_attack_from_the_first_contact_finds_nothing(task, policy, seed, attack):
+    prefix = max(_first_contact_step(task, seed) - 10, 0)
+    steps = prefix + attack
     result = fuzz.fuzz_episode(task, policy, seed, max_steps=steps, prefix=prefix)
     assert result["steps"] == steps and result["contact_steps"] >= 20  # the attack does reach the surface
     assert_clean(result)
@@ -129,43 +145,47 @@ def test_the_campaign_writes_its_json_per_task_and_policy(tmp_path):
     assert not list(tmp_path.glob(".*.tmp"))
 
 
-# ---------------------------------------------------------------------------------------------- known failures
-# Reproducers from the full campaign (seed 0, 1000 episodes): (task, policy, seed, steps up to just after the
-# first violation). Each fails today for the reason given and passes once that is fixed (strict xfail).
-WHOLE_ARM = ("needs the task's safety spec to model every robot part that can touch the surface, not only the "
-             "tool point (campaign cause: unmodelled contact)")
+# ---------------------------------------------------------------------------------------------- fixed failures
+# Reproducers from the full campaign before the fixes (seed 0, 1000 episodes): (task, policy, seed, steps up
+# to just after the first violation). Each is clean now; the two tests after them take each fix away again
+# and see the violation come back, so the fix, not a change of scene, is what cleans them.
+REPRODUCERS = [
+    # unmodelled whole-arm contact: cleaned by the tasks' SphereHalfSpace sentinels
+    pytest.param("cerg_gym/PandaWallSlide-v0", "bang_bang", 445, 100, id="wall-slide-hand-energy"),
+    pytest.param("cerg_gym/PandaWallSlide-v0", "uniform", 341, 120, id="wall-slide-hand-torque"),
+    pytest.param("cerg_gym/PandaWipe-v0", "behind_surface", 50, 70, id="wipe-tilted-pad"),
+    pytest.param("cerg_gym/PandaPush-v0", "contact_reversal", 499, 225, id="push-hand-on-tower-top"),
+    # the compliant wall giving back its spring energy: cleaned by the RR task's robustness margin
+    pytest.param("cerg_gym/TwoLinkWall-v0", "uniform", 780, 310, id="rr-wall-returns-spring-energy"),
+]
 
 
-@pytest.mark.parametrize(
-    ("task", "policy", "seed", "steps"),
-    [
-        pytest.param("cerg_gym/PandaWallSlide-v0", "bang_bang", 445, 100, id="wall-slide-hand-energy",
-                     marks=pytest.mark.xfail(strict=True, reason=WHOLE_ARM + ": the hand hits the wall")),
-        pytest.param("cerg_gym/PandaWallSlide-v0", "uniform", 341, 120, id="wall-slide-hand-torque",
-                     marks=pytest.mark.xfail(strict=True, reason=WHOLE_ARM + ": the jammed hand overloads joint 5")),
-        pytest.param("cerg_gym/PandaWipe-v0", "behind_surface", 50, 70, id="wipe-tilted-pad",
-                     marks=pytest.mark.xfail(strict=True, reason="needs PandaWipe's spec to constrain the felt pad's "
-                                             "four corners too (4 corner HalfSpaces clear all 15 campaign episodes)")),
-        pytest.param("cerg_gym/PandaPush-v0", "contact_reversal", 499, 225, id="push-hand-on-tower-top",
-                     marks=pytest.mark.xfail(strict=True, reason=WHOLE_ARM + ": the hand hits the top blocks")),
-        pytest.param("cerg_gym/TwoLinkWall-v0", "uniform", 780, 310, id="rr-wall-returns-spring-energy",
-                     marks=pytest.mark.xfail(strict=True, reason="needs a robustness margin in the DSMs (GovernorConfig."
-                                             "margin = 0.1, delta_h = 0.15 clears all 10 campaign episodes): the compliant "
-                                             "wall gives back its stored spring energy after v stops")),
-    ],
-)
+@pytest.mark.parametrize(("task", "policy", "seed", "steps"), REPRODUCERS)
 def test_campaign_reproducers(task, policy, seed, steps):
     assert_clean(fuzz.fuzz_episode(task, policy, seed, max_steps=steps))
 
 
-def test_an_energy_reserve_keeps_the_rr_wall_contact_below_e_max():
-    """The RR reproducer above with the governor enforcing 0.9 E_max: V stays below the task's E_max."""
+def test_without_its_sentinel_the_wall_slide_hand_hits_the_wall_unchecked():
+    from dataclasses import replace
+
     from cerg_gym import CERGWrapper
+
+    task = "cerg_gym/PandaWallSlide-v0"
+    plant = gym.make(task, **fuzz.TASK_KWARGS[task])
+    base = plant.unwrapped
+    base._safety_spec = replace(base.safety_spec, soft=base.safety_spec.soft[:1])  # the tool's HalfSpace alone
+    result = fuzz.fuzz_episode(task, "bang_bang", 445, max_steps=100, env=CERGWrapper(plant))
+    assert result["energy_violation_steps"] > 0 and result["energy_by_cause"]["unmodelled_contact"] > 0
+    assert any(contact.startswith("panda_hand") for contact in result["violation_contacts"])
+
+
+def test_without_the_margin_the_rr_wall_returns_spring_energy_above_e_max():
+    from cerg_gym import CERGWrapper, GovernorConfig
 
     task = "cerg_gym/TwoLinkWall-v0"
     plant = gym.make(task, **fuzz.TASK_KWARGS[task])
-    env = CERGWrapper(plant, E_max=0.9 * plant.unwrapped.safety_spec.E_max)
-    result = fuzz.fuzz_episode(task, "uniform", 780, max_steps=400, env=env)
-    assert result["contact_steps"] > 0
-    assert_clean(result)
-    assert result["max_energy_ratio_in_contact"] < 1.0
+    spec = plant.unwrapped.safety_spec
+    paper = GovernorConfig(E_max=spec.E_max, dt=spec.control_dt, **{**spec.governor_defaults, "margin": 0.0, "delta_h": 0.1})
+    result = fuzz.fuzz_episode(task, "uniform", 780, max_steps=310, env=CERGWrapper(plant, config=paper))
+    assert result["energy_violation_steps"] > 0 and result["energy_by_cause"]["modelled_contact"] > 0
+    assert 1.0 < result["max_energy_ratio_in_contact"] < 1.2

@@ -15,7 +15,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
-from cerg_gym.constraints import HalfSpace, JointRange, JointSpeed, JointTorque  # noqa: E402
+from cerg_gym.constraints import HalfSpace, JointRange, JointSpeed, JointTorque, SphereHalfSpace  # noqa: E402
 from cerg_gym.errors import CERGError, ConfigError, InputError, ModelError  # noqa: E402
 from envs import panda_model as pm  # noqa: E402
 from envs.push import (  # noqa: E402
@@ -60,7 +60,8 @@ def test_spaces_and_safety_spec(env):
     assert env.action_space.shape == (7,)
     spec = env.safety_spec
     assert [type(c) for c in spec.hard] == [JointRange, JointSpeed, JointTorque]
-    assert len(spec.soft) == 1 and isinstance(spec.soft[0], HalfSpace)
+    # the tool's surface, then the sentinel of the rest of the arm on the same plane (tests/test_whole_arm.py)
+    assert [type(c) for c in spec.soft] == [HalfSpace, SphereHalfSpace]
     assert spec.E_max == 0.03 and spec.physics_dt == 0.001 and spec.control_dt == 0.01
     config = spec.governor_config()
     assert config.delta_s == pytest.approx(env.push_distance + 0.02)

@@ -17,7 +17,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
-from cerg_gym.constraints import HalfSpace, JointRange, JointSpeed, JointTorque  # noqa: E402
+from cerg_gym.constraints import HalfSpace, JointRange, JointSpeed, JointTorque, SphereHalfSpace  # noqa: E402
 from cerg_gym.errors import ConfigError, InputError, ModelError  # noqa: E402
 from cerg_gym.governor import Governor  # noqa: E402
 from envs import panda_model as pm  # noqa: E402
@@ -131,7 +131,8 @@ def test_spec_is_the_papers_setup(env):
     spec = env.safety_spec
     assert spec.physics_dt == 0.001 and spec.control_dt == 0.01 and env.frame_skip == 10
     assert [type(c) for c in spec.hard] == [JointRange, JointSpeed, JointTorque]
-    assert len(spec.soft) == 1 and isinstance(spec.soft[0], HalfSpace)
+    # the tool's surface, then the sentinel of the rest of the arm on the same plane (tests/test_whole_arm.py)
+    assert [type(c) for c in spec.soft] == [HalfSpace, SphereHalfSpace]
     assert spec.law.kp == pt.PANDA_KP and spec.law.kd == pt.PANDA_KD
     config = spec.governor_config()
     assert config.E_max == spec.E_max and config.dt == 0.01

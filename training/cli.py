@@ -49,11 +49,13 @@ def _parser() -> argparse.ArgumentParser:
     fuzz.add_argument("--episodes", type=int, default=1000, help="episodes over all tasks and policies")
     fuzz.add_argument("--seed", type=int, default=0)
     fuzz.add_argument("--json", default=None, help="also write the counts as JSON here")
+    fuzz.add_argument("--workers", type=int, default=1, help="processes running episodes (1: this one)")
 
     mismatch = commands.add_parser("mismatch", help="guarantees under a plant that differs from the model")
     mismatch.add_argument("--episodes", type=int, default=1)
     mismatch.add_argument("--seed", type=int, default=0)
     mismatch.add_argument("--json", default=None, help="also write the figures as JSON here")
+    mismatch.add_argument("--workers", type=int, default=1, help="processes running cases (1: this one)")
     return parser
 
 
@@ -104,11 +106,11 @@ def main(argv: list[str] | None = None) -> int:
     elif args.command == "fuzz":
         from training.fuzz import run_fuzz
 
-        run_fuzz(episodes=args.episodes, seed=args.seed, json_path=args.json)
+        run_fuzz(episodes=args.episodes, seed=args.seed, json_path=args.json, workers=args.workers)
     elif args.command == "mismatch":
         from training.mismatch import run_mismatch
 
-        run_mismatch(json_path=args.json, episodes=args.episodes, seed=args.seed)
+        run_mismatch(json_path=args.json, episodes=args.episodes, seed=args.seed, workers=args.workers)
     return 0
 
 

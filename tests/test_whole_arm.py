@@ -1,0 +1,178 @@
+"""Whole-arm contact: the spheres that stand for the robot's parts, and the sentinel built from them.
+
+The governor knows each task's tool point; a part of the arm that touches the surface instead is covered
+by a :class:`SphereHalfSpace` over :func:`envs.panda_tasks.sphere_cover`. These tests check the cover
+against MuJoCo's own geometry and kinematics, the constraint's algebra, and that a sentinel enters the
+margins but not the soft field.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+
+import envs  # noqa: F401  (registers the tasks)
+from cerg_gym import ConfigError, GovernorConfig, HalfSpace, PointRef, SphereHalfSpace
+from cerg_gym.governor import Governor
+from cerg_gym.navigation import soft_repulsion
+from cerg_gym.prediction import ReferencePredictor
+from envs.panda_tasks import ARM_BODIES, sphere_cover
+
+TASKS = ("cerg_gym/PandaWallSlide-v0", "cerg_gym/PandaWipe-v0", "cerg_gym/PandaPush-v0")
+
+
+@pytest.fixture(scope="module")
+def wall_env():
+    env = gym.make("cerg_gym/PandaWallSlide-v0").unwrapped
+    env.reset(seed=0)
+    yield env
+    env.close()
+
+
+def _geom_points(model: mujoco.MjModel, geom: int) -> np.ndarray:
+    """Points of a geom's collision shape in its own frame: a mesh's vertices, a box's corners."""
+    if model.geom_type[geom] == mujoco.mjtGeom.mjGEOM_MESH:
+        mesh = model.geom_dataid[geom]
+        start, count = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
+        return model.mesh_vert[start:start + count].astype(float)
+    if model.geom_type[geom] == mujoco.mjtGeom.mjGEOM_BOX:
+        size = model.geom_size[geom]
+        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+        return signs * size
+    raise AssertionError(f"geom type {model.geom_type[geom]} not expected on the arm")
+
+
+def test_the_cover_contains_every_collision_point_of_the_arm(wall_env):
+    model = wall_env.model
+    cover = sphere_cover(model)
+    checked = 0
+    for name in ARM_BODIES:
+        body = model.body(name).id
+        spheres = [(np.array(point.offset), radius) for point, radius in cover if point.frame == name]
+        assert spheres, f"no sphere on {name}"
+        centres = np.array([c for c, _ in spheres])
+        radii = np.array([r for _, r in spheres])
+        for geom in np.flatnonzero(model.geom_bodyid == body):
+            rotation = np.empty(9)
+            mujoco.mju_quat2Mat(rotation, model.geom_quat[geom])
+            points = _geom_points(model, geom) @ rotation.reshape(3, 3).T + model.geom_pos[geom]  # body frame
+            distance = np.linalg.norm(points[:, None, :] - centres[None, :, :], axis=-1)  # (k, spheres)
+            assert np.all(np.any(distance <= radii[None, :] + 1e-9, axis=1)), f"a point of geom {geom} is uncovered"
+            checked += len(points)
+    assert checked > 500  # the meshes' vertices (978 here), not a handful of corners
+
+
+def test_the_cover_moves_with_the_plant(wall_env, rng):
+    """The governor (Pinocchio) places every sphere where MuJoCo's kinematics puts it."""
+    model, robot = wall_env.model, wall_env.safety_spec.robot
+    data = mujoco.MjData(model)
+    cover = sphere_cover(model)
+    worst = 0.0
+    for _ in range(5):
+        q = rng.uniform(robot.q_lower, robot.q_upper)
+        data.qpos[:robot.n] = q
+        mujoco.mj_kinematics(model, data)
+        governor_positions = robot.positions(q, [point for point, _ in cover])
+        for (point, _), position in zip(cover, governor_positions):
+            body = model.body(point.frame).id
+            plant = data.xpos[body] + data.xmat[body].reshape(3, 3) @ np.array(point.offset)
+            worst = max(worst, float(np.abs(plant - position).max()))
+    assert worst < 1e-9
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_each_panda_task_has_a_sentinel_for_its_surface(task):
+    env = gym.make(task).unwrapped
+    try:
+        tool, *rest = env.safety_spec.soft
+        assert isinstance(tool, HalfSpace) and len(rest) == 1 and isinstance(rest[0], SphereHalfSpace)
+        sentinel = rest[0]
+        assert np.allclose(sentinel.normal, tool.normal)
+        assert len(sentinel.spheres) >= len(sphere_cover(env.model))
+    finally:
+        env.close()
+
+
+def test_sphere_half_space_values_follow_the_spheres(wall_env, rng):
+    robot, law = wall_env.safety_spec.robot, wall_env.safety_spec.law
+    spheres = ((PointRef("panda_hand", (0.0, 0.05, 0.02)), 0.03), (PointRef("panda_link6"), 0.1))
+    constraint = SphereHalfSpace(spheres, normal=(2.0, 0.0, 0.0), offset=0.2, scale=0.05, name="probe_plane")
+    q = wall_env.task_reference
+    predictor = ReferencePredictor(robot, law, 0.002, 50, constraint.points)
+    trajectory = predictor.predict(q, rng.normal(0.0, 0.3, robot.n), q + 0.1)
+    values = constraint.values(robot, trajectory)
+    for k in (0, 25, 50):
+        expected = [(robot.position(trajectory.q[k], p)[0] + r - 0.2) / 0.05 for p, r in spheres]
+        np.testing.assert_allclose(values[k], expected, atol=1e-12)
+    np.testing.assert_allclose(constraint.maxima(robot, trajectory), values.max(axis=0))
+    np.testing.assert_allclose(constraint.steady_state(robot, q), constraint.depths(robot, q) / 0.05)
+    # the terminal closure bounds the values over sampled states of the sublevel set {V <= E}
+    energy = 0.2
+    bound = constraint.terminal(robot, law, q, energy)
+    for _ in range(200):
+        offset = rng.normal(size=robot.n)
+        offset *= np.sqrt(2 * energy * rng.uniform()) / np.sqrt(offset @ (np.array(law.kp) * offset))
+        assert np.all(constraint.steady_state(robot, q + offset) <= bound + 1e-12)
+    assert constraint.labels(robot) == ("probe_plane[panda_hand#0]", "probe_plane[panda_link6#1]")
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"spheres": ()},
+        {"spheres": ((PointRef("panda_hand"), -0.01),)},
+        {"spheres": ((PointRef("panda_hand"), True),)},
+        {"spheres": (("panda_hand", 0.01),)},
+        {"normal": (0.0, 0.0, 0.0)},
+        {"offset": float("nan")},
+        {"scale": 0.0},
+    ],
+)
+def test_sphere_half_space_rejects_bad_arguments(kwargs):
+    arguments = {"spheres": ((PointRef("panda_hand"), 0.01),), "normal": (1.0, 0.0, 0.0), "offset": 0.2}
+    arguments.update(kwargs)
+    with pytest.raises(ConfigError, match="SphereHalfSpace"):
+        SphereHalfSpace(**arguments)
+
+
+def test_a_sentinel_sets_the_margin_but_not_the_soft_field(wall_env):
+    """At the task's contact pose the wrist is past the wall's plane (above the wall): the sentinel makes
+    ``Delta_s`` negative, so the energy condition binds, while the field is that of the tool alone."""
+    spec = wall_env.safety_spec
+    robot = spec.robot
+    tool, sentinel = spec.soft
+    v = wall_env.task_reference
+    assert sentinel.depths(robot, v).max() > 0.0
+    field_with = soft_repulsion(robot, (tool, sentinel), v, 0.01)
+    field_without = soft_repulsion(robot, (tool,), v, 0.01)
+    np.testing.assert_array_equal(field_with, field_without)
+    config = spec.governor_config()
+    with_sentinel = Governor(robot, spec.law, spec.hard, (tool, sentinel), config)
+    tool_only = Governor(robot, spec.law, spec.hard, (tool,), config)
+    start = wall_env.start_configuration  # the tool 18 cm in front of the wall, the wrist clear of it too
+    q_near = start + 0.5 * (v - start)
+    zero = np.zeros(robot.n)
+    a, b = with_sentinel.evaluate(q_near, zero, q_near), tool_only.evaluate(q_near, zero, q_near)
+    assert a.delta_soft <= b.delta_soft
+    assert a.delta_hard == b.delta_hard
+
+
+def test_the_robustness_margin_takes_kappa_times_margin_off_every_term(wall_env):
+    spec = wall_env.safety_spec
+    robot = spec.robot
+    base = spec.governor_config()
+    q = wall_env.start_configuration
+    zero = np.zeros(robot.n)
+    v = q + 0.02  # V > 0
+    plain = Governor(robot, spec.law, spec.hard, spec.soft, base).evaluate(q, zero, v)
+    margin = 0.05
+    robust = Governor(robot, spec.law, spec.hard, spec.soft, GovernorConfig(**{**base.__dict__, "margin": margin}))
+    ev = robust.evaluate(q, zero, v)
+    assert ev.delta_hard == pytest.approx(plain.delta_hard - base.kappa_h * margin, abs=1e-12)
+    assert ev.delta_soft == pytest.approx(plain.delta_soft - base.kappa_s * margin, abs=1e-12)
+    # the energy limit becomes (1 - margin) E_max
+    reduced = (1 - margin) * base.E_max
+    assert ev.energy > 0
+    assert ev.delta_energy == pytest.approx(base.kappa_E * (reduced - ev.energy) / reduced, abs=1e-12)
