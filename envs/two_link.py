@@ -48,8 +48,10 @@ CONTROL_DT = 0.01  # [s]
 # has only the (slower) reference predictor and predicts at 2 ms.
 # Robustness margin 0.1 (GovernorConfig.margin; delta_h 0.15 > margin): the compliant wall stores spring
 # energy that the governor's V does not count and gives it back after contact, so V is kept to 0.9 E_max.
-# An impact at the largest force V <= E_max allows (about 16 N) stores 1/2 F^2 / K = 0.064 J = 0.13 E_max;
-# without the margin the fuzz campaign found V up to 1.09 E_max in contact.
+# Without the margin the fuzz campaign found V up to 1.09 E_max in contact (tests/test_fuzz.py); the
+# margin is that measured need, not a bound: the wall could store all of V at an impact. It costs speed
+# (peak force 20 N instead of 25 N with the end-effector law) and leaves the end-effector law's v at rest
+# 0.5 % deeper than eq. 20 (the paper's governor, margin 0, meets it to 0.1 %).
 TWO_LINK_GOVERNOR = {
     "joint": {"delta_s": 0.1, "horizon": 1.5, "prediction_dt": PHYSICS_DT, "margin": 0.1, "delta_h": 0.15},
     "end_effector": {"delta_s": 0.1, "horizon": 1.5, "prediction_dt": 0.002, "margin": 0.1, "delta_h": 0.15},

@@ -63,9 +63,20 @@ def test_end_effector_control_reaches_the_cartesian_projection_and_eq_20(cases):
     # the tool rests on the wall (sunk by F/K) at the height of f(v): the Cartesian projection of f(v)
     assert tool[0] == pytest.approx(WALL_X + force / 2000.0, abs=1e-4)
     assert tool[1] == pytest.approx(reference[1], abs=2e-3)
-    # eq. 20, F_ss = kp delta_s, exact once the wall's own compliance is put in series
-    assert force == pytest.approx(summary["eq20_force_series_wall"], rel=2e-3)
+    # eq. 20, F_ss = kp delta_s (the task's robustness margin leaves v at rest 0.5 % deeper; see below)
+    assert force == pytest.approx(summary["eq20_force_series_wall"], rel=0.01)
     assert force == pytest.approx(summary["eq20_force"], rel=0.01)
+
+
+def test_the_papers_governor_meets_eq_20_with_the_wall_in_series():
+    """Without the robustness margin (the paper's governor), eq. 20 holds to 0.2 % once the wall's own
+    compliance is put in series."""
+    from cerg_gym import GovernorConfig
+    from envs.two_link import CONTROL_DT, TWO_LINK_GOVERNOR
+
+    paper = GovernorConfig(E_max=0.5, dt=CONTROL_DT, **{**TWO_LINK_GOVERNOR["end_effector"], "margin": 0.0})
+    summary = run_case("end_effector", "cerg", config=paper)["summary"]
+    assert summary["steady_contact_force"] == pytest.approx(summary["eq20_force_series_wall"], rel=2e-3)
 
 
 def test_joint_control_rests_in_static_balance_with_the_wall(cases, rr_robot, rr_joint_law):
