@@ -42,7 +42,9 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
 def _jit(function):
     if not AVAILABLE:
         return function
-    return numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")(function)
+    # "contract" lets LLVM fuse a * b + c into one FMA (about 10 % faster, differences ~1e-15); none of
+    # the flags that assume finite values, so a diverging prediction is still seen as non-finite
+    return numba.njit(cache=True, nogil=True, fastmath={"contract"}, error_model="numpy")(function)
 
 
 @_jit
