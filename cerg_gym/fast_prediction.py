@@ -549,30 +549,42 @@ class ChainPredictor(_RebuiltWhenUnpickled, Predictor):
 
     def predict_batch(self, qs: np.ndarray, qds: np.ndarray, vs: np.ndarray) -> list[Trajectory]:
         """One trajectory per row of ``qs``, ``qds`` [rad, rad/s] and ``vs`` [rad], shapes (B, n), B >= 1,
-        split over ``nthread`` threads (the kernel releases the GIL). Row ``b`` equals
-        ``predict(qs[b], qds[b], vs[b])`` bit for bit.
+        split over ``nthread`` threads, the calling one and ``nthread - 1`` pool threads (the kernel
+        releases the GIL). Row ``b`` equals ``predict(qs[b], qds[b], vs[b])`` bit for bit.
         """
-        qs, qds, vs = (_checked_rows(self.robot, x, name) for x, name in ((qs, "qs"), (qds, "qds"), (vs, "vs")))
-        if not qs.shape == qds.shape == vs.shape:
-            raise InputError(f"qs, qds and vs must have one shape, got {qs.shape}, {qds.shape} and {vs.shape}")
+        qs, qds, vs = self._checked_batch(qs, qds, vs)
         batch = qs.shape[0]
         rows, extremes = self._buffers(batch)
         workers = min(self.nthread, batch)
         if workers < 2:
             chain_kernel.rollout_batch(self._params, qs, qds, vs, self.dt, rows, extremes)
         else:
-            if self._pool is None:
-                self._pool = ThreadPoolExecutor(max_workers=self.nthread, thread_name_prefix="cerg-chain")
+            # the calling thread integrates the first share itself rather than wait: a pool thread needs
+            # the GIL to start and to finish its share, and would wait for it behind a busy caller
             bounds = np.linspace(0, batch, workers + 1).round().astype(int)
+            pool = self._threads()
             jobs = [
-                self._pool.submit(
+                pool.submit(
                     chain_kernel.rollout_batch, self._params, qs[a:b], qds[a:b], vs[a:b], self.dt, rows[a:b], extremes[a:b]
                 )
-                for a, b in zip(bounds[:-1], bounds[1:])
+                for a, b in zip(bounds[1:-1], bounds[2:])
             ]
+            a, b = bounds[0], bounds[1]
+            chain_kernel.rollout_batch(self._params, qs[a:b], qds[a:b], vs[a:b], self.dt, rows[a:b], extremes[a:b])
             for job in jobs:
                 job.result()
         return [self._trajectory(block, ends) for block, ends in zip(rows, extremes)]
+
+    def _checked_batch(self, qs, qds, vs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        qs, qds, vs = (_checked_rows(self.robot, x, name) for x, name in ((qs, "qs"), (qds, "qds"), (vs, "vs")))
+        if not qs.shape == qds.shape == vs.shape:
+            raise InputError(f"qs, qds and vs must have one shape, got {qs.shape}, {qds.shape} and {vs.shape}")
+        return qs, qds, vs
+
+    def _threads(self) -> ThreadPoolExecutor:
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=self.nthread - 1, thread_name_prefix="cerg-chain")
+        return self._pool
 
     def _buffers(self, batch: int) -> tuple[np.ndarray, np.ndarray]:
         """Fresh output arrays: rows (B, N + 1, columns) and extremes (B, 2, 3n)."""
