@@ -600,6 +600,7 @@ class ChainPredictor(_RebuiltWhenUnpickled, Predictor):
         extremes = Extremes(
             bool(np.isfinite(rows[-1]).all()),
             ends[0, :n], ends[1, :n], ends[0, n : 2 * n], ends[1, n : 2 * n], ends[0, 2 * n :], ends[1, 2 * n :],
+            packed=ends,
         )
         return Trajectory(
             rows[:, :n], rows[:, n : 2 * n], rows[:, 2 * n : 3 * n], MappingProxyType(points), self.dt,

@@ -34,6 +34,7 @@ from cerg_gym.constraints import Constraint, HalfSpace
 from cerg_gym.controllers import ControllerLaw, JointPD
 from cerg_gym import chain_kernel
 from cerg_gym.errors import ConfigError, ModelError
+from cerg_gym.fast_margins import FusedMargin
 from cerg_gym.fast_prediction import ChainPredictor, RolloutPredictor
 from cerg_gym.margins import Margin, compose, energy_margin, trajectory_margin
 from cerg_gym.navigation import attraction, hard_repulsion, soft_repulsion
@@ -199,6 +200,9 @@ class Governor:
         if missing:
             raise ConfigError(f"the predictor does not record the constrained points {sorted(map(str, missing))}")
         self.predictor = predictor
+        # trajectory_margin of each list in one compiled call where it applies (same Margin, bit for bit)
+        self._fused_hard = FusedMargin.build(robot, law, self.hard_constraints)
+        self._fused_soft = FusedMargin.build(robot, law, self.active_soft)
         self._v: np.ndarray | None = None
         self._last: Evaluation | None = None
         self._field_cache: tuple[tuple[bytes, bytes], np.ndarray] | None = None
@@ -241,9 +245,9 @@ class Governor:
         if config.terminal_closure:
             terminal_energy = (float(recorded[-1]) if recorded is not None
                                else law.energy(robot, trajectory.q[-1], trajectory.qd[-1], v))
-        hard = trajectory_margin(robot, law, self.hard_constraints, trajectory, v, terminal_energy, config.kappa_h)
+        hard = self._margin(self._fused_hard, self.hard_constraints, trajectory, v, terminal_energy, config.kappa_h)
         if self.active_soft:
-            soft = trajectory_margin(robot, law, self.active_soft, trajectory, v, terminal_energy, config.kappa_s)
+            soft = self._margin(self._fused_soft, self.active_soft, trajectory, v, terminal_energy, config.kappa_s)
             delta_energy = energy_margin(energy, config.E_max, config.kappa_E)
         else:  # no surface to respect (erg, erg-strict, or none in the scene): the OR term is vacuous
             soft, delta_energy = Margin(np.inf, ""), np.inf
@@ -253,6 +257,14 @@ class Governor:
         else:
             binding = f"soft:{soft.binding}" if soft.value >= delta_energy else "energy"
         return Evaluation(delta, hard.value, soft.value, delta_energy, binding, energy, trajectory)
+
+    def _margin(self, fused, constraints, trajectory, v, terminal_energy, kappa) -> Margin:
+        """``trajectory_margin`` of ``constraints``: by ``fused`` (their :class:`FusedMargin`, or ``None``)
+        when it applies to this trajectory, else the readable path; the same Margin either way."""
+        margin = fused(trajectory, v, terminal_energy, kappa) if fused is not None else None
+        if margin is None:
+            margin = trajectory_margin(self.robot, self.law, constraints, trajectory, v, terminal_energy, kappa)
+        return margin
 
     def field(self, v: np.ndarray, r: np.ndarray) -> np.ndarray:
         """The navigation field ``rho(v, r)`` of this mode; shape (n,).

@@ -31,6 +31,9 @@ class Extremes:
         finite: every recorded value (q, qd, u, points) is finite; when not, the extremes are undefined
             and a diverged prediction must certify nothing.
         q_min, q_max [rad], qd_min, qd_max [rad/s], u_min, u_max [N m]: shapes (n,).
+        packed: the same numbers as one array (2, 3n), row 0 the minima and row 1 the maxima of
+            ``q``, ``qd``, ``u`` (the layout the chain kernel fills), when the predictor has it; ``None``
+            otherwise.
     """
 
     finite: bool
@@ -40,6 +43,7 @@ class Extremes:
     qd_max: np.ndarray
     u_min: np.ndarray
     u_max: np.ndarray
+    packed: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

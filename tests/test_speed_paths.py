@@ -10,6 +10,7 @@ import pytest
 from cerg_gym import GovernorConfig, HalfSpace, JointRange, JointSpeed, JointTorque
 from cerg_gym import chain_kernel
 from cerg_gym.controllers import JointPD
+from cerg_gym.fast_margins import FusedMargin
 from cerg_gym.fast_prediction import ChainPredictor
 from cerg_gym.governor import Governor
 from cerg_gym.margins import trajectory_margin
@@ -90,6 +91,71 @@ def test_a_non_finite_sample_takes_the_per_sample_path_and_certifies_nothing(pan
     points = {pm.TCP: np.where(np.arange(151)[:, None] > 70, -np.inf, trajectory.points[pm.TCP])}
     broken = Trajectory(trajectory.q, trajectory.qd, trajectory.u, MappingProxyType(points), trajectory.dt)
     assert trajectory_margin(panda, PANDA_LAW, (WALL,), broken, v, 0.1, 2.0).value == -np.inf
+
+
+@needs_numba
+def test_the_fused_margin_is_trajectory_margin_bit_for_bit(panda):
+    """Over random states (some far outside the limits, so that every kind of component binds somewhere),
+    on the kernel's trajectories (packed extremes) and the reference's (extremes from the arrays), with
+    and without the terminal closure, zero, negative and positive energies: the same value, binding and
+    terminal flag as trajectory_margin, exactly."""
+    rng = np.random.default_rng(11)
+    near_wall = HalfSpace(pm.TCP, normal=(1.0, 0.2, -0.3), offset=0.3, scale=0.05, name="slanted")
+    lists = (HARD, (WALL,), (*HARD, WALL), (JointTorque(), near_wall, JointRange(scale=0.4), WALL),
+             (JointSpeed(), JointRange(scale=0.4)), (JointRange(), near_wall))
+    chain = ChainPredictor(panda, PANDA_LAW, 0.002, 150, (pm.TCP,), nthread=0)
+    lower, upper = np.maximum(panda.q_lower, -np.pi), np.minimum(panda.q_upper, np.pi)
+    bindings = set()
+    for trial in range(12):
+        q = rng.uniform(lower, upper)
+        v = np.clip(q + rng.uniform(-0.8, 0.8, panda.n), panda.q_lower, panda.q_upper)
+        qd = rng.uniform(-1.2, 1.2, panda.n) * panda.qd_max
+        trajectory = chain.predict(q, qd, v)
+        assert trajectory.extremes.packed is not None
+        if trial % 3 == 0:  # the same samples without the kernel's packed extremes
+            trajectory = Trajectory(trajectory.q, trajectory.qd, trajectory.u, trajectory.points, trajectory.dt)
+        for constraints in lists:
+            fused = FusedMargin.build(panda, PANDA_LAW, constraints)
+            for energy in (None, 0.0, -1.0, float(rng.uniform(0.01, 50.0)), float(trajectory.energy[-1])
+                           if trajectory.energy is not None else 3.0):
+                blocks = []
+                for constraint in constraints:
+                    blocks.append(-constraint.maxima(panda, trajectory))
+                    if energy is not None:
+                        blocks.append(-constraint.terminal(panda, PANDA_LAW, v, energy))
+                every = np.concatenate(blocks)
+                np.testing.assert_array_equal(fused.candidates(trajectory, v, energy)[0], np.where(np.isnan(every), -np.inf, every))
+                expected = trajectory_margin(panda, PANDA_LAW, constraints, trajectory, v, energy, 2.0)
+                got = fused(trajectory, v, energy, 2.0)
+                assert (got.value, got.binding, got.at_terminal) == (
+                    expected.value, expected.binding, expected.at_terminal
+                )
+                bindings.add(got.binding.split("[")[0])
+    assert {"joint_range", "joint_speed", "joint_torque", "wall"} <= bindings, bindings
+
+
+@needs_numba
+@pytest.mark.filterwarnings("ignore:invalid value encountered")
+def test_the_fused_margin_leaves_a_non_finite_prediction_to_the_per_sample_path(panda):
+    chain = ChainPredictor(panda, PANDA_LAW, 0.002, 400, (pm.TCP,), nthread=0)
+    v = np.zeros(7)
+    diverging = chain.predict(v, np.full(7, 1e150), v)  # overflows within a few steps
+    assert not diverging.extremes.finite
+    assert FusedMargin.build(panda, PANDA_LAW, (*HARD, WALL))(diverging, v, 0.1, 2.0) is None
+    governor = Governor(panda, PANDA_LAW, HARD, (WALL,), GovernorConfig(horizon=0.8), predictor=chain)
+    evaluation = governor.evaluate_trajectory(v, np.full(7, 1e150), v, diverging)
+    assert evaluation.delta_hard == -np.inf and evaluation.delta < 0.0
+
+
+def test_the_fused_margin_applies_only_to_what_it_reproduces(panda):
+    from cerg_gym.controllers import EndEffectorPD
+
+    class Tightened(JointSpeed):  # a subclass may change any method: not fused
+        pass
+
+    assert FusedMargin.build(panda, PANDA_LAW, ()) is None
+    assert FusedMargin.build(panda, PANDA_LAW, (JointSpeed(), Tightened())) is None
+    assert FusedMargin.build(panda, EndEffectorPD(pm.TCP, kp=100.0, kd=10.0), HARD) is None
 
 
 @needs_numba
