@@ -352,7 +352,7 @@ class RolloutPredictor(_RebuiltWhenUnpickled, Predictor):
         array = np.asarray(x, dtype=float)
         if array.ndim != 2 or array.shape[0] < 1 or array.shape[1] != self.robot.n:
             raise InputError(f"{name} must have shape (B, {self.robot.n}) with B >= 1, got shape {array.shape}")
-        if not np.all(np.isfinite(array)):
+        if not np.isfinite(array).all():
             raise InputError(f"{name} must be finite, got {array}")
         return array
 
@@ -618,6 +618,6 @@ def _checked_rows(robot: RobotModel, x: np.ndarray, name: str) -> np.ndarray:
     array = np.ascontiguousarray(x, dtype=float)
     if array.ndim != 2 or array.shape[0] < 1 or array.shape[1] != robot.n:
         raise InputError(f"{name} must have shape (B, {robot.n}) with B >= 1, got shape {array.shape}")
-    if not np.all(np.isfinite(array)):
+    if not np.isfinite(array).all():
         raise InputError(f"{name} must be finite, got {array}")
     return array

@@ -287,7 +287,7 @@ class Governor:
         """``r`` clipped to the joint range, and whether it had to be."""
         r = self.robot.check_q(r, "reference r")
         clipped = np.clip(r, self.robot.q_lower, self.robot.q_upper)
-        return clipped, bool(np.any(clipped != r))
+        return clipped, bool((clipped != r).any())
 
     def step(self, q: np.ndarray, qd: np.ndarray, r: np.ndarray, dt: float | None = None) -> GovernorResult:
         """One tick from the measured ``(q, qd)`` towards ``r``; ``dt`` [s] defaults to ``config.dt``."""
@@ -314,7 +314,7 @@ class Governor:
         dt = self.config.dt if dt is None else dt
         v_old = self._v
         step = dt * max(self._last.delta, 0.0) * self.field(v_old, r_clipped)
-        moving = bool(np.any(step != 0.0))
+        moving = bool((step != 0.0).any())
         candidates = tuple(v_old + step / 2.0**halving for halving in range(self.config.max_backtracks + 1)) if moving else ()
         return Tick(q, qd, np.asarray(r, dtype=float), clipped, v_old, candidates)
 

@@ -33,7 +33,7 @@ def hard_repulsion(
     field = np.zeros(robot.n)
     for constraint in constraints:
         weight = np.maximum((zeta + constraint.steady_state(robot, v)) / (zeta - delta_h), 0.0)  # (m,)
-        if np.any(weight > 0):
+        if (weight > 0).any():
             field += weight @ constraint.repulsion(robot, v)
     return field
 

@@ -135,7 +135,7 @@ class RobotModel:
         array = np.asarray(q, dtype=float)
         if array.shape != (self.n,):
             raise InputError(f"{name} must have shape ({self.n},), got shape {array.shape}")
-        if not np.all(np.isfinite(array)):
+        if not np.isfinite(array).all():  # the method: no Python-level wrapper, every tick
             raise InputError(f"{name} must be finite, got {array}")
         return array
 
