@@ -11,7 +11,9 @@ For each Panda task at its default settings (``safety_spec.governor_config()``):
 * ``throughput``: env steps per second, bare and CERG-wrapped, the same recorded actions in the same run,
   alternated; ``wrapped_throughput_ratio`` = wrapped / bare.
 * ``batch_scaling``: member ticks per second of a :class:`~cerg_gym.batch.BatchGovernor` of 1, 2 and 8
-  envs on 1 and 2 threads.
+  envs on 1 and 2 threads, the runs alternated; ``batch_8_two_threads_over_one`` is the median over the
+  repeats of the ratio of a repeat's two batch-of-8 runs (adjacent in time). Two threads can only scale
+  when the second core is free: read it with the load average.
 
 Timings are wall-clock medians over ``repeats`` runs; CPU-time medians of the calling thread are listed
 beside them, because a loaded machine (other processes on the same cores) inflates wall time. The
@@ -157,25 +159,32 @@ def _throughput(env_id: str, actions, repeats: int) -> dict:
 
 
 def _batch_scaling(spec, config, records, batch_ticks: int, repeats: int) -> dict:
+    """Member ticks per second of batches of 1, 2, 8 on 1 and 2 threads. The six runs alternate within
+    each repeat (not all one-thread runs first), so that a change in the machine's load (another process
+    on a core) weighs on both sides of the two-thread / one-thread ratio alike."""
     from cerg_gym.batch import BatchGovernor
 
-    results = {}
-    for threads in (1, 2):
-        for count in (1, 2, 8):
-            batch = BatchGovernor(spec.robot, spec.law, spec.hard, spec.soft, config, count, nthread=threads)
-            rates = []
-            for _ in range(repeats):
-                rows = [records[(7 * i) % len(records)] for i in range(count)]
-                batch.reset(np.array([row[0] for row in rows]), np.array([row[1] for row in rows]))
-                start = time.perf_counter()
-                for t in range(batch_ticks):
-                    rows = [records[(t + 7 * i) % len(records)] for i in range(count)]
-                    batch.step(np.array([row[0] for row in rows]), np.array([row[1] for row in rows]),
-                               np.array([row[2] for row in rows]))
-                rates.append(count * batch_ticks / (time.perf_counter() - start))
-            batch.close()
-            results[f"batch_{count}_threads_{threads}"] = round(float(np.median(rates)), 1)
-    results["batch_8_two_threads_over_one"] = round(results["batch_8_threads_2"] / results["batch_8_threads_1"], 3)
+    layouts = [(threads, count) for count in (1, 2, 8) for threads in (1, 2)]  # the pairs side by side
+    batches = {layout: BatchGovernor(spec.robot, spec.law, spec.hard, spec.soft, config, layout[1], nthread=layout[0])
+               for layout in layouts}
+    rates: dict[tuple[int, int], list[float]] = {layout: [] for layout in layouts}
+    for _ in range(repeats):
+        for (threads, count), batch in batches.items():
+            rows = [records[(7 * i) % len(records)] for i in range(count)]
+            batch.reset(np.array([row[0] for row in rows]), np.array([row[1] for row in rows]))
+            start = time.perf_counter()
+            for t in range(batch_ticks):
+                rows = [records[(t + 7 * i) % len(records)] for i in range(count)]
+                batch.step(np.array([row[0] for row in rows]), np.array([row[1] for row in rows]),
+                           np.array([row[2] for row in rows]))
+            rates[(threads, count)].append(count * batch_ticks / (time.perf_counter() - start))
+    for batch in batches.values():
+        batch.close()
+    results = {f"batch_{count}_threads_{threads}": round(float(np.median(rates[(threads, count)])), 1)
+               for threads, count in layouts}
+    # the ratio of each repeat's pair of runs (adjacent in time), then the median of those ratios
+    pairs = [two / one for two, one in zip(rates[(2, 8)], rates[(1, 8)])]
+    results["batch_8_two_threads_over_one"] = round(float(np.median(pairs)), 3)
     return results
 
 
@@ -209,7 +218,7 @@ def bench_task(env_id: str, quick: bool = False) -> dict:
     result["predictor_differences"] = difference
     result["throughput"] = _throughput(env_id, actions[: 60 if quick else 150], 2 if quick else 5)
     result["wrapped_throughput_ratio"] = result["throughput"]["wrapped_throughput_ratio"]
-    result["batch_scaling"] = _batch_scaling(spec, config, records, 10 if quick else 30, 1 if quick else 3)
+    result["batch_scaling"] = _batch_scaling(spec, config, records, 10 if quick else 30, 1 if quick else 5)
     return result
 
 
