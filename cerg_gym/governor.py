@@ -16,7 +16,8 @@ every applied ``v`` has ``Delta >= 0`` on a prediction from the measured state u
 Speed (DESIGN §5) without changing what is certified: the default predictor is the compiled chain kernel
 where the law allows it (``default_predictor``); ``V(x, v)`` and ``V(x_N, v)`` come with the prediction
 when the predictor records them; the margins reduce the trajectory once per constraint
-(``Constraint.maxima``); the navigation field is kept while ``v`` and ``r`` do not change.
+(``Constraint.maxima``), all in one compiled call for a JointPD law (``cerg_gym.fast_margins``, the same
+``Margin`` bit for bit); the navigation field is kept while ``v`` and ``r`` do not change.
 
 Modes: ``cerg`` (Theorem 1), ``erg`` (hard constraints only; soft surfaces ignored), ``erg-strict``
 (soft surfaces treated as hard constraints, so they are never touched).
