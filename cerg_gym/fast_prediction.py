@@ -44,6 +44,7 @@ model compiled anew, when unpickled (the robot model pickles; ``robot.source`` m
 
 from __future__ import annotations
 
+import itertools
 import os
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -559,20 +560,24 @@ class ChainPredictor(_RebuiltWhenUnpickled, Predictor):
         if workers < 2:
             chain_kernel.rollout_batch(self._params, qs, qds, vs, self.dt, rows, extremes)
         else:
-            # the calling thread integrates the first share itself rather than wait: a pool thread needs
-            # the GIL to start and to finish its share, and would wait for it behind a busy caller
-            bounds = np.linspace(0, batch, workers + 1).round().astype(int)
+            # Rows are handed out one at a time to whichever thread is free, the calling one included (it
+            # would otherwise only wait): a static split would wait for the slowest share, and a core
+            # shared with another process makes its share slow. next() of a count is atomic under the GIL.
+            next_rows = itertools.count()
+
+            def integrate_rows() -> None:
+                for b in next_rows:
+                    if b >= batch:
+                        return
+                    chain_kernel.rollout_batch(self._params, qs[b : b + 1], qds[b : b + 1], vs[b : b + 1], self.dt,
+                                               rows[b : b + 1], extremes[b : b + 1])
+
             pool = self._threads()
-            jobs = [
-                pool.submit(
-                    chain_kernel.rollout_batch, self._params, qs[a:b], qds[a:b], vs[a:b], self.dt, rows[a:b], extremes[a:b]
-                )
-                for a, b in zip(bounds[1:-1], bounds[2:])
-            ]
-            a, b = bounds[0], bounds[1]
-            chain_kernel.rollout_batch(self._params, qs[a:b], qds[a:b], vs[a:b], self.dt, rows[a:b], extremes[a:b])
-            for job in jobs:
-                job.result()
+            jobs = [pool.submit(integrate_rows) for _ in range(workers - 1)]
+            integrate_rows()
+            for job in jobs:  # a job not started yet has nothing left to do: no wait for its thread
+                if not job.cancel():
+                    job.result()
         return [self._trajectory(block, ends) for block, ends in zip(rows, extremes)]
 
     def _checked_batch(self, qs, qds, vs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
