@@ -5,7 +5,8 @@ For each Panda task at its default settings (``safety_spec.governor_config()``):
 * ``tick_*``: governor tick median and p95 [µs] with the reference predictor and with the fast default
   one (and the MuJoCo rollout, for comparison), on the same recorded ticks of a scripted episode: each
   tick is replayed from the recorded governor state, so every predictor filters exactly the same
-  inputs. ``speedup`` is reference median / fast median, at equal horizon and step.
+  inputs; the predictors' passes alternate, so that load changes weigh on each alike. ``speedup`` is
+  reference median / fast median, at equal horizon and step.
 * ``predictor_max_abs_diff``: the largest ``|q_fast - q_reference|`` [rad] over the trajectories of the
   recorded states (same model, dt and steps); the speed, torque and point differences are listed too.
 * ``throughput``: env steps per second, bare and CERG-wrapped, the same recorded actions in the same run,
@@ -97,30 +98,41 @@ def _record_episode(env_id: str, steps: int, seed: int = 0):
     return env, records, actions
 
 
-def _time_ticks(governor, records, repeats: int) -> dict:
-    """Replay ``records`` through ``governor``, each tick from its recorded state; medians over runs."""
-    medians, p95s, cpu, cpu95 = [], [], [], []
-    for _ in range(repeats):
-        wall, thread = [], []
-        for q, qd, r, v, last in records:
-            governor._v, governor._last = v, last  # the recorded state: every predictor sees the same tick
-            governor._field_cache = None
-            w0, c0 = time.perf_counter(), time.thread_time()
-            governor.step(q, qd, r)
-            thread.append(time.thread_time() - c0)
-            wall.append(time.perf_counter() - w0)
-        medians.append(np.median(wall))
-        p95s.append(np.percentile(wall, 95))
-        cpu.append(np.median(thread))
-        cpu95.append(np.percentile(thread, 95))
-    return {
-        "median_us": round(float(np.median(medians)) * 1e6, 1),
-        "p95_us": round(float(np.median(p95s)) * 1e6, 1),
-        "cpu_median_us": round(float(np.median(cpu)) * 1e6, 1),
-        "cpu_p95_us": round(float(np.median(cpu95)) * 1e6, 1),
-        "ticks": len(records),
-        "repeats": repeats,
-    }
+def _tick_pass(governor, records) -> tuple[list[float], list[float]]:
+    """One replay of ``records`` through ``governor``, each tick from its recorded state: wall and
+    thread-CPU seconds per tick."""
+    wall, thread = [], []
+    for q, qd, r, v, last in records:
+        governor._v, governor._last = v, last  # the recorded state: every predictor sees the same tick
+        governor._field_cache = None
+        w0, c0 = time.perf_counter(), time.thread_time()
+        governor.step(q, qd, r)
+        thread.append(time.thread_time() - c0)
+        wall.append(time.perf_counter() - w0)
+    return wall, thread
+
+
+def _time_ticks(runs: dict) -> dict:
+    """``runs``: name -> (governor, records, repeats). The passes alternate between the governors
+    (repeat 1 of each, then repeat 2, ...), so that a change in the machine's load weighs on every
+    governor's figures alike; each figure is the median over that governor's passes."""
+    passes: dict[str, list] = {name: [] for name in runs}
+    for repeat in range(max(repeats for _, _, repeats in runs.values())):
+        for name, (governor, records, repeats) in runs.items():
+            if repeat < repeats:
+                passes[name].append(_tick_pass(governor, records))
+    figures = {}
+    for name, (governor, records, repeats) in runs.items():
+        walls, threads = [wall for wall, _ in passes[name]], [thread for _, thread in passes[name]]
+        figures[name] = {
+            "median_us": round(float(np.median([np.median(w) for w in walls])) * 1e6, 1),
+            "p95_us": round(float(np.median([np.percentile(w, 95) for w in walls])) * 1e6, 1),
+            "cpu_median_us": round(float(np.median([np.median(t) for t in threads])) * 1e6, 1),
+            "cpu_p95_us": round(float(np.median([np.percentile(t, 95) for t in threads])) * 1e6, 1),
+            "ticks": len(records),
+            "repeats": repeats,
+        }
+    return figures
 
 
 def _predictor_difference(governor_fast, governor_reference, records) -> dict:
@@ -207,10 +219,12 @@ def bench_task(env_id: str, quick: bool = False) -> dict:
         "prediction_dt_s": config.prediction_dt,
         "prediction_steps": config.prediction_steps,
         "fast_predictor": type(fast.predictor).__name__,
-        "tick_reference": _time_ticks(reference, reference_records, 1 if quick else 3),
-        "tick_fast": _time_ticks(fast, records, 3 if quick else 7),
-        "tick_rollout": _time_ticks(rollout, records, 1 if quick else 3),
     }
+    result.update(_time_ticks({
+        "tick_reference": (reference, reference_records, 1 if quick else 3),
+        "tick_fast": (fast, records, 3 if quick else 7),
+        "tick_rollout": (rollout, records, 1 if quick else 3),
+    }))
     result["speedup"] = round(result["tick_reference"]["median_us"] / result["tick_fast"]["median_us"], 2)
     result["speedup_cpu"] = round(result["tick_reference"]["cpu_median_us"] / result["tick_fast"]["cpu_median_us"], 2)
     difference = _predictor_difference(fast, reference, records[:: 30 if quick else 10])
