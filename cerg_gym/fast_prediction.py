@@ -44,6 +44,7 @@ model compiled anew, when unpickled (the robot model pickles; ``robot.source`` m
 
 from __future__ import annotations
 
+import itertools
 import os
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -352,7 +353,7 @@ class RolloutPredictor(_RebuiltWhenUnpickled, Predictor):
         array = np.asarray(x, dtype=float)
         if array.ndim != 2 or array.shape[0] < 1 or array.shape[1] != self.robot.n:
             raise InputError(f"{name} must have shape (B, {self.robot.n}) with B >= 1, got shape {array.shape}")
-        if not np.all(np.isfinite(array)):
+        if not np.isfinite(array).all():
             raise InputError(f"{name} must be finite, got {array}")
         return array
 
@@ -549,30 +550,46 @@ class ChainPredictor(_RebuiltWhenUnpickled, Predictor):
 
     def predict_batch(self, qs: np.ndarray, qds: np.ndarray, vs: np.ndarray) -> list[Trajectory]:
         """One trajectory per row of ``qs``, ``qds`` [rad, rad/s] and ``vs`` [rad], shapes (B, n), B >= 1,
-        split over ``nthread`` threads (the kernel releases the GIL). Row ``b`` equals
-        ``predict(qs[b], qds[b], vs[b])`` bit for bit.
+        split over ``nthread`` threads, the calling one and ``nthread - 1`` pool threads (the kernel
+        releases the GIL). Row ``b`` equals ``predict(qs[b], qds[b], vs[b])`` bit for bit.
         """
-        qs, qds, vs = (_checked_rows(self.robot, x, name) for x, name in ((qs, "qs"), (qds, "qds"), (vs, "vs")))
-        if not qs.shape == qds.shape == vs.shape:
-            raise InputError(f"qs, qds and vs must have one shape, got {qs.shape}, {qds.shape} and {vs.shape}")
+        qs, qds, vs = self._checked_batch(qs, qds, vs)
         batch = qs.shape[0]
         rows, extremes = self._buffers(batch)
         workers = min(self.nthread, batch)
         if workers < 2:
             chain_kernel.rollout_batch(self._params, qs, qds, vs, self.dt, rows, extremes)
         else:
-            if self._pool is None:
-                self._pool = ThreadPoolExecutor(max_workers=self.nthread, thread_name_prefix="cerg-chain")
-            bounds = np.linspace(0, batch, workers + 1).round().astype(int)
-            jobs = [
-                self._pool.submit(
-                    chain_kernel.rollout_batch, self._params, qs[a:b], qds[a:b], vs[a:b], self.dt, rows[a:b], extremes[a:b]
-                )
-                for a, b in zip(bounds[:-1], bounds[1:])
-            ]
-            for job in jobs:
-                job.result()
+            # Rows are handed out one at a time to whichever thread is free, the calling one included (it
+            # would otherwise only wait): a static split would wait for the slowest share, and a core
+            # shared with another process makes its share slow. next() of a count is atomic under the GIL.
+            next_rows = itertools.count()
+
+            def integrate_rows() -> None:
+                for b in next_rows:
+                    if b >= batch:
+                        return
+                    chain_kernel.rollout_batch(self._params, qs[b : b + 1], qds[b : b + 1], vs[b : b + 1], self.dt,
+                                               rows[b : b + 1], extremes[b : b + 1])
+
+            pool = self._threads()
+            jobs = [pool.submit(integrate_rows) for _ in range(workers - 1)]
+            integrate_rows()
+            for job in jobs:  # a job not started yet has nothing left to do: no wait for its thread
+                if not job.cancel():
+                    job.result()
         return [self._trajectory(block, ends) for block, ends in zip(rows, extremes)]
+
+    def _checked_batch(self, qs, qds, vs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        qs, qds, vs = (_checked_rows(self.robot, x, name) for x, name in ((qs, "qs"), (qds, "qds"), (vs, "vs")))
+        if not qs.shape == qds.shape == vs.shape:
+            raise InputError(f"qs, qds and vs must have one shape, got {qs.shape}, {qds.shape} and {vs.shape}")
+        return qs, qds, vs
+
+    def _threads(self) -> ThreadPoolExecutor:
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=self.nthread - 1, thread_name_prefix="cerg-chain")
+        return self._pool
 
     def _buffers(self, batch: int) -> tuple[np.ndarray, np.ndarray]:
         """Fresh output arrays: rows (B, N + 1, columns) and extremes (B, 2, 3n)."""
@@ -588,6 +605,7 @@ class ChainPredictor(_RebuiltWhenUnpickled, Predictor):
         extremes = Extremes(
             bool(np.isfinite(rows[-1]).all()),
             ends[0, :n], ends[1, :n], ends[0, n : 2 * n], ends[1, n : 2 * n], ends[0, 2 * n :], ends[1, 2 * n :],
+            packed=ends,
         )
         return Trajectory(
             rows[:, :n], rows[:, n : 2 * n], rows[:, 2 * n : 3 * n], MappingProxyType(points), self.dt,
@@ -605,6 +623,6 @@ def _checked_rows(robot: RobotModel, x: np.ndarray, name: str) -> np.ndarray:
     array = np.ascontiguousarray(x, dtype=float)
     if array.ndim != 2 or array.shape[0] < 1 or array.shape[1] != robot.n:
         raise InputError(f"{name} must have shape (B, {robot.n}) with B >= 1, got shape {array.shape}")
-    if not np.all(np.isfinite(array)):
+    if not np.isfinite(array).all():
         raise InputError(f"{name} must be finite, got {array}")
     return array

@@ -16,7 +16,8 @@ every applied ``v`` has ``Delta >= 0`` on a prediction from the measured state u
 Speed (DESIGN §5) without changing what is certified: the default predictor is the compiled chain kernel
 where the law allows it (``default_predictor``); ``V(x, v)`` and ``V(x_N, v)`` come with the prediction
 when the predictor records them; the margins reduce the trajectory once per constraint
-(``Constraint.maxima``); the navigation field is kept while ``v`` and ``r`` do not change.
+(``Constraint.maxima``), all in one compiled call for a JointPD law (``cerg_gym.fast_margins``, the same
+``Margin`` bit for bit); the navigation field is kept while ``v`` and ``r`` do not change.
 
 Modes: ``cerg`` (Theorem 1), ``erg`` (hard constraints only; soft surfaces ignored), ``erg-strict``
 (soft surfaces treated as hard constraints, so they are never touched).
@@ -34,6 +35,7 @@ from cerg_gym.constraints import Constraint, HalfSpace, SphereHalfSpace
 from cerg_gym.controllers import ControllerLaw, JointPD
 from cerg_gym import chain_kernel
 from cerg_gym.errors import ConfigError, ModelError
+from cerg_gym.fast_margins import FusedMargin
 from cerg_gym.fast_prediction import ChainPredictor, RolloutPredictor
 from cerg_gym.margins import Margin, compose, energy_margin, trajectory_margin
 from cerg_gym.navigation import attraction, hard_repulsion, soft_repulsion
@@ -201,6 +203,9 @@ class Governor:
         if missing:
             raise ConfigError(f"the predictor does not record the constrained points {sorted(map(str, missing))}")
         self.predictor = predictor
+        # trajectory_margin of each list in one compiled call where it applies (same Margin, bit for bit)
+        self._fused_hard = FusedMargin.build(robot, law, self.hard_constraints)
+        self._fused_soft = FusedMargin.build(robot, law, self.active_soft)
         self._v: np.ndarray | None = None
         self._last: Evaluation | None = None
         self._field_cache: tuple[tuple[bytes, bytes], np.ndarray] | None = None
@@ -243,11 +248,9 @@ class Governor:
         if config.terminal_closure:
             terminal_energy = (float(recorded[-1]) if recorded is not None
                                else law.energy(robot, trajectory.q[-1], trajectory.qd[-1], v))
-        hard = trajectory_margin(robot, law, self.hard_constraints, trajectory, v, terminal_energy, config.kappa_h,
-                                 config.margin)
+        hard = self._margin(self._fused_hard, self.hard_constraints, trajectory, v, terminal_energy, config.kappa_h)
         if self.active_soft:
-            soft = trajectory_margin(robot, law, self.active_soft, trajectory, v, terminal_energy, config.kappa_s,
-                                     config.margin)
+            soft = self._margin(self._fused_soft, self.active_soft, trajectory, v, terminal_energy, config.kappa_s)
             delta_energy = energy_margin(energy, config.E_max * (1.0 - config.margin), config.kappa_E)
         else:  # no surface to respect (erg, erg-strict, or none in the scene): the OR term is vacuous
             soft, delta_energy = Margin(np.inf, ""), np.inf
@@ -257,6 +260,17 @@ class Governor:
         else:
             binding = f"soft:{soft.binding}" if soft.value >= delta_energy else "energy"
         return Evaluation(delta, hard.value, soft.value, delta_energy, binding, energy, trajectory)
+
+    def _margin(self, fused, constraints, trajectory, v, terminal_energy, kappa) -> Margin:
+        """``trajectory_margin`` of ``constraints``: by ``fused`` (their :class:`FusedMargin`, or ``None``)
+        when it applies to this trajectory, else the readable path; the same Margin either way. The
+        robustness margin ``config.margin`` is then taken off: ``kappa (min(-c) - margin)``."""
+        margin = fused(trajectory, v, terminal_energy, kappa) if fused is not None else None
+        if margin is None:
+            margin = trajectory_margin(self.robot, self.law, constraints, trajectory, v, terminal_energy, kappa)
+        if self.config.margin:
+            margin = Margin(margin.value - kappa * self.config.margin, margin.binding, margin.at_terminal)
+        return margin
 
     def field(self, v: np.ndarray, r: np.ndarray) -> np.ndarray:
         """The navigation field ``rho(v, r)`` of this mode; shape (n,).
@@ -279,7 +293,7 @@ class Governor:
         """``r`` clipped to the joint range, and whether it had to be."""
         r = self.robot.check_q(r, "reference r")
         clipped = np.clip(r, self.robot.q_lower, self.robot.q_upper)
-        return clipped, bool(np.any(clipped != r))
+        return clipped, bool((clipped != r).any())
 
     def step(self, q: np.ndarray, qd: np.ndarray, r: np.ndarray, dt: float | None = None) -> GovernorResult:
         """One tick from the measured ``(q, qd)`` towards ``r``; ``dt`` [s] defaults to ``config.dt``."""
@@ -306,7 +320,7 @@ class Governor:
         dt = self.config.dt if dt is None else dt
         v_old = self._v
         step = dt * max(self._last.delta, 0.0) * self.field(v_old, r_clipped)
-        moving = bool(np.any(step != 0.0))
+        moving = bool((step != 0.0).any())
         candidates = tuple(v_old + step / 2.0**halving for halving in range(self.config.max_backtracks + 1)) if moving else ()
         return Tick(q, qd, np.asarray(r, dtype=float), clipped, v_old, candidates)
 

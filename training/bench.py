@@ -5,13 +5,16 @@ For each Panda task at its default settings (``safety_spec.governor_config()``):
 * ``tick_*``: governor tick median and p95 [µs] with the reference predictor and with the fast default
   one (and the MuJoCo rollout, for comparison), on the same recorded ticks of a scripted episode: each
   tick is replayed from the recorded governor state, so every predictor filters exactly the same
-  inputs. ``speedup`` is reference median / fast median, at equal horizon and step.
+  inputs; the predictors' passes alternate, so that load changes weigh on each alike. ``speedup`` is
+  reference median / fast median, at equal horizon and step.
 * ``predictor_max_abs_diff``: the largest ``|q_fast - q_reference|`` [rad] over the trajectories of the
   recorded states (same model, dt and steps); the speed, torque and point differences are listed too.
 * ``throughput``: env steps per second, bare and CERG-wrapped, the same recorded actions in the same run,
   alternated; ``wrapped_throughput_ratio`` = wrapped / bare.
 * ``batch_scaling``: member ticks per second of a :class:`~cerg_gym.batch.BatchGovernor` of 1, 2 and 8
-  envs on 1 and 2 threads.
+  envs on 1 and 2 threads, the runs alternated; ``batch_8_two_threads_over_one`` is the median over the
+  repeats of the ratio of a repeat's two batch-of-8 runs (adjacent in time). Two threads can only scale
+  when the second core is free: read it with the load average.
 
 Timings are wall-clock medians over ``repeats`` runs; CPU-time medians of the calling thread are listed
 beside them, because a loaded machine (other processes on the same cores) inflates wall time. The
@@ -95,30 +98,41 @@ def _record_episode(env_id: str, steps: int, seed: int = 0):
     return env, records, actions
 
 
-def _time_ticks(governor, records, repeats: int) -> dict:
-    """Replay ``records`` through ``governor``, each tick from its recorded state; medians over runs."""
-    medians, p95s, cpu, cpu95 = [], [], [], []
-    for _ in range(repeats):
-        wall, thread = [], []
-        for q, qd, r, v, last in records:
-            governor._v, governor._last = v, last  # the recorded state: every predictor sees the same tick
-            governor._field_cache = None
-            w0, c0 = time.perf_counter(), time.thread_time()
-            governor.step(q, qd, r)
-            thread.append(time.thread_time() - c0)
-            wall.append(time.perf_counter() - w0)
-        medians.append(np.median(wall))
-        p95s.append(np.percentile(wall, 95))
-        cpu.append(np.median(thread))
-        cpu95.append(np.percentile(thread, 95))
-    return {
-        "median_us": round(float(np.median(medians)) * 1e6, 1),
-        "p95_us": round(float(np.median(p95s)) * 1e6, 1),
-        "cpu_median_us": round(float(np.median(cpu)) * 1e6, 1),
-        "cpu_p95_us": round(float(np.median(cpu95)) * 1e6, 1),
-        "ticks": len(records),
-        "repeats": repeats,
-    }
+def _tick_pass(governor, records) -> tuple[list[float], list[float]]:
+    """One replay of ``records`` through ``governor``, each tick from its recorded state: wall and
+    thread-CPU seconds per tick."""
+    wall, thread = [], []
+    for q, qd, r, v, last in records:
+        governor._v, governor._last = v, last  # the recorded state: every predictor sees the same tick
+        governor._field_cache = None
+        w0, c0 = time.perf_counter(), time.thread_time()
+        governor.step(q, qd, r)
+        thread.append(time.thread_time() - c0)
+        wall.append(time.perf_counter() - w0)
+    return wall, thread
+
+
+def _time_ticks(runs: dict) -> dict:
+    """``runs``: name -> (governor, records, repeats). The passes alternate between the governors
+    (repeat 1 of each, then repeat 2, ...), so that a change in the machine's load weighs on every
+    governor's figures alike; each figure is the median over that governor's passes."""
+    passes: dict[str, list] = {name: [] for name in runs}
+    for repeat in range(max(repeats for _, _, repeats in runs.values())):
+        for name, (governor, records, repeats) in runs.items():
+            if repeat < repeats:
+                passes[name].append(_tick_pass(governor, records))
+    figures = {}
+    for name, (governor, records, repeats) in runs.items():
+        walls, threads = [wall for wall, _ in passes[name]], [thread for _, thread in passes[name]]
+        figures[name] = {
+            "median_us": round(float(np.median([np.median(w) for w in walls])) * 1e6, 1),
+            "p95_us": round(float(np.median([np.percentile(w, 95) for w in walls])) * 1e6, 1),
+            "cpu_median_us": round(float(np.median([np.median(t) for t in threads])) * 1e6, 1),
+            "cpu_p95_us": round(float(np.median([np.percentile(t, 95) for t in threads])) * 1e6, 1),
+            "ticks": len(records),
+            "repeats": repeats,
+        }
+    return figures
 
 
 def _predictor_difference(governor_fast, governor_reference, records) -> dict:
@@ -157,25 +171,32 @@ def _throughput(env_id: str, actions, repeats: int) -> dict:
 
 
 def _batch_scaling(spec, config, records, batch_ticks: int, repeats: int) -> dict:
+    """Member ticks per second of batches of 1, 2, 8 on 1 and 2 threads. The six runs alternate within
+    each repeat (not all one-thread runs first), so that a change in the machine's load (another process
+    on a core) weighs on both sides of the two-thread / one-thread ratio alike."""
     from cerg_gym.batch import BatchGovernor
 
-    results = {}
-    for threads in (1, 2):
-        for count in (1, 2, 8):
-            batch = BatchGovernor(spec.robot, spec.law, spec.hard, spec.soft, config, count, nthread=threads)
-            rates = []
-            for _ in range(repeats):
-                rows = [records[(7 * i) % len(records)] for i in range(count)]
-                batch.reset(np.array([row[0] for row in rows]), np.array([row[1] for row in rows]))
-                start = time.perf_counter()
-                for t in range(batch_ticks):
-                    rows = [records[(t + 7 * i) % len(records)] for i in range(count)]
-                    batch.step(np.array([row[0] for row in rows]), np.array([row[1] for row in rows]),
-                               np.array([row[2] for row in rows]))
-                rates.append(count * batch_ticks / (time.perf_counter() - start))
-            batch.close()
-            results[f"batch_{count}_threads_{threads}"] = round(float(np.median(rates)), 1)
-    results["batch_8_two_threads_over_one"] = round(results["batch_8_threads_2"] / results["batch_8_threads_1"], 3)
+    layouts = [(threads, count) for count in (1, 2, 8) for threads in (1, 2)]  # the pairs side by side
+    batches = {layout: BatchGovernor(spec.robot, spec.law, spec.hard, spec.soft, config, layout[1], nthread=layout[0])
+               for layout in layouts}
+    rates: dict[tuple[int, int], list[float]] = {layout: [] for layout in layouts}
+    for _ in range(repeats):
+        for (threads, count), batch in batches.items():
+            rows = [records[(7 * i) % len(records)] for i in range(count)]
+            batch.reset(np.array([row[0] for row in rows]), np.array([row[1] for row in rows]))
+            start = time.perf_counter()
+            for t in range(batch_ticks):
+                rows = [records[(t + 7 * i) % len(records)] for i in range(count)]
+                batch.step(np.array([row[0] for row in rows]), np.array([row[1] for row in rows]),
+                           np.array([row[2] for row in rows]))
+            rates[(threads, count)].append(count * batch_ticks / (time.perf_counter() - start))
+    for batch in batches.values():
+        batch.close()
+    results = {f"batch_{count}_threads_{threads}": round(float(np.median(rates[(threads, count)])), 1)
+               for threads, count in layouts}
+    # the ratio of each repeat's pair of runs (adjacent in time), then the median of those ratios
+    pairs = [two / one for two, one in zip(rates[(2, 8)], rates[(1, 8)])]
+    results["batch_8_two_threads_over_one"] = round(float(np.median(pairs)), 3)
     return results
 
 
@@ -198,10 +219,12 @@ def bench_task(env_id: str, quick: bool = False) -> dict:
         "prediction_dt_s": config.prediction_dt,
         "prediction_steps": config.prediction_steps,
         "fast_predictor": type(fast.predictor).__name__,
-        "tick_reference": _time_ticks(reference, reference_records, 1 if quick else 3),
-        "tick_fast": _time_ticks(fast, records, 3 if quick else 7),
-        "tick_rollout": _time_ticks(rollout, records, 1 if quick else 3),
     }
+    result.update(_time_ticks({
+        "tick_reference": (reference, reference_records, 1 if quick else 3),
+        "tick_fast": (fast, records, 3 if quick else 7),
+        "tick_rollout": (rollout, records, 1 if quick else 3),
+    }))
     result["speedup"] = round(result["tick_reference"]["median_us"] / result["tick_fast"]["median_us"], 2)
     result["speedup_cpu"] = round(result["tick_reference"]["cpu_median_us"] / result["tick_fast"]["cpu_median_us"], 2)
     difference = _predictor_difference(fast, reference, records[:: 30 if quick else 10])
@@ -209,7 +232,7 @@ def bench_task(env_id: str, quick: bool = False) -> dict:
     result["predictor_differences"] = difference
     result["throughput"] = _throughput(env_id, actions[: 60 if quick else 150], 2 if quick else 5)
     result["wrapped_throughput_ratio"] = result["throughput"]["wrapped_throughput_ratio"]
-    result["batch_scaling"] = _batch_scaling(spec, config, records, 10 if quick else 30, 1 if quick else 3)
+    result["batch_scaling"] = _batch_scaling(spec, config, records, 10 if quick else 30, 1 if quick else 5)
     return result
 
 
