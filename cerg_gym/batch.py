@@ -26,7 +26,7 @@ from typing import Sequence
 import numpy as np
 
 from cerg_gym.config import GovernorConfig
-from cerg_gym.constraints import Constraint, HalfSpace
+from cerg_gym.constraints import Constraint, HalfSpace, SphereHalfSpace
 from cerg_gym.controllers import ControllerLaw
 from cerg_gym.errors import ConfigError, InputError
 from cerg_gym.governor import Evaluation, Governor, GovernorResult, Tick, default_predictor, governed_points
@@ -55,7 +55,7 @@ class BatchGovernor:
         robot: RobotModel,
         law: ControllerLaw,
         hard: Sequence[Constraint],
-        soft: Sequence[HalfSpace] = (),
+        soft: Sequence[HalfSpace | SphereHalfSpace] = (),
         config: GovernorConfig | None = None,
         count: int = 1,
         *,

@@ -154,7 +154,7 @@ def default_predictor(
 
 
 def governed_points(constraints: Sequence[Constraint]) -> list[PointRef]:
-    """The points a predictor must record for ``constraints`` (those of its half-spaces), in order."""
+    """The points a predictor must record for ``constraints`` (``Constraint.points``), in order."""
     return list(dict.fromkeys(point for c in constraints for point in c.points))
 
 
