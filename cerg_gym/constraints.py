@@ -181,6 +181,24 @@ class JointTorque(Constraint):
         return law.torque_bound(robot, energy, v) / robot.tau_max - 1.0
 
 
+def _set_plane(surface) -> None:
+    """Check a plane constraint's ``normal``, ``offset`` [m] and ``scale`` [m] (errors name the class) and
+    store the normalised normal in ``normal`` (a tuple) and ``_unit`` (a read-only array)."""
+    kind = type(surface).__name__
+    normal = np.asarray(surface.normal, dtype=float)
+    if normal.shape != (3,) or not np.all(np.isfinite(normal)) or np.linalg.norm(normal) < 1e-9:
+        raise ConfigError(f"{kind} normal must be a non-zero finite 3-vector, got {surface.normal!r}")
+    if not np.isfinite(surface.offset):
+        raise ConfigError(f"{kind} offset must be finite [m], got {surface.offset!r}")
+    if not surface.scale > 0:
+        raise ConfigError(f"{kind} scale must be > 0 [m], got {surface.scale!r}")
+    unit = normal / np.linalg.norm(normal)
+    unit.setflags(write=False)
+    object.__setattr__(surface, "normal", tuple(float(x) for x in unit))
+    object.__setattr__(surface, "offset", float(surface.offset))
+    object.__setattr__(surface, "_unit", unit)
+
+
 @dataclass(frozen=True)
 class HalfSpace(Constraint):
     """A point on the robot stays on one side of a plane: ``s(q) = n . p(q) - offset <= 0``.
@@ -201,18 +219,7 @@ class HalfSpace(Constraint):
     _unit: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        normal = np.asarray(self.normal, dtype=float)
-        if normal.shape != (3,) or not np.all(np.isfinite(normal)) or np.linalg.norm(normal) < 1e-9:
-            raise ConfigError(f"HalfSpace normal must be a non-zero finite 3-vector, got {self.normal!r}")
-        if not (np.isfinite(self.offset)):
-            raise ConfigError(f"HalfSpace offset must be finite [m], got {self.offset!r}")
-        if not self.scale > 0:
-            raise ConfigError(f"HalfSpace scale must be > 0 [m], got {self.scale!r}")
-        unit = normal / np.linalg.norm(normal)
-        unit.setflags(write=False)
-        object.__setattr__(self, "normal", tuple(float(x) for x in unit))
-        object.__setattr__(self, "offset", float(self.offset))
-        object.__setattr__(self, "_unit", unit)
+        _set_plane(self)
 
     @property
     def points(self):
@@ -289,6 +296,7 @@ class SphereHalfSpace(Constraint):
     name: str = "sphere_half_space"
     _unit: np.ndarray = field(init=False, repr=False, compare=False)
     _radii: np.ndarray = field(init=False, repr=False, compare=False)
+    _points: tuple[PointRef, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         spheres = tuple(self.spheres)
@@ -298,26 +306,16 @@ class SphereHalfSpace(Constraint):
             if (len(sphere) != 2 or not isinstance(sphere[0], PointRef) or isinstance(sphere[1], bool)
                     or not np.isfinite(sphere[1]) or sphere[1] < 0):
                 raise ConfigError(f"SphereHalfSpace spheres must be (PointRef, radius >= 0 [m]) pairs, got {sphere!r}")
-        normal = np.asarray(self.normal, dtype=float)
-        if normal.shape != (3,) or not np.all(np.isfinite(normal)) or np.linalg.norm(normal) < 1e-9:
-            raise ConfigError(f"SphereHalfSpace normal must be a non-zero finite 3-vector, got {self.normal!r}")
-        if not np.isfinite(self.offset):
-            raise ConfigError(f"SphereHalfSpace offset must be finite [m], got {self.offset!r}")
-        if not self.scale > 0:
-            raise ConfigError(f"SphereHalfSpace scale must be > 0 [m], got {self.scale!r}")
-        unit = normal / np.linalg.norm(normal)
+        _set_plane(self)
         radii = np.array([float(radius) for _, radius in spheres])
-        for array in (unit, radii):
-            array.setflags(write=False)
+        radii.setflags(write=False)
         object.__setattr__(self, "spheres", tuple((point, float(radius)) for point, radius in spheres))
-        object.__setattr__(self, "normal", tuple(float(x) for x in unit))
-        object.__setattr__(self, "offset", float(self.offset))
-        object.__setattr__(self, "_unit", unit)
         object.__setattr__(self, "_radii", radii)
+        object.__setattr__(self, "_points", tuple(point for point, _ in spheres))  # read every tick
 
     @property
     def points(self):
-        return tuple(point for point, _ in self.spheres)
+        return self._points
 
     def labels(self, robot):
         return tuple(f"{self.name}[{point.frame}#{i}]" for i, (point, _) in enumerate(self.spheres))

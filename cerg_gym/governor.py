@@ -194,6 +194,8 @@ class Governor:
         # erg-strict: the surface is a hard constraint (field and margin); erg: it does not exist
         self.hard_constraints = tuple(hard) + (self.soft_surfaces if config.mode == "erg-strict" else ())
         self.active_soft = self.soft_surfaces if config.mode == "cerg" else ()
+        # the soft field (eq. 18) sinks the tool's HalfSpace; SphereHalfSpace sentinels enter the margins only
+        self._field_surfaces = tuple(s for s in self.active_soft if isinstance(s, HalfSpace))
         for constraint in self.hard_constraints + self.active_soft:
             constraint.check(robot, law)
         points = governed_points(self.hard_constraints + self.active_soft)
@@ -284,7 +286,7 @@ class Governor:
         config = self.config
         rho = attraction(v, r, config.eta)
         rho += hard_repulsion(self.robot, self.hard_constraints, v, config.zeta, config.delta_h)
-        rho += soft_repulsion(self.robot, self.active_soft, v, config.delta_s)
+        rho += soft_repulsion(self.robot, self._field_surfaces, v, config.delta_s)
         self._field_cache = (key, rho.copy())
         return rho
 

@@ -38,16 +38,13 @@ def hard_repulsion(
     return field
 
 
-def soft_repulsion(robot: RobotModel, surfaces: Sequence[Constraint], v: np.ndarray, delta_s: float) -> np.ndarray:
+def soft_repulsion(robot: RobotModel, surfaces: Sequence[HalfSpace], v: np.ndarray, delta_s: float) -> np.ndarray:
     """``rho_s = sum_j max(s_j(v) / delta_s, 0) * unit_j(v)`` (eq. 18), ``s_j`` in metres; shape (n,).
 
-    Zero while ``f(v)`` is outside every surface; unit norm at depth ``delta_s``. Only the tool's
-    ``HalfSpace`` surfaces shape ``v``: ``SphereHalfSpace`` sentinels enter the margins, not the field.
+    Zero while ``f(v)`` is outside every surface; unit norm at depth ``delta_s``.
     """
     field = np.zeros(robot.n)
     for surface in surfaces:
-        if not isinstance(surface, HalfSpace):
-            continue
         depth = surface.distance(robot, v)
         if depth > 0:
             field += (depth / delta_s) * surface.repulsion(robot, v)[0]

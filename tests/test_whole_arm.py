@@ -145,12 +145,14 @@ def test_a_sentinel_sets_the_margin_but_not_the_soft_field(wall_env):
     tool, sentinel = spec.soft
     v = wall_env.task_reference
     assert sentinel.depths(robot, v).max() > 0.0
-    field_with = soft_repulsion(robot, (tool, sentinel), v, 0.01)
-    field_without = soft_repulsion(robot, (tool,), v, 0.01)
-    np.testing.assert_array_equal(field_with, field_without)
     config = spec.governor_config()
     with_sentinel = Governor(robot, spec.law, spec.hard, (tool, sentinel), config)
     tool_only = Governor(robot, spec.law, spec.hard, (tool,), config)
+    reference = v + 0.1  # the field sinks the tool at v; the wrist's spheres are past the plane there too
+    field_with = with_sentinel.field(v, reference)
+    field_without = tool_only.field(v, reference)
+    np.testing.assert_array_equal(field_with, field_without)
+    assert np.linalg.norm(soft_repulsion(robot, (tool,), v, 0.01)) > 0  # the tool's field does act at v
     start = wall_env.start_configuration  # the tool 18 cm in front of the wall, the wrist clear of it too
     q_near = start + 0.5 * (v - start)
     zero = np.zeros(robot.n)
