@@ -2,9 +2,11 @@
 
 :class:`BatchGovernor` holds ``count`` independent :class:`~cerg_gym.governor.Governor` states over one
 robot, law, constraint set and config, and one shared predictor. A tick of the whole batch makes at most
-two ``predict_batch`` calls (run on the predictor's threads where it has them):
+two batch predictions (run on the predictor's threads where it has them):
 
-1. every governor's first candidate (its Euler step of eq. 7; its held ``v`` when the step is zero);
+1. every governor's first candidate (its Euler step of eq. 7; its held ``v`` when the step is zero),
+   each member's margins computed as soon as its prediction is ready (``predict_each``), so that this
+   Python work overlaps the threads' prediction of the other members;
 2. for the governors whose first candidate failed certification, all their halvings *and* their held
    ``v`` at once (speculatively: on threads this costs no more latency than one prediction).
 
@@ -116,12 +118,13 @@ class BatchGovernor:
         qs, qds, rs = self._rows(qs, "qs"), self._rows(qds, "qds"), self._rows(rs, "rs")
         ticks: list[Tick] = [g.begin_tick(q, qd, r, dt) for g, q, qd, r in zip(self.governors, qs, qds, rs)]
         firsts = [tick.candidates[0] if tick.candidates else tick.v_old for tick in ticks]
-        trajectories = self.predictor.predict_batch(
-            np.array([t.q for t in ticks]), np.array([t.qd for t in ticks]), np.array(firsts)
-        )
         results: list[GovernorResult | None] = [None] * len(ticks)
         pending = []
-        for i, (governor, tick, first, trajectory) in enumerate(zip(self.governors, ticks, firsts, trajectories)):
+        # each member's margins as soon as its prediction is ready, while the others are predicted
+        for i, trajectory in self.predictor.predict_each(
+            np.array([t.q for t in ticks]), np.array([t.qd for t in ticks]), np.array(firsts)
+        ):
+            governor, tick, first = self.governors[i], ticks[i], firsts[i]
             evaluation = governor.evaluate_trajectory(tick.q, tick.qd, first, trajectory)
             if not tick.candidates:  # v does not move: this was the held v's own evaluation
                 results[i] = governor.finish_tick(tick, None, evaluation)
@@ -130,6 +133,7 @@ class BatchGovernor:
             else:
                 pending.append(i)
         if pending:
+            pending.sort()
             # the remaining halvings and the held v of every failed member, in one batch
             queue = [(i, v) for i in pending for v in (*ticks[i].candidates[1:], ticks[i].v_old)]
             trajectories = self.predictor.predict_batch(

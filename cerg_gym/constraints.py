@@ -35,6 +35,15 @@ if TYPE_CHECKING:
     from cerg_gym.prediction import Trajectory
 
 
+def project(points: np.ndarray, unit: np.ndarray) -> np.ndarray:
+    """``points . unit`` over the last axis, shape (..., 3) -> (...), as ``(x u0 + y u1) + z u2``.
+
+    Written out rather than ``points @ unit`` so the rounding is fixed and no BLAS kernel chooses an
+    order: the compiled margins (``cerg_gym.fast_margins``) form the same expression bit for bit.
+    """
+    return points[..., 0] * unit[0] + points[..., 1] * unit[1] + points[..., 2] * unit[2]
+
+
 def _unit_rows(rows: np.ndarray) -> np.ndarray:
     norms = np.linalg.norm(rows, axis=-1, keepdims=True)
     return np.divide(rows, norms, out=np.zeros_like(rows), where=norms > 1e-12)
@@ -230,7 +239,7 @@ class HalfSpace(Constraint):
 
     def distance_of_points(self, points: np.ndarray) -> np.ndarray:
         """``s`` [m] of world points, shape (..., 3) -> (...)."""
-        return points @ self._unit - self.offset
+        return project(points, self._unit) - self.offset
 
     def distance(self, robot: RobotModel, q: np.ndarray) -> float:
         """``s(q)`` [m]: positive inside the forbidden side."""
@@ -240,7 +249,7 @@ class HalfSpace(Constraint):
         return (self.distance_of_points(trajectory.points[self.point]) / self.scale)[:, None]
 
     def maxima(self, robot, trajectory):
-        along = trajectory.points[self.point] @ self._unit  # (N + 1,)
+        along = project(trajectory.points[self.point], self._unit)  # (N + 1,)
         return np.array([(along.max() - self.offset) / self.scale])
 
     def steady_state(self, robot, v):
@@ -317,19 +326,24 @@ class SphereHalfSpace(Constraint):
     def points(self):
         return self._points
 
+    @property
+    def radii(self) -> np.ndarray:
+        """The spheres' radii [m], in order; shape (m,), read-only."""
+        return self._radii
+
     def labels(self, robot):
         return tuple(f"{self.name}[{point.frame}#{i}]" for i, (point, _) in enumerate(self.spheres))
 
     def depths(self, robot: RobotModel, q: np.ndarray) -> np.ndarray:
         """``n . p_i(q) + r_i - offset`` [m] of every sphere: positive where it crosses the plane; shape (m,)."""
-        return robot.positions(q, self.points) @ self._unit + self._radii - self.offset
+        return project(robot.positions(q, self.points), self._unit) + self._radii - self.offset
 
     def values(self, robot, trajectory):
-        along = np.stack([trajectory.points[point] @ self._unit for point in self.points], axis=1)  # (N + 1, m)
+        along = np.stack([project(trajectory.points[point], self._unit) for point in self.points], axis=1)  # (N + 1, m)
         return (along + self._radii - self.offset) / self.scale
 
     def maxima(self, robot, trajectory):
-        along = np.array([np.max(trajectory.points[point] @ self._unit) for point in self.points])  # (m,)
+        along = np.array([np.max(project(trajectory.points[point], self._unit)) for point in self.points])  # (m,)
         return (along + self._radii - self.offset) / self.scale
 
     def steady_state(self, robot, v):

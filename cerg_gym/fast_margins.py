@@ -1,22 +1,25 @@
 """``trajectory_margin`` for one fixed constraint list under the JointPD law, in one compiled call (DESIGN §5).
 
 On a finite prediction every candidate of ``trajectory_margin`` is a closed-form function of a few
-numbers: the per-joint extremes of ``q``, ``qd``, ``u`` (recorded by the predictor), each half-space's
-maximum, the terminal energy ``V(x_N, v)``, ``v``, ``g(v)`` and each surface's ``s(v)``. A governor ticks
-with the same constraints thousands of times, so :class:`FusedMargin` takes the constants of its list
-once (limits, gains, the sums inside the law's bounds) and evaluates every candidate and the ``argmin``
-in one numba call, instead of a few dozen small numpy calls per constraint.
+numbers: the per-joint extremes of ``q``, ``qd``, ``u`` (recorded by the predictor), the recorded
+positions of the surfaces' points, the terminal energy ``V(x_N, v)``, ``v``, ``g(v)`` and the points'
+positions at ``v``. A governor ticks with the same constraints thousands of times, so
+:class:`FusedMargin` takes the constants of its list once (limits, gains, the sums inside the law's
+bounds, where each surface's points sit in the prediction) and evaluates every candidate and the
+``argmin`` in one numba call, instead of a few dozen small numpy calls per constraint: a whole-arm
+sentinel's 20-30 spheres cost one pass over the recorded points, not a numpy call each.
 
 It is the same computation, not an approximation: each value is formed by the same IEEE operations in
 the same order as ``Constraint.maxima`` / ``Constraint.terminal`` with ``JointPD``'s bounds (no fast-math,
-no FMA), and the half-space maxima, ``g(v)`` and ``s(v)`` are those methods' own numpy and Pinocchio
-calls. So the :class:`~cerg_gym.margins.Margin` equals ``trajectory_margin``'s bit for bit
-(``tests/test_speed_paths.py``). A non-finite prediction is not fused: the caller takes the per-sample
+no FMA; projections as ``constraints.project`` writes them out), and ``g(v)`` and the positions at ``v``
+are those methods' own Pinocchio calls (``RobotModel.positions`` forms each sphere's centre alike
+however the points are grouped, so all sentinels' spheres are placed in one call). So the
+:class:`~cerg_gym.margins.Margin` equals ``trajectory_margin``'s bit for bit (``tests/test_speed_paths.py``). A non-finite prediction is not fused: the caller takes the per-sample
 path, where a non-finite value counts as the worst violation.
 
 Supported: the law exactly :class:`~cerg_gym.controllers.JointPD`; constraints exactly
-:class:`JointRange`, :class:`JointSpeed`, :class:`JointTorque`, :class:`HalfSpace`. Anything else gives
-``FusedMargin.build(...) is None`` and the readable path.
+:class:`JointRange`, :class:`JointSpeed`, :class:`JointTorque`, :class:`HalfSpace`,
+:class:`SphereHalfSpace`. Anything else gives ``FusedMargin.build(...) is None`` and the readable path.
 """
 
 from __future__ import annotations
@@ -26,14 +29,15 @@ from typing import Sequence
 import numpy as np
 
 from cerg_gym import chain_kernel
-from cerg_gym.constraints import Constraint, HalfSpace, JointRange, JointSpeed, JointTorque
+from cerg_gym.constraints import Constraint, HalfSpace, JointRange, JointSpeed, JointTorque, SphereHalfSpace
 from cerg_gym.controllers import ControllerLaw, JointPD
 from cerg_gym.margins import Margin
 from cerg_gym.prediction import Trajectory
 from cerg_gym.robot import RobotModel
 
-_RANGE, _SPEED, _TORQUE, _HALF_SPACE = 0, 1, 2, 3
-_KINDS = {JointRange: _RANGE, JointSpeed: _SPEED, JointTorque: _TORQUE, HalfSpace: _HALF_SPACE}
+_RANGE, _SPEED, _TORQUE, _HALF_SPACE, _SPHERES = 0, 1, 2, 3, 4
+_KINDS = {JointRange: _RANGE, JointSpeed: _SPEED, JointTorque: _TORQUE, HalfSpace: _HALF_SPACE,
+          SphereHalfSpace: _SPHERES}
 # rows of the constant table, each (n,)
 _UPPER, _LOWER, _QD_MAX, _TAU_MAX, _KP, _PD_GAIN, _INVERSE_MASS, _GRAVITY_LIPSCHITZ, _GRAVITY_BOUND = range(9)
 
@@ -46,10 +50,16 @@ def _exact_jit(function):
 
 
 @_exact_jit
-def _candidates(kinds, scales, extremes, v, gravity_v, table, kp_min, surface_maxima, surface_distances,
-                surface_reach, energy, terminal, out):  # pragma: no cover - compiled
+def _candidates(kinds, scales, extremes, v, gravity_v, table, kp_min, block, point_index, point_radius,
+                point_reach, surface_first, surface_unit, surface_offset, positions_v, energy, terminal,
+                out):  # pragma: no cover - compiled
     """Fill ``out`` with ``trajectory_margin``'s candidates (per constraint: along the trajectory, then the
-    terminal closure when ``terminal``), NaN read as ``-inf``; return the index of the first smallest."""
+    terminal closure when ``terminal``), NaN read as ``-inf``; return the index of the first smallest.
+
+    Surface ``s`` (the ``s``-th HalfSpace or SphereHalfSpace of the list) owns points
+    ``surface_first[s] .. surface_first[s + 1] - 1``: point ``p`` is ``block[:, point_index[p]]`` in the
+    prediction, at ``positions_v[p]`` at ``v``, with radius ``point_radius[p]`` and the law's
+    ``sum(reach^2 / kp)`` ``point_reach[p]``."""
     n = v.shape[0]
     e = 0.0 if 0.0 > energy else energy  # Python's max(energy, 0.0), NaN kept
     two_e = 2.0 * e
@@ -88,13 +98,36 @@ def _candidates(kinds, scales, extremes, v, gravity_v, table, kp_min, surface_ma
                     gravity = min(abs(gravity_v[i]) + table[_GRAVITY_LIPSCHITZ, i] * offset_norm, table[_GRAVITY_BOUND, i])
                     out[k + i] = -((pd + gravity) / table[_TAU_MAX, i] - 1.0)
                 k += n
-        else:
-            out[k] = -surface_maxima[surface]
-            k += 1
+        else:  # a plane: the projections (x u0 + y u1) + z u2 of constraints.project
+            u0, u1, u2 = surface_unit[surface, 0], surface_unit[surface, 1], surface_unit[surface, 2]
+            offset = surface_offset[surface]
+            first, last = surface_first[surface], surface_first[surface + 1]
+            m = last - first
+            for p in range(first, last):  # sample by sample (the block's memory order), the largest in out
+                column = point_index[p]
+                out[k + p - first] = block[0, column, 0] * u0 + block[0, column, 1] * u1 + block[0, column, 2] * u2
+            for sample in range(1, block.shape[0]):
+                for p in range(first, last):
+                    column = point_index[p]
+                    value = block[sample, column, 0] * u0 + block[sample, column, 1] * u1 + block[sample, column, 2] * u2
+                    if value > out[k + p - first]:
+                        out[k + p - first] = value
+            for p in range(first, last):
+                along = out[k + p - first]
+                if kind == _HALF_SPACE:
+                    out[k + p - first] = -((along - offset) / scale)
+                else:
+                    out[k + p - first] = -((along + point_radius[p] - offset) / scale)
+            k += m
             if terminal:
-                bound = np.sqrt(two_e * surface_reach[surface])
-                out[k] = -((surface_distances[surface] + bound) / scale)
-                k += 1
+                for p in range(first, last):
+                    at_v = positions_v[p, 0] * u0 + positions_v[p, 1] * u1 + positions_v[p, 2] * u2
+                    bound = np.sqrt(two_e * point_reach[p])
+                    if kind == _HALF_SPACE:
+                        out[k + p - first] = -((at_v - offset + bound) / scale)
+                    else:
+                        out[k + p - first] = -((at_v + point_radius[p] - offset + bound) / scale)
+                k += m
             surface += 1
     best = 0
     for i in range(k):
@@ -131,9 +164,33 @@ class FusedMargin:
         self._kp_min = float(np.min(law.gains(robot)[0]))
         self._kinds = np.array([_KINDS[type(c)] for c in self.constraints], dtype=np.int64)
         self._scales = np.array([getattr(c, "scale", 1.0) for c in self.constraints], dtype=float)
-        self._surfaces = tuple(c for c in self.constraints if type(c) is HalfSpace)
+        # the surfaces' points, surface by surface, with the constants of their terms
+        surfaces = [c for c in self.constraints if type(c) in (HalfSpace, SphereHalfSpace)]
         kp_law = law.gains(robot)[0]
-        self._surface_reach = np.array([np.sum(robot.point_reach(s.point) ** 2 / kp_law) for s in self._surfaces])
+        points, radii, reaches, first = [], [], [], [0]
+        for surface in surfaces:
+            if type(surface) is HalfSpace:  # the law's point_offset_bound sum, formed as it forms it
+                points.append(surface.point), radii.append(0.0)
+                reaches.append(np.sum(robot.point_reach(surface.point) ** 2 / kp_law))
+            else:  # point_offset_bounds' (m, n) reduction
+                points.extend(surface.points), radii.extend(surface.radii)
+                reaches.extend(np.sum(robot.points_reach(surface.points) ** 2 / kp_law, axis=1))
+            first.append(len(points))
+        self._surface_points = tuple(points)
+        # at v, as the readable terms place them: a HalfSpace's point by position(), spheres by positions()
+        self._single_rows = tuple((first[i], s.point) for i, s in enumerate(surfaces) if type(s) is HalfSpace)
+        sphere_rows = [row for i, s in enumerate(surfaces) if type(s) is SphereHalfSpace
+                       for row in range(first[i], first[i + 1])]
+        self._sphere_rows = np.array(sphere_rows, dtype=np.int64)
+        self._sphere_layout = robot.point_layout([points[row] for row in sphere_rows]) if sphere_rows else None
+        self._point_radius = np.array(radii, dtype=float)
+        self._point_reach = np.array(reaches, dtype=float)
+        self._surface_first = np.array(first, dtype=np.int64)
+        self._surface_unit = np.array([s.normal for s in surfaces], dtype=float).reshape(len(surfaces), 3)
+        self._surface_offset = np.array([s.offset for s in surfaces], dtype=float)
+        self._own_index = np.arange(len(points), dtype=np.int64)
+        self._block_keys: tuple | None = None  # the last prediction's point order, and where ours sit in it
+        self._block_index = self._own_index
         labels, at_terminal = [], []
         for constraint in self.constraints:
             names = constraint.labels(robot)
@@ -144,6 +201,8 @@ class FusedMargin:
         self._labels_without = tuple(sum(labels[::2], ()))
         self._count = len(self._labels_with_terminal)
         self._zeros = np.zeros(n)
+        self._no_positions = np.zeros((len(self._surface_points), 3))  # read only with the terminal closure
+        self._no_block = np.zeros((1, 0, 3))
 
     @classmethod
     def build(cls, robot: RobotModel, law: ControllerLaw, constraints: Sequence[Constraint]) -> FusedMargin | None:
@@ -176,12 +235,33 @@ class FusedMargin:
                                np.concatenate([extremes.q_max, extremes.qd_max, extremes.u_max])])
         robot = self.robot
         terminal = terminal_energy is not None
-        surfaces = self._surfaces
-        maxima = np.array([float(s.maxima(robot, trajectory)[0]) for s in surfaces]) if surfaces else self._zeros[:0]
-        distances = (np.array([s.distance(robot, v) for s in surfaces]) if surfaces and terminal
-                     else self._zeros[: len(surfaces)])
+        block, index_in_block = self._points_of(trajectory)
+        positions_v = self._no_positions
+        if terminal and self._surface_points:
+            positions_v = np.empty_like(self._no_positions)
+            for row, point in self._single_rows:
+                positions_v[row] = robot.position(v, point)
+            if self._sphere_layout is not None:
+                positions_v[self._sphere_rows] = robot.positions(v, self._sphere_layout)
         gravity_v = robot.gravity(v) if self._uses_torque and terminal else self._zeros
         out = np.empty(self._count)
-        index = _candidates(self._kinds, self._scales, packed, v, gravity_v, self._table, self._kp_min, maxima,
-                            distances, self._surface_reach, float(terminal_energy) if terminal else 0.0, terminal, out)
+        index = _candidates(self._kinds, self._scales, packed, v, gravity_v, self._table, self._kp_min, block,
+                            index_in_block, self._point_radius, self._point_reach, self._surface_first,
+                            self._surface_unit, self._surface_offset, positions_v,
+                            float(terminal_energy) if terminal else 0.0, terminal, out)
         return (out if terminal else out[: len(self._labels_without)]), int(index)
+
+    def _points_of(self, trajectory: Trajectory) -> tuple[np.ndarray, np.ndarray]:
+        """The recorded positions (N + 1, P, 3) holding the surfaces' points, and each point's index in it:
+        the predictor's own block where it has one (no copy), else the points stacked."""
+        if not self._surface_points:
+            return self._no_block, self._own_index
+        block = trajectory.point_block
+        if block is None:
+            return np.stack([trajectory.points[point] for point in self._surface_points], axis=1), self._own_index
+        keys = tuple(trajectory.points)  # a predictor keeps one order: compared by identity, then cached
+        if keys != self._block_keys:
+            where = {point: i for i, point in enumerate(keys)}
+            self._block_index = np.array([where[point] for point in self._surface_points], dtype=np.int64)
+            self._block_keys = keys
+        return block, self._block_index

@@ -46,10 +46,11 @@ from __future__ import annotations
 
 import itertools
 import os
+import queue
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from types import MappingProxyType
-from typing import Sequence
+from typing import Iterator, Sequence
 
 import mujoco
 import numpy as np
@@ -59,7 +60,7 @@ from mujoco import rollout as mj_rollout
 from cerg_gym import chain_kernel
 from cerg_gym.controllers import ControllerLaw, JointPD
 from cerg_gym.errors import ConfigError, InputError, ModelError
-from cerg_gym.prediction import Extremes, Predictor, Trajectory
+from cerg_gym.prediction import BlockPoints, Extremes, Predictor, Trajectory
 from cerg_gym.robot import PointRef, RobotModel
 
 _FULLPHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -504,6 +505,7 @@ class ChainPredictor(_RebuiltWhenUnpickled, Predictor):
         n = robot.n
         self._columns = 3 * n + 1 + 3 * len(self.points)
         self._point_cols = tuple(slice(3 * n + 1 + 3 * i, 3 * n + 4 + 3 * i) for i in range(len(self.points)))
+        self._point_index = MappingProxyType({point: i for i, point in enumerate(self.points)})
         self._pool: ThreadPoolExecutor | None = None
         self._check_against_pinocchio()
 
@@ -580,6 +582,60 @@ class ChainPredictor(_RebuiltWhenUnpickled, Predictor):
                     job.result()
         return [self._trajectory(block, ends) for block, ends in zip(rows, extremes)]
 
+    def predict_each(self, qs: np.ndarray, qds: np.ndarray, vs: np.ndarray) -> Iterator[tuple[int, Trajectory]]:
+        """:meth:`predict_batch`'s rows as ``(row, trajectory)`` pairs in the order they finish.
+
+        The pool's threads take rows one at a time; the calling thread hands out each finished row and,
+        while none is waiting, integrates the next one itself. So what the caller does with a row (the
+        governor's margins, in Python) runs while the pool integrates others, instead of after the whole
+        batch. Row ``b`` equals ``predict(qs[b], qds[b], vs[b])`` bit for bit.
+        """
+        qs, qds, vs = self._checked_batch(qs, qds, vs)
+        batch = qs.shape[0]
+        rows, extremes = self._buffers(batch)
+        workers = min(self.nthread, batch)
+
+        def integrate(b: int) -> None:
+            chain_kernel.rollout_batch(self._params, qs[b : b + 1], qds[b : b + 1], vs[b : b + 1], self.dt,
+                                       rows[b : b + 1], extremes[b : b + 1])
+
+        if workers < 2:
+            for b in range(batch):
+                integrate(b)
+                yield b, self._trajectory(rows[b], extremes[b])
+            return
+        next_rows, finished = itertools.count(), queue.SimpleQueue()
+
+        def integrate_rows() -> None:
+            try:
+                for b in next_rows:  # next() of a count is atomic under the GIL
+                    if b >= batch:
+                        return
+                    integrate(b)
+                    finished.put(b)
+            except BaseException as error:  # handed to the caller, which would otherwise wait for the row
+                finished.put(error)
+
+        pool = self._threads()
+        jobs = [pool.submit(integrate_rows) for _ in range(workers - 1)]
+        try:
+            for _ in range(batch):
+                try:
+                    b = finished.get_nowait()
+                except queue.Empty:
+                    b = next(next_rows)
+                    if b < batch:
+                        integrate(b)
+                    else:  # every row is taken: wait for the pool's last ones
+                        b = finished.get()
+                if isinstance(b, BaseException):
+                    raise b
+                yield b, self._trajectory(rows[b], extremes[b])
+        finally:
+            for job in jobs:  # the pool's rows are written into this call's buffers: let them end first
+                if not job.cancel():
+                    job.result()
+
     def _checked_batch(self, qs, qds, vs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         qs, qds, vs = (_checked_rows(self.robot, x, name) for x, name in ((qs, "qs"), (qds, "qds"), (vs, "vs")))
         if not qs.shape == qds.shape == vs.shape:
@@ -601,15 +657,15 @@ class ChainPredictor(_RebuiltWhenUnpickled, Predictor):
         rows.setflags(write=False)
         ends.setflags(write=False)
         n = self.robot.n
-        points = {point: rows[:, cols] for point, cols in zip(self.points, self._point_cols)}
         extremes = Extremes(
             bool(np.isfinite(rows[-1]).all()),
             ends[0, :n], ends[1, :n], ends[0, n : 2 * n], ends[1, n : 2 * n], ends[0, 2 * n :], ends[1, 2 * n :],
             packed=ends,
         )
+        block = rows[:, 3 * n + 1 :].reshape(rows.shape[0], len(self.points), 3)  # a view: rows are contiguous
         return Trajectory(
-            rows[:, :n], rows[:, n : 2 * n], rows[:, 2 * n : 3 * n], MappingProxyType(points), self.dt,
-            energy=rows[:, 3 * n], known_extremes=extremes,
+            rows[:, :n], rows[:, n : 2 * n], rows[:, 2 * n : 3 * n], BlockPoints(block, self._point_index), self.dt,
+            energy=rows[:, 3 * n], known_extremes=extremes, point_block=block,
         )
 
     def close(self) -> None:

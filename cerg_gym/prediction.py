@@ -14,7 +14,7 @@ from abc import ABC, abstractmethod
 import math
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Mapping
+from collections.abc import Iterator, Mapping
 
 import numpy as np
 
@@ -46,6 +46,31 @@ class Extremes:
     packed: np.ndarray | None = None
 
 
+class BlockPoints(Mapping):
+    """A trajectory's read-only ``points`` mapping over one block (N + 1, P, 3) of recorded positions:
+    each value is the view ``block[:, i]``, made when asked for, so a prediction that no constraint reads
+    point by point (the compiled margins read the block) costs no per-point work.
+
+    Args:
+        block: the recorded positions, shape (N + 1, P, 3).
+        index: each point's column in ``block``, in recording order (shared by a predictor's trajectories).
+    """
+
+    __slots__ = ("_block", "_index")
+
+    def __init__(self, block: np.ndarray, index: Mapping[PointRef, int]) -> None:
+        self._block, self._index = block, index
+
+    def __getitem__(self, point: PointRef) -> np.ndarray:
+        return self._block[:, self._index[point]]
+
+    def __iter__(self):
+        return iter(self._index)
+
+    def __len__(self) -> int:
+        return len(self._index)
+
+
 @dataclass(frozen=True)
 class Trajectory:
     """A predicted trajectory: ``N + 1`` samples, the first one the initial state.
@@ -60,6 +85,9 @@ class Trajectory:
             predictor computes it alongside the dynamics (``None`` otherwise: ask the law).
         known_extremes: :class:`Extremes` the predictor computed alongside (``None``: computed on first
             use of :attr:`extremes`).
+        point_block: every point's positions in one array (N + 1, P, 3), in the order of ``points``, of
+            which the mapping's arrays are views, where the predictor records them so (``None``
+            otherwise); lets compiled margins read all points without stacking them.
     """
 
     q: np.ndarray
@@ -69,6 +97,7 @@ class Trajectory:
     dt: float
     energy: np.ndarray | None = None
     known_extremes: Extremes | None = field(default=None, repr=False, compare=False)
+    point_block: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @property
     def extremes(self) -> Extremes:
@@ -110,6 +139,12 @@ class Predictor(ABC):
         if qs.ndim != 2 or not qs.shape == qds.shape == vs.shape:
             raise InputError(f"qs, qds and vs must have one shape (B, n), got {qs.shape}, {qds.shape} and {vs.shape}")
         return [self.predict(q, qd, v) for q, qd, v in zip(qs, qds, vs)]
+
+    def predict_each(self, qs: np.ndarray, qds: np.ndarray, vs: np.ndarray) -> Iterator[tuple[int, Trajectory]]:
+        """:meth:`predict_batch` as ``(row, trajectory)`` pairs, each as soon as it is ready: a threaded
+        predictor yields in the order rows finish, so the caller's work on one overlaps the prediction
+        of the others. Every row is yielded once. This default yields the batch's rows in order."""
+        yield from enumerate(self.predict_batch(qs, qds, vs))
 
 
 class ReferencePredictor(Predictor):

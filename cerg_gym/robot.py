@@ -41,6 +41,26 @@ class PointRef:
     offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
+@dataclass(frozen=True, eq=False)
+class PointLayout:
+    """Points on the kinematic tree, from :meth:`RobotModel.point_layout`.
+
+    Attributes:
+        points: the points, in order.
+        joints: the joints that carry them (0 is the fixed base), sorted.
+        rows: each point's joint as an index into ``joints``; shape (m,).
+        offsets: each point in its joint's frame [m]; shape (m, 3).
+    """
+
+    points: tuple[PointRef, ...]
+    joints: tuple[int, ...]
+    rows: np.ndarray
+    offsets: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+
 class RobotModel:
     """A fixed-base serial arm with revolute joints, on Pinocchio.
 
@@ -82,6 +102,7 @@ class RobotModel:
         self._frame_ids: dict[str, int] = {}
         self._reaches: dict[PointRef, np.ndarray] = {}
         self._reach_tables: dict[tuple[PointRef, ...], np.ndarray] = {}
+        self._layouts: dict[tuple[PointRef, ...], PointLayout] = {}
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -157,12 +178,37 @@ class RobotModel:
         placement = pin.updateFramePlacement(self.model, self.data, fid)
         return placement.act(np.asarray(point.offset, dtype=float))
 
-    def positions(self, q: np.ndarray, points: Sequence[PointRef]) -> np.ndarray:
-        """World positions [m] of ``points`` at ``q`` from one forward kinematics; shape (len(points), 3)."""
-        fids = [self.frame_id(point.frame) for point in points]
+    def positions(self, q: np.ndarray, points: Sequence[PointRef] | PointLayout) -> np.ndarray:
+        """World positions [m] of ``points`` (or of a :meth:`point_layout`) at ``q`` from one forward
+        kinematics; shape (len(points), 3).
+
+        Each point is a fixed offset in its parent joint's frame, so one placement per joint is read, not
+        one per point, and every row is formed by the same elementwise operations whatever the other
+        rows: a point's position is equal bit for bit however the points are grouped.
+        """
+        layout = points if isinstance(points, PointLayout) else self.point_layout(points)
         pin.forwardKinematics(self.model, self.data, q)
-        return np.array([pin.updateFramePlacement(self.model, self.data, fid).act(np.asarray(point.offset, dtype=float))
-                         for fid, point in zip(fids, points)]).reshape(len(fids), 3)
+        placements = self.data.oMi
+        poses = np.array([placements[joint].homogeneous for joint in layout.joints])[layout.rows]  # (m, 4, 4)
+        local = layout.offsets
+        return (poses[:, :3, 0] * local[:, None, 0] + poses[:, :3, 1] * local[:, None, 1]
+                + poses[:, :3, 2] * local[:, None, 2] + poses[:, :3, 3])
+
+    def point_layout(self, points: Sequence[PointRef]) -> PointLayout:
+        """Where ``points`` sit on the kinematic tree (see :class:`PointLayout`), cached per tuple: pass it
+        to :meth:`positions` each tick to skip hashing the points."""
+        key = tuple(points)
+        if key not in self._layouts:
+            parents, offsets = [], []
+            for point in key:
+                frame = self.model.frames[self.frame_id(point.frame)]
+                parents.append(int(frame.parentJoint))
+                offsets.append(frame.placement.act(np.asarray(point.offset, dtype=float)))
+            joints = tuple(sorted(set(parents)))
+            rows = np.array([joints.index(parent) for parent in parents], dtype=np.int64)
+            rows.setflags(write=False)
+            self._layouts[key] = PointLayout(key, joints, rows, _frozen(np.array(offsets, dtype=float).reshape(len(key), 3)))
+        return self._layouts[key]
 
     def jacobian(self, q: np.ndarray, point: PointRef) -> np.ndarray:
         """Position Jacobian d position / d q of ``point`` [m/rad], world axes; shape (3, n)."""

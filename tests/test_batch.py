@@ -72,8 +72,10 @@ def test_every_second_batch_candidate_is_predicted_in_one_call(wall_spec, monkey
     spec, (q0, _) = wall_spec
     batch = BatchGovernor.from_spec(spec, 2, nthread=0)
     calls = []
-    real = batch.predictor.predict_batch
-    monkeypatch.setattr(batch.predictor, "predict_batch", lambda qs, qds, vs: calls.append(len(qs)) or real(qs, qds, vs))
+    for name in ("predict_batch", "predict_each"):
+        real = getattr(batch.predictor, name)
+        monkeypatch.setattr(batch.predictor, name,
+                            lambda qs, qds, vs, real=real: calls.append(len(qs)) or real(qs, qds, vs))
     batch.reset(np.array([q0, q0]))
     calls.clear()
     qd_fast = 0.9 * spec.robot.qd_max  # near the speed limit: every candidate fails, both members hold
@@ -110,3 +112,44 @@ def test_reset_one_restarts_a_single_member(wall_spec):
     batch.reset_one(0, q0 - 0.1)
     np.testing.assert_array_equal(batch.governors[0].v, q0 - 0.1)
     np.testing.assert_array_equal(batch.governors[1].v, moved)
+
+
+@pytest.mark.parametrize("nthread", [0, 2])
+@pytest.mark.parametrize("rows", [1, 7])
+def test_predict_each_yields_every_row_once_as_predict_does(wall_spec, nthread, rows):
+    """The rows come in the order they finish, each once, each the single prediction bit for bit."""
+    spec, (q0, _) = wall_spec
+    batch = BatchGovernor.from_spec(spec, 1, nthread=nthread)
+    predictor = batch.predictor
+    rng = np.random.default_rng(rows)
+    qs = q0 + rng.uniform(-0.3, 0.3, (rows, spec.robot.n))
+    qds = rng.uniform(-0.5, 0.5, qs.shape)
+    vs = qs + rng.uniform(-0.1, 0.1, qs.shape)
+    seen = []
+    for row, trajectory in predictor.predict_each(qs, qds, vs):
+        seen.append(row)
+        alone = predictor.predict(qs[row], qds[row], vs[row])
+        np.testing.assert_array_equal(trajectory.q, alone.q)
+        np.testing.assert_array_equal(trajectory.point_block, alone.point_block)
+    assert sorted(seen) == list(range(rows))
+    batch.close()
+
+
+def test_predict_each_raises_a_thread_s_error_instead_of_waiting(wall_spec, monkeypatch):
+    from cerg_gym import chain_kernel
+
+    spec, (q0, _) = wall_spec
+    batch = BatchGovernor.from_spec(spec, 1, nthread=2)
+    real = chain_kernel.rollout_batch
+
+    def failing(params, qs, *rest):
+        if qs[0, 0] == 1.0:  # the marked row fails, whichever thread integrates it
+            raise FloatingPointError("row 3 failed")
+        return real(params, qs, *rest)
+
+    monkeypatch.setattr(chain_kernel, "rollout_batch", failing)
+    qs = np.tile(q0, (6, 1))
+    qs[3, 0] = 1.0
+    with pytest.raises(FloatingPointError, match="row 3"):
+        list(batch.predictor.predict_each(qs, np.zeros_like(qs), qs))
+    batch.close()

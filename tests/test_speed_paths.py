@@ -7,7 +7,7 @@ from types import MappingProxyType
 import numpy as np
 import pytest
 
-from cerg_gym import GovernorConfig, HalfSpace, JointRange, JointSpeed, JointTorque
+from cerg_gym import GovernorConfig, HalfSpace, JointRange, JointSpeed, JointTorque, SphereHalfSpace
 from cerg_gym import chain_kernel
 from cerg_gym.controllers import JointPD
 from cerg_gym.fast_margins import FusedMargin
@@ -15,11 +15,18 @@ from cerg_gym.fast_prediction import ChainPredictor
 from cerg_gym.governor import Governor
 from cerg_gym.margins import trajectory_margin
 from cerg_gym.prediction import ReferencePredictor, Trajectory
+from cerg_gym.robot import PointRef
 from envs import panda_model as pm
 
 PANDA_LAW = JointPD(kp=[600, 600, 600, 600, 250, 150, 50], kd=[50, 50, 50, 20, 20, 20, 10])
 WALL = HalfSpace(pm.TCP, normal=(1.0, 0.0, 0.0), offset=0.45, name="wall")
 HARD = (JointRange(), JointSpeed(), JointTorque())
+# a whole-arm sentinel on a slanted plane: spheres on three joints' frames, the tool's point among them
+SENTINEL = SphereHalfSpace(
+    ((pm.TCP, 0.02), (PointRef("panda_hand", (0.0, 0.05, 0.02)), 0.06), (PointRef("panda_link5"), 0.08),
+     (PointRef("panda_link7", (0.0, 0.0, 0.1)), 0.0)),
+    normal=(0.3, -1.0, 0.4), offset=0.25, scale=0.05, name="sentinel",
+)
 needs_numba = pytest.mark.skipif(not chain_kernel.AVAILABLE, reason="the chain kernel needs numba")
 
 
@@ -102,8 +109,10 @@ def test_the_fused_margin_is_trajectory_margin_bit_for_bit(panda):
     rng = np.random.default_rng(11)
     near_wall = HalfSpace(pm.TCP, normal=(1.0, 0.2, -0.3), offset=0.3, scale=0.05, name="slanted")
     lists = (HARD, (WALL,), (*HARD, WALL), (JointTorque(), near_wall, JointRange(scale=0.4), WALL),
-             (JointSpeed(), JointRange(scale=0.4)), (JointRange(), near_wall))
-    chain = ChainPredictor(panda, PANDA_LAW, 0.002, 150, (pm.TCP,), nthread=0)
+             (JointSpeed(), JointRange(scale=0.4)), (JointRange(), near_wall), (WALL, SENTINEL),
+             (SENTINEL, JointSpeed(), near_wall, SENTINEL))
+    # the sentinel's points recorded in another order than the lists name them, the TCP shared
+    chain = ChainPredictor(panda, PANDA_LAW, 0.002, 150, (*SENTINEL.points[::-1], pm.TCP), nthread=0)
     lower, upper = np.maximum(panda.q_lower, -np.pi), np.minimum(panda.q_upper, np.pi)
     bindings = set()
     for trial in range(12):
@@ -112,7 +121,11 @@ def test_the_fused_margin_is_trajectory_margin_bit_for_bit(panda):
         qd = rng.uniform(-1.2, 1.2, panda.n) * panda.qd_max
         trajectory = chain.predict(q, qd, v)
         assert trajectory.extremes.packed is not None
-        if trial % 3 == 0:  # the same samples without the kernel's packed extremes
+        assert trajectory.point_block is not None
+        for column, point in enumerate(trajectory.points):  # the block holds the mapping's arrays, in order
+            assert np.shares_memory(trajectory.point_block, trajectory.points[point])
+            np.testing.assert_array_equal(trajectory.point_block[:, column], trajectory.points[point])
+        if trial % 3 == 0:  # the same samples without the kernel's packed extremes and point block
             trajectory = Trajectory(trajectory.q, trajectory.qd, trajectory.u, trajectory.points, trajectory.dt)
         for constraints in lists:
             fused = FusedMargin.build(panda, PANDA_LAW, constraints)
@@ -131,7 +144,7 @@ def test_the_fused_margin_is_trajectory_margin_bit_for_bit(panda):
                     expected.value, expected.binding, expected.at_terminal
                 )
                 bindings.add(got.binding.split("[")[0])
-    assert {"joint_range", "joint_speed", "joint_torque", "wall"} <= bindings, bindings
+    assert {"joint_range", "joint_speed", "joint_torque", "wall", "sentinel"} <= bindings, bindings
 
 
 @needs_numba
@@ -206,8 +219,26 @@ def test_the_quick_bench_reports_every_measurement(tmp_path):
     report = run_bench(tmp_path / "bench.json", quick=True, tasks=("cerg_gym/PandaPush-v0",))
     written = json.loads((tmp_path / "bench.json").read_text())
     task = written["tasks"]["cerg_gym/PandaPush-v0"]
-    for key in ("speedup", "predictor_max_abs_diff", "wrapped_throughput_ratio", "batch_scaling", "tick_fast"):
+    for key in ("speedup", "predictor_max_abs_diff", "wrapped_throughput_ratio", "batch_scaling", "tick_fast",
+                "tick_fast_profile"):
         assert key in task
+    profile = task["tick_fast_profile"]
+    assert all(profile[f"{part}_us"] > 0 for part in ("begin", "predict", "margins", "finish"))
     assert task["predictor_max_abs_diff"] <= 1e-8
     assert set(written["machine"]) >= {"platform", "cpu", "cores"} and written["peak_memory_mib"] > 0
     assert report["targets"].keys() == written["targets"].keys()
+
+
+def test_a_point_is_placed_alike_in_any_group(panda):
+    """The fused margins place every sentinel's spheres at v in one call, the readable path each
+    sentinel's own: the same numbers, bit for bit; and where Pinocchio's frame placement puts them."""
+    rng = np.random.default_rng(5)
+    points = (*SENTINEL.points, WALL.point, PointRef("panda_link2", (0.01, -0.02, 0.03)))
+    for _ in range(10):
+        q = rng.uniform(panda.q_lower, panda.q_upper)
+        together = panda.positions(q, points)
+        np.testing.assert_array_equal(panda.positions(q, points[::-1]), together[::-1])
+        np.testing.assert_array_equal(panda.positions(q, panda.point_layout(points)), together)
+        for row, point in enumerate(points):
+            np.testing.assert_array_equal(panda.positions(q, (point,))[0], together[row])
+            np.testing.assert_allclose(together[row], panda.position(q, point), rtol=0, atol=1e-15)

@@ -7,6 +7,8 @@ For each Panda task at its default settings (``safety_spec.governor_config()``):
   tick is replayed from the recorded governor state, so every predictor filters exactly the same
   inputs; the predictors' passes alternate, so that load changes weigh on each alike. ``speedup`` is
   reference median / fast median, at equal horizon and step.
+* ``tick_fast_profile``: where a fast tick's time goes (input checks and field, prediction, margins,
+  finish), medians over the same ticks.
 * ``predictor_max_abs_diff``: the largest ``|q_fast - q_reference|`` [rad] over the trajectories of the
   recorded states (same model, dt and steps); the speed, torque and point differences are listed too.
 * ``throughput``: env steps per second, bare and CERG-wrapped, the same recorded actions in the same run,
@@ -135,6 +137,31 @@ def _time_ticks(runs: dict) -> dict:
     return figures
 
 
+def _tick_profile(governor, records, repeats: int) -> dict:
+    """Where a fast tick's time goes, median µs over the recorded ticks: ``begin`` (input checks and the
+    navigation field), ``predict`` (the kernel call and its trajectory), ``margins``
+    (``evaluate_trajectory``: energy, fused margins) and ``finish``, on each tick's first candidate (its
+    held ``v`` when ``v`` does not move)."""
+    parts: dict[str, list[float]] = {"begin": [], "predict": [], "margins": [], "finish": []}
+    for _ in range(repeats):
+        for q, qd, r, v, last in records:
+            governor._v, governor._last = v, last
+            governor._field_cache = None
+            t0 = time.perf_counter()
+            tick = governor.begin_tick(q, qd, r)
+            candidate = tick.candidates[0] if tick.candidates else tick.v_old
+            t1 = time.perf_counter()
+            trajectory = governor.predictor.predict(tick.q, tick.qd, candidate)
+            t2 = time.perf_counter()
+            evaluation = governor.evaluate_trajectory(tick.q, tick.qd, candidate, trajectory)
+            t3 = time.perf_counter()
+            governor.finish_tick(tick, candidate if tick.candidates and evaluation.delta >= 0.0 else None, evaluation)
+            t4 = time.perf_counter()
+            for name, seconds in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
+                parts[name].append(seconds)
+    return {f"{name}_us": round(float(np.median(values)) * 1e6, 1) for name, values in parts.items()}
+
+
 def _predictor_difference(governor_fast, governor_reference, records) -> dict:
     worst = {"q_rad": 0.0, "qd_rad_s": 0.0, "u_Nm": 0.0, "points_m": 0.0}
     for q, qd, r, v, _ in records:
@@ -225,6 +252,7 @@ def bench_task(env_id: str, quick: bool = False) -> dict:
         "tick_fast": (fast, records, 3 if quick else 7),
         "tick_rollout": (rollout, records, 1 if quick else 3),
     }))
+    result["tick_fast_profile"] = _tick_profile(fast, records, 1 if quick else 3)
     result["speedup"] = round(result["tick_reference"]["median_us"] / result["tick_fast"]["median_us"], 2)
     result["speedup_cpu"] = round(result["tick_reference"]["cpu_median_us"] / result["tick_fast"]["cpu_median_us"], 2)
     difference = _predictor_difference(fast, reference, records[:: 30 if quick else 10])
@@ -265,6 +293,8 @@ def format_table(report: dict) -> str:
         ("tick fast median [us]", lambda t: f"{t['tick_fast']['median_us']:.0f}"),
         ("tick fast p95 [us]", lambda t: f"{t['tick_fast']['p95_us']:.0f}"),
         ("tick fast median / p95, CPU time [us]", lambda t: f"{t['tick_fast']['cpu_median_us']:.0f} / {t['tick_fast']['cpu_p95_us']:.0f}"),
+        ("fast tick: begin / predict / margins / finish [us]", lambda t: " / ".join(
+            f"{t['tick_fast_profile'][f'{part}_us']:.0f}" for part in ("begin", "predict", "margins", "finish"))),
         ("speedup (wall / CPU)", lambda t: f"{t['speedup']:.1f} / {t['speedup_cpu']:.1f}"),
         ("predictor max |dq| [rad]", lambda t: f"{t['predictor_max_abs_diff']:.1e}"),
         ("env steps/s bare", lambda t: f"{t['throughput']['bare_steps_per_s']:.0f}"),
