@@ -6,21 +6,27 @@ tree of revolute joints (every parent index below its child's), entirely in comp
 work per step. Gravity compensation cancels ``g`` in the dynamics, so each step solves
 ``M qdd = -Kp (q - v) - Kd qd - C qd``; ``g(q)`` is still computed for the recorded torque ``u``.
 
-Everything is computed in world coordinates, joint by joint, from the parameters Pinocchio's model
-holds (joint placements, unit axes, masses, centres of mass, rotational inertias, armature):
+Everything is computed in world coordinates from the parameters Pinocchio's model holds (joint
+placements, unit axes, masses, centres of mass, rotational inertias, armature); spatial vectors are
+taken about the world origin, so nothing is transformed between a body and its parent:
 
-* kinematics: ``R_i = R_parent P_i Rz(q_i)``, joint origin ``o_i``, world axis ``z_i`` (the third
-  column of ``R_i``), centre of mass ``c_i``, world inertia about it ``I_i = R_i Ib_i R_i'``; each joint
-  frame is first turned so that its axis is its local ``z`` (``fast_prediction.chain_parameters``);
-* ``C qd`` and ``g``: recursive Newton-Euler with ``qdd = 0`` (velocity products only) and a separate
-  weight pass, ``tau_i = z_i . sum over the subtree of (moment about o_i)``;
-* ``M``: composite rigid bodies: the momentum of subtree ``j`` rotating about ``z_j`` at unit speed,
-  projected on every ancestor axis, plus the armature on the diagonal; a Cholesky solve gives ``qdd``;
+* kinematics, base out: ``R_i = R_parent P_i Rz(q_i)``, joint origin ``o_i``, motion subspace
+  ``s_i = (z_i, o_i x z_i)`` (``z_i`` the third column of ``R_i``: each joint frame is first turned so
+  that its axis is its local ``z``, ``fast_prediction.chain_parameters``), body velocity
+  ``V_i = V_parent + s_i qd_i`` and the velocity-product acceleration ``c_i = V_parent x s_i qd_i``;
+* per body: spatial inertia about the origin (``R_i Ib_i R_i'`` moved from the centre of mass), its
+  momentum ``I_i V_i``, the velocity-product force ``V_i x* I_i V_i``, and the kinetic energy
+  ``1/2 V_i' I_i V_i`` (with ``1/2 armature_i qd_i^2``, the sum is ``1/2 qd' M qd``);
+* ``qdd``: the articulated-body algorithm, O(n): leaves in, ``U = I^A s``, ``D = s' U + armature``,
+  ``u = tau - s' p^A``, the parent receives ``I^A - U U' / D`` and ``p^A + I^A c + U (u - U' c) / D``;
+  then base out, ``qdd = (u - U' (a_parent + c)) / D``, ``a = a_parent + c + s qdd``. Every ``D > 0``
+  exactly when ``M`` is positive definite; otherwise the prediction ends (``nan``);
+* ``g``: the subtree weights' moment about ``o_i`` on ``z_i``, from subtree masses and first moments;
 * the Lyapunov function of the law, ``V = 1/2 qd' M qd + 1/2 (q - v)' Kp (q - v)`` (eq. 5), and the
   world positions of requested points, at every sample.
 
 One row per sample ``k = 0 .. N``: ``q`` (n), ``qd`` (n), ``u`` (n), ``V`` (1), then 3 per point. A
-non-finite sample (a diverging prediction) and every later one are ``nan``.
+non-finite sample (a diverging prediction) and every later one are ``nan``, and so are the extremes.
 
 ``numba`` compiles the kernel (cached on disk next to this file); without it ``AVAILABLE`` is False and
 callers fall back to another predictor. Functions release the GIL, so threads run batches in parallel.
@@ -39,12 +45,51 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
     AVAILABLE = False
 
 
-def _jit(function):
+def _jit(function=None, **options):
+    """``numba.njit`` with the kernel's options (plus ``options``); usable bare or with arguments."""
+    if function is None:
+        return lambda f: _jit(f, **options)
     if not AVAILABLE:
         return function
     # "contract" lets LLVM fuse a * b + c into one FMA (about 10 % faster, differences ~1e-15); none of
     # the flags that assume finite values, so a diverging prediction is still seen as non-finite
-    return numba.njit(cache=True, nogil=True, fastmath={"contract"}, error_model="numpy")(function)
+    return numba.njit(cache=True, nogil=True, fastmath={"contract"}, error_model="numpy", **options)(function)
+
+
+# sin and cos of one angle from one argument reduction (fdlibm's: pi/2 in 33-bit parts, so j * part is
+# exact for |j| < 2^20) and fdlibm's polynomials on [-pi/4, pi/4] (__kernel_sin, __kernel_cos): within
+# 1 ulp of the library's for |x| < 100, 2 ulp below _SINCOS_LIMIT; beyond it, and for inf and nan, the
+# library's functions. Inlined, with one predictable branch, it overlaps with the work around it.
+_SINCOS_LIMIT = 1.0e5
+_TWO_OVER_PI = 6.36619772367581382433e-01
+_PIO2_1 = 1.57079632673412561417e00
+_PIO2_2 = 6.07710050630396597660e-11
+_PIO2_3 = 2.02226624871116645580e-21
+_PIO2_3T = 8.47842766036889956997e-32
+_S1, _S2, _S3 = -1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04
+_S4, _S5, _S6 = 2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10
+_C1, _C2, _C3 = 4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.48015872894767294178e-05
+_C4, _C5, _C6 = -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.13596475577881948265e-11
+
+
+@_jit(inline="always")
+def _sincos(x):  # pragma: no cover
+    """``(cos x, sin x)``."""
+    if not abs(x) < _SINCOS_LIMIT:
+        return np.cos(x), np.sin(x)
+    j = np.floor(x * _TWO_OVER_PI + 0.5)
+    r = (((x - j * _PIO2_1) - j * _PIO2_2) - j * _PIO2_3) - j * _PIO2_3T
+    z = r * r
+    sine = r + (z * r) * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))))
+    half = 0.5 * z
+    w = 1.0 - half
+    cosine = w + (((1.0 - w) - half) + (z * z) * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * _C6))))))
+    # x = j pi/2 + r: swap for odd j, then the signs (no branch: the quadrant varies from joint to joint)
+    quadrant = int(j) & 3
+    odd = quadrant & 1
+    first = sine if odd else cosine
+    second = cosine if odd else sine
+    return first * (1.0 - ((quadrant + 1) & 2)), second * (1.0 - (quadrant & 2))
 
 
 @_jit
@@ -55,257 +100,304 @@ def _rollout(parent, placement_rotation, placement_translation, mass, lever, ine
     n = q0.shape[0]
     rows = out.shape[0]
     npoints = point_joint.shape[0]
-    rot = np.empty((n, 3, 3))
-    org = np.empty((n, 3))
-    zax = np.empty((n, 3))
-    com = np.empty((n, 3))
-    inw = np.empty((n, 3, 3))
-    omega = np.empty((n, 3))
-    alpha = np.empty((n, 3))
-    acc_o = np.empty((n, 3))
-    force = np.empty((n, 3))  # every per-body array is overwritten before it is read, each step
-    moment = np.empty((n, 3))
-    weight_moment = np.empty((n, 3))
-    weight_force = np.empty((n, 3))
-    cmass = np.empty(n)
-    cfirst = np.empty((n, 3))
-    csecond = np.empty((n, 3, 3))
-    cinertia = np.empty((n, 3, 3))
-    mm = np.empty((n, n))
-    bias = np.empty(n)
-    grav = np.empty(n)
-    rhs = np.empty(n)
-    inverse_diagonal = np.empty(n)
+    # Per-body work arrays, each overwritten before it is read, every step; 3x3 matrices row-major.
+    # The passes through the tree (each body waits for its parent, or for its children) are loops of
+    # their own, apart from the per-body work.
+    rot = np.empty((n, 9))  # R_i
+    org = np.empty((n, 3))  # o_i
+    axis = np.empty((n, 6))  # s_i = (z_i, o_i x z_i)
+    vel = np.empty((n, 6))  # V_i = (w_i, velocity of the body point at the world origin)
+    bias_acc = np.empty((n, 6))  # c_i = V_parent x s_i qd_i
+    art = np.empty((n, 21))  # articulated inertia [[A, B], [B', C]]: A (6, upper), B (9), C (6, upper)
+    art_bias = np.empty((n, 6))  # articulated bias force p_i (moment about the origin, force)
+    weight = np.empty((n, 4))  # mass and first moment m c, summed over the subtree: g(q)
+    law = np.empty(n)  # the PD part of the torque, -Kp (q - v) - Kd qd
+    gain = np.empty((n, 6))  # W_i = U_i / D_i, U_i = I^A_i s_i
+    free = np.empty(n)  # (u_i - U_i' c_i) / D_i, u_i = tau_i - s_i' p_i
+    acc = np.empty((n, 6))  # spatial accelerations
     q = q0.copy()
     qd = qd0.copy()
-    local = np.empty((3, 3))
-    tmp = np.empty((3, 3))
-    mom = np.empty(3)
-    lin = np.empty(3)
+    cosq = np.empty(n)  # cos q, sin q: computed where q is updated, in a pass that waits on latency anyway
+    sinq = np.empty(n)
+    for i in range(n):
+        cosq[i], sinq[i] = _sincos(q[i])
+    gx, gy, gz = gravity[0], gravity[1], gravity[2]
+    extremes[0, :] = np.inf  # so that row 0 sets them; then a plain min / max per sample
+    extremes[1, :] = -np.inf
     for k in range(rows):
-        # ---------------------------------------------------------------- kinematics
+        # ------------------------------------------ kinematics and velocities, from the base out
         for i in range(n):
             p = parent[i]
-            c, s = np.cos(q[i]), np.sin(q[i])
-            # P_i Rz(q_i): columns x and y turn, z (the joint axis) stays
-            for a in range(3):
-                px, py = placement_rotation[i, a, 0], placement_rotation[i, a, 1]
-                local[a, 0] = c * px + s * py
-                local[a, 1] = c * py - s * px
-                local[a, 2] = placement_rotation[i, a, 2]
+            qdi = qd[i]
+            c, s = cosq[i], sinq[i]
+            # L = P_i Rz(q_i): columns x and y turn, z (the joint axis) stays
+            p00, p01 = placement_rotation[i, 0, 0], placement_rotation[i, 0, 1]
+            p10, p11 = placement_rotation[i, 1, 0], placement_rotation[i, 1, 1]
+            p20, p21 = placement_rotation[i, 2, 0], placement_rotation[i, 2, 1]
+            l00, l01, l02 = c * p00 + s * p01, c * p01 - s * p00, placement_rotation[i, 0, 2]
+            l10, l11, l12 = c * p10 + s * p11, c * p11 - s * p10, placement_rotation[i, 1, 2]
+            l20, l21, l22 = c * p20 + s * p21, c * p21 - s * p20, placement_rotation[i, 2, 2]
+            tx, ty, tz = placement_translation[i, 0], placement_translation[i, 1], placement_translation[i, 2]
             if p < 0:
-                for a in range(3):
-                    org[i, a] = placement_translation[i, a]
-                    for b in range(3):
-                        rot[i, a, b] = local[a, b]
+                r00, r01, r02, r10, r11, r12, r20, r21, r22 = l00, l01, l02, l10, l11, l12, l20, l21, l22
+                ox, oy, oz = tx, ty, tz
+                pwx, pwy, pwz, pvx, pvy, pvz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
             else:
-                for a in range(3):
-                    org[i, a] = (org[p, a] + rot[p, a, 0] * placement_translation[i, 0]
-                                 + rot[p, a, 1] * placement_translation[i, 1]
-                                 + rot[p, a, 2] * placement_translation[i, 2])
-                    for b in range(3):
-                        rot[i, a, b] = rot[p, a, 0] * local[0, b] + rot[p, a, 1] * local[1, b] + rot[p, a, 2] * local[2, b]
-            for a in range(3):
-                zax[i, a] = rot[i, a, 2]
-                com[i, a] = org[i, a] + rot[i, a, 0] * lever[i, 0] + rot[i, a, 1] * lever[i, 1] + rot[i, a, 2] * lever[i, 2]
-            # world inertia about the centre of mass: R Ib R'
-            for a in range(3):
-                for b in range(3):
-                    tmp[a, b] = rot[i, a, 0] * inertia[i, 0, b] + rot[i, a, 1] * inertia[i, 1, b] + rot[i, a, 2] * inertia[i, 2, b]
-            for a in range(3):
-                for b in range(a, 3):
-                    value = tmp[a, 0] * rot[i, b, 0] + tmp[a, 1] * rot[i, b, 1] + tmp[a, 2] * rot[i, b, 2]
-                    inw[i, a, b] = value
-                    inw[i, b, a] = value
+                a00, a01, a02 = rot[p, 0], rot[p, 1], rot[p, 2]
+                a10, a11, a12 = rot[p, 3], rot[p, 4], rot[p, 5]
+                a20, a21, a22 = rot[p, 6], rot[p, 7], rot[p, 8]
+                r00 = a00 * l00 + a01 * l10 + a02 * l20
+                r01 = a00 * l01 + a01 * l11 + a02 * l21
+                r02 = a00 * l02 + a01 * l12 + a02 * l22
+                r10 = a10 * l00 + a11 * l10 + a12 * l20
+                r11 = a10 * l01 + a11 * l11 + a12 * l21
+                r12 = a10 * l02 + a11 * l12 + a12 * l22
+                r20 = a20 * l00 + a21 * l10 + a22 * l20
+                r21 = a20 * l01 + a21 * l11 + a22 * l21
+                r22 = a20 * l02 + a21 * l12 + a22 * l22
+                ox = org[p, 0] + a00 * tx + a01 * ty + a02 * tz
+                oy = org[p, 1] + a10 * tx + a11 * ty + a12 * tz
+                oz = org[p, 2] + a20 * tx + a21 * ty + a22 * tz
+                pwx, pwy, pwz = vel[p, 0], vel[p, 1], vel[p, 2]
+                pvx, pvy, pvz = vel[p, 3], vel[p, 4], vel[p, 5]
+            rot[i, 0], rot[i, 1], rot[i, 2] = r00, r01, r02
+            rot[i, 3], rot[i, 4], rot[i, 5] = r10, r11, r12
+            rot[i, 6], rot[i, 7], rot[i, 8] = r20, r21, r22
+            org[i, 0], org[i, 1], org[i, 2] = ox, oy, oz
+            # motion subspace about the world origin: s = (z, o x z)
+            zx, zy, zz = r02, r12, r22
+            yx, yy, yz = oy * zz - oz * zy, oz * zx - ox * zz, ox * zy - oy * zx
+            axis[i, 0], axis[i, 1], axis[i, 2], axis[i, 3], axis[i, 4], axis[i, 5] = zx, zy, zz, yx, yy, yz
+            # c = V_parent x s qd (s is fixed in the body: ds/dt = V x s, and s x s = 0)
+            bias_acc[i, 0] = (pwy * zz - pwz * zy) * qdi
+            bias_acc[i, 1] = (pwz * zx - pwx * zz) * qdi
+            bias_acc[i, 2] = (pwx * zy - pwy * zx) * qdi
+            bias_acc[i, 3] = ((pwy * yz - pwz * yy) + (pvy * zz - pvz * zy)) * qdi
+            bias_acc[i, 4] = ((pwz * yx - pwx * yz) + (pvz * zx - pvx * zz)) * qdi
+            bias_acc[i, 5] = ((pwx * yy - pwy * yx) + (pvx * zy - pvy * zx)) * qdi
+            vel[i, 0], vel[i, 1], vel[i, 2] = pwx + zx * qdi, pwy + zy * qdi, pwz + zz * qdi
+            vel[i, 3], vel[i, 4], vel[i, 5] = pvx + yx * qdi, pvy + yy * qdi, pvz + yz * qdi
 
-        # ---------------------------------------------------------------- velocity products (RNEA, qdd = 0)
-        for i in range(n):
-            p = parent[i]
-            if p < 0:
-                for a in range(3):
-                    omega[i, a] = zax[i, a] * qd[i]
-                    alpha[i, a] = 0.0
-                    acc_o[i, a] = 0.0
-            else:
-                wx, wy, wz = omega[p, 0], omega[p, 1], omega[p, 2]
-                dx, dy, dz = org[i, 0] - org[p, 0], org[i, 1] - org[p, 1], org[i, 2] - org[p, 2]
-                # w x d, then w x (w x d)
-                ux, uy, uz = wy * dz - wz * dy, wz * dx - wx * dz, wx * dy - wy * dx
-                ex, ey, ez = alpha[p, 0], alpha[p, 1], alpha[p, 2]
-                acc_o[i, 0] = acc_o[p, 0] + (ey * dz - ez * dy) + (wy * uz - wz * uy)
-                acc_o[i, 1] = acc_o[p, 1] + (ez * dx - ex * dz) + (wz * ux - wx * uz)
-                acc_o[i, 2] = acc_o[p, 2] + (ex * dy - ey * dx) + (wx * uy - wy * ux)
-                zx, zy, zz = zax[i, 0], zax[i, 1], zax[i, 2]
-                alpha[i, 0] = ex + (wy * zz - wz * zy) * qd[i]
-                alpha[i, 1] = ey + (wz * zx - wx * zz) * qd[i]
-                alpha[i, 2] = ez + (wx * zy - wy * zx) * qd[i]
-                omega[i, 0] = wx + zx * qd[i]
-                omega[i, 1] = wy + zy * qd[i]
-                omega[i, 2] = wz + zz * qd[i]
-        for i in range(n):
-            m = mass[i]
-            rx, ry, rz = com[i, 0] - org[i, 0], com[i, 1] - org[i, 1], com[i, 2] - org[i, 2]
-            wx, wy, wz = omega[i, 0], omega[i, 1], omega[i, 2]
-            ex, ey, ez = alpha[i, 0], alpha[i, 1], alpha[i, 2]
-            ux, uy, uz = wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx
-            acx = acc_o[i, 0] + (ey * rz - ez * ry) + (wy * uz - wz * uy)
-            acy = acc_o[i, 1] + (ez * rx - ex * rz) + (wz * ux - wx * uz)
-            acz = acc_o[i, 2] + (ex * ry - ey * rx) + (wx * uy - wy * ux)
-            fx, fy, fz = m * acx, m * acy, m * acz
-            # I alpha + w x (I w), about the centre of mass
-            iwx = inw[i, 0, 0] * wx + inw[i, 0, 1] * wy + inw[i, 0, 2] * wz
-            iwy = inw[i, 1, 0] * wx + inw[i, 1, 1] * wy + inw[i, 1, 2] * wz
-            iwz = inw[i, 2, 0] * wx + inw[i, 2, 1] * wy + inw[i, 2, 2] * wz
-            nx = inw[i, 0, 0] * ex + inw[i, 0, 1] * ey + inw[i, 0, 2] * ez + (wy * iwz - wz * iwy)
-            ny = inw[i, 1, 0] * ex + inw[i, 1, 1] * ey + inw[i, 1, 2] * ez + (wz * iwx - wx * iwz)
-            nz = inw[i, 2, 0] * ex + inw[i, 2, 1] * ey + inw[i, 2, 2] * ez + (wx * iwy - wy * iwx)
-            # own wrench, moment taken about the joint origin o_i
-            force[i, 0], force[i, 1], force[i, 2] = fx, fy, fz
-            moment[i, 0] = nx + (ry * fz - rz * fy)
-            moment[i, 1] = ny + (rz * fx - rx * fz)
-            moment[i, 2] = nz + (rx * fy - ry * fx)
-            gx, gy, gz = -m * gravity[0], -m * gravity[1], -m * gravity[2]
-            weight_force[i, 0], weight_force[i, 1], weight_force[i, 2] = gx, gy, gz
-            weight_moment[i, 0] = ry * gz - rz * gy
-            weight_moment[i, 1] = rz * gx - rx * gz
-            weight_moment[i, 2] = rx * gy - ry * gx
-            # composite-body sums of the subtree, started with the body itself
-            cmass[i] = m
-            for a in range(3):
-                cfirst[i, a] = m * com[i, a]
-                for b in range(3):
-                    csecond[i, a, b] = m * com[i, a] * com[i, b]
-                    cinertia[i, a, b] = inw[i, a, b]
-        for i in range(n - 1, -1, -1):
-            bias[i] = zax[i, 0] * moment[i, 0] + zax[i, 1] * moment[i, 1] + zax[i, 2] * moment[i, 2]
-            grav[i] = (zax[i, 0] * weight_moment[i, 0] + zax[i, 1] * weight_moment[i, 1]
-                       + zax[i, 2] * weight_moment[i, 2])
-            p = parent[i]
-            if p >= 0:
-                dx, dy, dz = org[i, 0] - org[p, 0], org[i, 1] - org[p, 1], org[i, 2] - org[p, 2]
-                fx, fy, fz = force[i, 0], force[i, 1], force[i, 2]
-                moment[p, 0] += moment[i, 0] + (dy * fz - dz * fy)
-                moment[p, 1] += moment[i, 1] + (dz * fx - dx * fz)
-                moment[p, 2] += moment[i, 2] + (dx * fy - dy * fx)
-                force[p, 0] += fx
-                force[p, 1] += fy
-                force[p, 2] += fz
-                fx, fy, fz = weight_force[i, 0], weight_force[i, 1], weight_force[i, 2]
-                weight_moment[p, 0] += weight_moment[i, 0] + (dy * fz - dz * fy)
-                weight_moment[p, 1] += weight_moment[i, 1] + (dz * fx - dx * fz)
-                weight_moment[p, 2] += weight_moment[i, 2] + (dx * fy - dy * fx)
-                weight_force[p, 0] += fx
-                weight_force[p, 1] += fy
-                weight_force[p, 2] += fz
-                cmass[p] += cmass[i]
-                for a in range(3):
-                    cfirst[p, a] += cfirst[i, a]
-                    for b in range(3):
-                        csecond[p, a, b] += csecond[i, a, b]
-                        cinertia[p, a, b] += cinertia[i, a, b]
-
-        # ---------------------------------------------------------------- mass matrix (composite bodies)
-        mm[:, :] = 0.0  # entries of joints on different branches stay zero
-        for j in range(n):
-            zx, zy, zz = zax[j, 0], zax[j, 1], zax[j, 2]
-            ox, oy, oz = org[j, 0], org[j, 1], org[j, 2]
-            mc = cmass[j]
-            hx, hy, hz = cfirst[j, 0], cfirst[j, 1], cfirst[j, 2]
-            # linear momentum of subtree j at unit speed about (o_j, z_j): z x (h - m o)
-            px, py, pz = hx - mc * ox, hy - mc * oy, hz - mc * oz
-            lin[0], lin[1], lin[2] = zy * pz - zz * py, zz * px - zx * pz, zx * py - zy * px
-            # angular momentum about o_j: Isum z + sum m [(c'.c') z - (c'.z) c'],  c' = c - o
-            trace = csecond[j, 0, 0] + csecond[j, 1, 1] + csecond[j, 2, 2]
-            cc = trace - 2.0 * (hx * ox + hy * oy + hz * oz) + mc * (ox * ox + oy * oy + oz * oz)
-            oz_dot = ox * zx + oy * zy + oz * zz
-            hz_dot = hx * zx + hy * zy + hz * zz
-            for a in range(3):
-                sz = csecond[j, a, 0] * zx + csecond[j, a, 1] * zy + csecond[j, a, 2] * zz
-                iz = cinertia[j, a, 0] * zx + cinertia[j, a, 1] * zy + cinertia[j, a, 2] * zz
-                oa = org[j, a]
-                mom[a] = iz + cc * zax[j, a] - (sz - oz_dot * cfirst[j, a] - hz_dot * oa + mc * oz_dot * oa)
-            i = j
-            while i >= 0:
-                dx, dy, dz = ox - org[i, 0], oy - org[i, 1], oz - org[i, 2]
-                tx = mom[0] + (dy * lin[2] - dz * lin[1])
-                ty = mom[1] + (dz * lin[0] - dx * lin[2])
-                tz = mom[2] + (dx * lin[1] - dy * lin[0])
-                value = zax[i, 0] * tx + zax[i, 1] * ty + zax[i, 2] * tz
-                mm[i, j] = value
-                mm[j, i] = value
-                i = parent[i]
-            mm[j, j] += armature[j]
-        # ---------------------------------------------------------------- the sample row
+        # ------------------------------------------ per body: rigid inertia, momentum, energy
         kinetic = 0.0
         potential = 0.0
         for i in range(n):
-            row_sum = 0.0
-            for j in range(n):
-                row_sum += mm[i, j] * qd[j]
-            kinetic += qd[i] * row_sum
+            r00, r01, r02, r10, r11, r12 = rot[i, 0], rot[i, 1], rot[i, 2], rot[i, 3], rot[i, 4], rot[i, 5]
+            r20, r21, r22 = rot[i, 6], rot[i, 7], rot[i, 8]
+            wx, wy, wz, vx, vy, vz = vel[i, 0], vel[i, 1], vel[i, 2], vel[i, 3], vel[i, 4], vel[i, 5]
+            # centre of mass c, first moment h = m c, world inertia about c: R Ib R' (Ib symmetric)
+            m = mass[i]
+            bx, by, bz = lever[i, 0], lever[i, 1], lever[i, 2]
+            cx = org[i, 0] + r00 * bx + r01 * by + r02 * bz
+            cy = org[i, 1] + r10 * bx + r11 * by + r12 * bz
+            cz = org[i, 2] + r20 * bx + r21 * by + r22 * bz
+            hx, hy, hz = m * cx, m * cy, m * cz
+            j00, j01, j02 = inertia[i, 0, 0], inertia[i, 0, 1], inertia[i, 0, 2]
+            j11, j12, j22 = inertia[i, 1, 1], inertia[i, 1, 2], inertia[i, 2, 2]
+            t00 = r00 * j00 + r01 * j01 + r02 * j02
+            t01 = r00 * j01 + r01 * j11 + r02 * j12
+            t02 = r00 * j02 + r01 * j12 + r02 * j22
+            t10 = r10 * j00 + r11 * j01 + r12 * j02
+            t11 = r10 * j01 + r11 * j11 + r12 * j12
+            t12 = r10 * j02 + r11 * j12 + r12 * j22
+            t20 = r20 * j00 + r21 * j01 + r22 * j02
+            t21 = r20 * j01 + r21 * j11 + r22 * j12
+            t22 = r20 * j02 + r21 * j12 + r22 * j22
+            # rotational inertia about the origin: R Ib R' + m (|c|^2 1 - c c')
+            i00 = t00 * r00 + t01 * r01 + t02 * r02 + (hy * cy + hz * cz)
+            i01 = t00 * r10 + t01 * r11 + t02 * r12 - hx * cy
+            i02 = t00 * r20 + t01 * r21 + t02 * r22 - hx * cz
+            i11 = t10 * r10 + t11 * r11 + t12 * r12 + (hx * cx + hz * cz)
+            i12 = t10 * r20 + t11 * r21 + t12 * r22 - hy * cz
+            i22 = t20 * r20 + t21 * r21 + t22 * r22 + (hx * cx + hy * cy)
+            # momentum I V: moment n = I_o w + h x v, force f = m v - h x w
+            nx = i00 * wx + i01 * wy + i02 * wz + (hy * vz - hz * vy)
+            ny = i01 * wx + i11 * wy + i12 * wz + (hz * vx - hx * vz)
+            nz = i02 * wx + i12 * wy + i22 * wz + (hx * vy - hy * vx)
+            fx = m * vx - (hy * wz - hz * wy)
+            fy = m * vy - (hz * wx - hx * wz)
+            fz = m * vz - (hx * wy - hy * wx)
+            # twice the kinetic energy: V' I V, plus armature_i qd_i^2 (summed: qd' M qd)
+            qdi = qd[i]
+            kinetic += (wx * nx + wy * ny + wz * nz) + (vx * fx + vy * fy + vz * fz) + armature[i] * qdi * qdi
             error = q[i] - v[i]
             potential += kp[i] * error * error
-            pd = -kp[i] * error - kd[i] * qd[i]
-            rhs[i] = pd - bias[i]
-            out[k, i] = q[i]
-            out[k, n + i] = qd[i]
-            out[k, 2 * n + i] = pd + grav[i]
-        out[k, 3 * n] = 0.5 * kinetic + 0.5 * potential
+            law[i] = -kp[i] * error - kd[i] * qdi
+            # the velocity-product force V x* (I V) and the body's own inertia start the articulated
+            # body; the backward pass adds the children's parts into them
+            art_bias[i, 0] = (wy * nz - wz * ny) + (vy * fz - vz * fy)
+            art_bias[i, 1] = (wz * nx - wx * nz) + (vz * fx - vx * fz)
+            art_bias[i, 2] = (wx * ny - wy * nx) + (vx * fy - vy * fx)
+            art_bias[i, 3] = wy * fz - wz * fy
+            art_bias[i, 4] = wz * fx - wx * fz
+            art_bias[i, 5] = wx * fy - wy * fx
+            art[i, 0], art[i, 1], art[i, 2], art[i, 3], art[i, 4], art[i, 5] = i00, i01, i02, i11, i12, i22
+            art[i, 6], art[i, 7], art[i, 8] = 0.0, -hz, hy  # B = [h]x
+            art[i, 9], art[i, 10], art[i, 11] = hz, 0.0, -hx
+            art[i, 12], art[i, 13], art[i, 14] = -hy, hx, 0.0
+            art[i, 15], art[i, 16], art[i, 17], art[i, 18], art[i, 19], art[i, 20] = m, 0.0, 0.0, m, 0.0, m
+            weight[i, 0], weight[i, 1], weight[i, 2], weight[i, 3] = m, hx, hy, hz
+
+        # ------------------------------------------ articulated bodies, from the leaves in
+        singular = False
+        for i in range(n - 1, -1, -1):
+            p = parent[i]
+            zx, zy, zz, yx, yy, yz = axis[i, 0], axis[i, 1], axis[i, 2], axis[i, 3], axis[i, 4], axis[i, 5]
+            a00, a01, a02, a11, a12, a22 = art[i, 0], art[i, 1], art[i, 2], art[i, 3], art[i, 4], art[i, 5]
+            b00, b01, b02 = art[i, 6], art[i, 7], art[i, 8]
+            b10, b11, b12 = art[i, 9], art[i, 10], art[i, 11]
+            b20, b21, b22 = art[i, 12], art[i, 13], art[i, 14]
+            c00, c01, c02, c11, c12, c22 = art[i, 15], art[i, 16], art[i, 17], art[i, 18], art[i, 19], art[i, 20]
+            # U = I^A s, D = s' U + armature (sums in halves: each body waits for its children here)
+            u1x = (a00 * zx + a01 * zy + a02 * zz) + (b00 * yx + b01 * yy + b02 * yz)
+            u1y = (a01 * zx + a11 * zy + a12 * zz) + (b10 * yx + b11 * yy + b12 * yz)
+            u1z = (a02 * zx + a12 * zy + a22 * zz) + (b20 * yx + b21 * yy + b22 * yz)
+            u2x = (b00 * zx + b10 * zy + b20 * zz) + (c00 * yx + c01 * yy + c02 * yz)
+            u2y = (b01 * zx + b11 * zy + b21 * zz) + (c01 * yx + c11 * yy + c12 * yz)
+            u2z = (b02 * zx + b12 * zy + b22 * zz) + (c02 * yx + c12 * yy + c22 * yz)
+            d = (zx * u1x + zy * u1y + zz * u1z) + (yx * u2x + yy * u2y + yz * u2z) + armature[i]
+            if not d > 0.0:  # all D_i > 0 iff M is positive definite (nan fails too)
+                singular = True
+            inverse = 1.0 / d
+            p1x, p1y, p1z = art_bias[i, 0], art_bias[i, 1], art_bias[i, 2]
+            p2x, p2y, p2z = art_bias[i, 3], art_bias[i, 4], art_bias[i, 5]
+            k1x, k1y, k1z = bias_acc[i, 0], bias_acc[i, 1], bias_acc[i, 2]
+            k2x, k2y, k2z = bias_acc[i, 3], bias_acc[i, 4], bias_acc[i, 5]
+            # u = tau - s' p; the last pass needs qdd = (u - U' (a_parent + c)) / D = scale - W' a_parent
+            ui = law[i] - ((zx * p1x + zy * p1y + zz * p1z) + (yx * p2x + yy * p2y + yz * p2z))
+            scale = (ui - ((u1x * k1x + u1y * k1y + u1z * k1z) + (u2x * k2x + u2y * k2y + u2z * k2z))) * inverse
+            w1x, w1y, w1z = u1x * inverse, u1y * inverse, u1z * inverse
+            w2x, w2y, w2z = u2x * inverse, u2y * inverse, u2z * inverse
+            gain[i, 0], gain[i, 1], gain[i, 2], gain[i, 3], gain[i, 4], gain[i, 5] = w1x, w1y, w1z, w2x, w2y, w2z
+            free[i] = scale
+            if p >= 0:
+                # the parent's share: p^a = p^A + I^A c + U scale and I^a = I^A - U U' / D
+                art_bias[p, 0] += (p1x + (a00 * k1x + a01 * k1y + a02 * k1z
+                                          + b00 * k2x + b01 * k2y + b02 * k2z)) + u1x * scale
+                art_bias[p, 1] += (p1y + (a01 * k1x + a11 * k1y + a12 * k1z
+                                          + b10 * k2x + b11 * k2y + b12 * k2z)) + u1y * scale
+                art_bias[p, 2] += (p1z + (a02 * k1x + a12 * k1y + a22 * k1z
+                                          + b20 * k2x + b21 * k2y + b22 * k2z)) + u1z * scale
+                art_bias[p, 3] += (p2x + (b00 * k1x + b10 * k1y + b20 * k1z
+                                          + c00 * k2x + c01 * k2y + c02 * k2z)) + u2x * scale
+                art_bias[p, 4] += (p2y + (b01 * k1x + b11 * k1y + b21 * k1z
+                                          + c01 * k2x + c11 * k2y + c12 * k2z)) + u2y * scale
+                art_bias[p, 5] += (p2z + (b02 * k1x + b12 * k1y + b22 * k1z
+                                          + c02 * k2x + c12 * k2y + c22 * k2z)) + u2z * scale
+                # (parent + I^A) - (U U') / D: only the last multiply-add waits for the division
+                art[p, 0] = (art[p, 0] + a00) - (u1x * u1x) * inverse
+                art[p, 1] = (art[p, 1] + a01) - (u1x * u1y) * inverse
+                art[p, 2] = (art[p, 2] + a02) - (u1x * u1z) * inverse
+                art[p, 3] = (art[p, 3] + a11) - (u1y * u1y) * inverse
+                art[p, 4] = (art[p, 4] + a12) - (u1y * u1z) * inverse
+                art[p, 5] = (art[p, 5] + a22) - (u1z * u1z) * inverse
+                art[p, 6] = (art[p, 6] + b00) - (u1x * u2x) * inverse
+                art[p, 7] = (art[p, 7] + b01) - (u1x * u2y) * inverse
+                art[p, 8] = (art[p, 8] + b02) - (u1x * u2z) * inverse
+                art[p, 9] = (art[p, 9] + b10) - (u1y * u2x) * inverse
+                art[p, 10] = (art[p, 10] + b11) - (u1y * u2y) * inverse
+                art[p, 11] = (art[p, 11] + b12) - (u1y * u2z) * inverse
+                art[p, 12] = (art[p, 12] + b20) - (u1z * u2x) * inverse
+                art[p, 13] = (art[p, 13] + b21) - (u1z * u2y) * inverse
+                art[p, 14] = (art[p, 14] + b22) - (u1z * u2z) * inverse
+                art[p, 15] = (art[p, 15] + c00) - (u2x * u2x) * inverse
+                art[p, 16] = (art[p, 16] + c01) - (u2x * u2y) * inverse
+                art[p, 17] = (art[p, 17] + c02) - (u2x * u2z) * inverse
+                art[p, 18] = (art[p, 18] + c11) - (u2y * u2y) * inverse
+                art[p, 19] = (art[p, 19] + c12) - (u2y * u2z) * inverse
+                art[p, 20] = (art[p, 20] + c22) - (u2z * u2z) * inverse
+                weight[p, 0] += weight[i, 0]
+                weight[p, 1] += weight[i, 1]
+                weight[p, 2] += weight[i, 2]
+                weight[p, 3] += weight[i, 3]
+
+        # ------------------------------------------ the sample row: q, qd, u = PD + g(q), V, points
+        nonfinite = 0.0  # value * 0.0 is 0 for a finite value, nan for inf or nan: no branch per value
+        for i in range(n):
+            qi = q[i]
+            qdi = qd[i]
+            # g_i = z_i . (moment about o_i of the subtree's weights) = -z_i . ((h - M o_i) x gravity)
+            msub = weight[i, 0]
+            ex = weight[i, 1] - msub * org[i, 0]
+            ey = weight[i, 2] - msub * org[i, 1]
+            ez = weight[i, 3] - msub * org[i, 2]
+            torque = law[i] - (axis[i, 0] * (ey * gz - ez * gy) + axis[i, 1] * (ez * gx - ex * gz)
+                               + axis[i, 2] * (ex * gy - ey * gx))
+            out[k, i] = qi
+            out[k, n + i] = qdi
+            out[k, 2 * n + i] = torque
+            nonfinite += qi * 0.0 + qdi * 0.0 + torque * 0.0
+            # branch-free min / max (a non-finite row overwrites them with nan below)
+            lo, hi = extremes[0, i], extremes[1, i]
+            extremes[0, i] = qi if qi < lo else lo
+            extremes[1, i] = qi if qi > hi else hi
+            lo, hi = extremes[0, n + i], extremes[1, n + i]
+            extremes[0, n + i] = qdi if qdi < lo else lo
+            extremes[1, n + i] = qdi if qdi > hi else hi
+            lo, hi = extremes[0, 2 * n + i], extremes[1, 2 * n + i]
+            extremes[0, 2 * n + i] = torque if torque < lo else lo
+            extremes[1, 2 * n + i] = torque if torque > hi else hi
+        energy = 0.5 * kinetic + 0.5 * potential
+        out[k, 3 * n] = energy
+        nonfinite += energy * 0.0
+        # points: finite whenever q is (rotations are bounded), so not checked; a joint's frame is
+        # loaded once for a run of its points
+        last = -2
+        ox = oy = oz = 0.0
+        r00 = r01 = r02 = r10 = r11 = r12 = r20 = r21 = r22 = 0.0
         for pt in range(npoints):
             jp = point_joint[pt]
-            for a in range(3):
-                if jp < 0:
-                    out[k, 3 * n + 1 + 3 * pt + a] = point_offset[pt, a]
+            if jp != last:
+                last = jp
+                if jp < 0:  # fixed in the world
+                    ox, oy, oz = 0.0, 0.0, 0.0
+                    r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
                 else:
-                    out[k, 3 * n + 1 + 3 * pt + a] = (org[jp, a] + rot[jp, a, 0] * point_offset[pt, 0]
-                                                      + rot[jp, a, 1] * point_offset[pt, 1]
-                                                      + rot[jp, a, 2] * point_offset[pt, 2])
-        finite = True
-        for col in range(out.shape[1]):
-            if not np.isfinite(out[k, col]):
-                finite = False
-        if not finite:
+                    ox, oy, oz = org[jp, 0], org[jp, 1], org[jp, 2]
+                    r00, r01, r02 = rot[jp, 0], rot[jp, 1], rot[jp, 2]
+                    r10, r11, r12 = rot[jp, 3], rot[jp, 4], rot[jp, 5]
+                    r20, r21, r22 = rot[jp, 6], rot[jp, 7], rot[jp, 8]
+            dx, dy, dz = point_offset[pt, 0], point_offset[pt, 1], point_offset[pt, 2]
+            col = 3 * n + 1 + 3 * pt
+            out[k, col] = ox + r00 * dx + r01 * dy + r02 * dz
+            out[k, col + 1] = oy + r10 * dx + r11 * dy + r12 * dz
+            out[k, col + 2] = oz + r20 * dx + r21 * dy + r22 * dz
+        if not nonfinite == 0.0:
             out[k:, :] = np.nan
             extremes[:, :] = np.nan
             return
-        for col in range(3 * n):
-            value = out[k, col]
-            if k == 0 or value < extremes[0, col]:
-                extremes[0, col] = value
-            if k == 0 or value > extremes[1, col]:
-                extremes[1, col] = value
         if k == rows - 1:
             return
+        if singular:  # not positive definite: the prediction cannot go on
+            out[k + 1:, :] = np.nan
+            extremes[:, :] = np.nan
+            return
 
-        # ---------------------------------------------------------------- M qdd = rhs (Cholesky), then Euler
-        for j in range(n):  # M = L L', L in the lower triangle of mm, 1 / L_jj in inverse_diagonal
-            diag = mm[j, j]
-            for a in range(j):
-                diag -= mm[j, a] * mm[j, a]
-            if not diag > 0.0:  # not positive definite: the prediction cannot go on
-                out[k + 1:, :] = np.nan
-                extremes[:, :] = np.nan
-                return
-            inverse = 1.0 / np.sqrt(diag)
-            inverse_diagonal[j] = inverse
-            for i in range(j + 1, n):
-                value = mm[i, j]
-                for a in range(j):
-                    value -= mm[i, a] * mm[j, a]
-                mm[i, j] = value * inverse
-        for i in range(n):  # forward: L y = rhs
-            value = rhs[i]
-            for a in range(i):
-                value -= mm[i, a] * rhs[a]
-            rhs[i] = value * inverse_diagonal[i]
-        for i in range(n - 1, -1, -1):  # backward: L' qdd = y
-            value = rhs[i]
-            for a in range(i + 1, n):
-                value -= mm[a, i] * rhs[a]
-            rhs[i] = value * inverse_diagonal[i]
+        # ------------------------------------------ accelerations from the base out, symplectic Euler
         for i in range(n):
-            qd[i] += dt * rhs[i]
+            p = parent[i]
+            qdd = free[i]
+            e1x, e1y, e1z = bias_acc[i, 0], bias_acc[i, 1], bias_acc[i, 2]
+            e2x, e2y, e2z = bias_acc[i, 3], bias_acc[i, 4], bias_acc[i, 5]
+            if p >= 0:  # a body on the fixed base starts from rest (gravity is compensated)
+                f1x, f1y, f1z, f2x, f2y, f2z = acc[p, 0], acc[p, 1], acc[p, 2], acc[p, 3], acc[p, 4], acc[p, 5]
+                qdd -= ((gain[i, 0] * f1x + gain[i, 1] * f1y + gain[i, 2] * f1z)
+                        + (gain[i, 3] * f2x + gain[i, 4] * f2y + gain[i, 5] * f2z))
+                e1x += f1x
+                e1y += f1y
+                e1z += f1z
+                e2x += f2x
+                e2y += f2y
+                e2z += f2z
+            acc[i, 0] = e1x + axis[i, 0] * qdd
+            acc[i, 1] = e1y + axis[i, 1] * qdd
+            acc[i, 2] = e1z + axis[i, 2] * qdd
+            acc[i, 3] = e2x + axis[i, 3] * qdd
+            acc[i, 4] = e2y + axis[i, 4] * qdd
+            acc[i, 5] = e2z + axis[i, 5] * qdd
+            qd[i] += dt * qdd
             q[i] += dt * qd[i]
+            cosq[i], sinq[i] = _sincos(q[i])
 
 
 @_jit

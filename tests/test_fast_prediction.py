@@ -17,7 +17,7 @@ from cerg_gym import GovernorConfig, HalfSpace, JointSpeed, JointTorque
 from cerg_gym.controllers import EndEffectorPD, JointPD
 from cerg_gym.errors import InputError, ModelError
 from cerg_gym import chain_kernel
-from cerg_gym.fast_prediction import ChainPredictor, RolloutPredictor
+from cerg_gym.fast_prediction import ChainPredictor, RolloutPredictor, chain_parameters
 from cerg_gym.margins import trajectory_margin
 from cerg_gym.prediction import ReferencePredictor
 from cerg_gym.robot import PointRef, RobotModel
@@ -336,6 +336,35 @@ def test_chain_kernel_diverges_into_nan_and_certifies_nothing(panda):
     np.testing.assert_allclose(predicted.q[:growing], reference.q[:growing], rtol=1e-9)
     margin = trajectory_margin(panda, PANDA_LAW, (JointSpeed(), JointTorque()), predicted, q + 0.3, 1.0, 2.0)
     assert margin.value == -np.inf
+
+
+@needs_numba
+def test_chain_kernel_stops_where_the_mass_matrix_is_not_positive_definite(panda):
+    """A negative armature makes M indefinite: the articulated-body pivots D_i say so, the sample taken
+    there is kept and every later one, and the extremes, are nan (nothing is integrated through it)."""
+    params = [np.array(p) for p in chain_parameters(panda, PANDA_LAW, (pm.TCP,))]
+    params[6] = params[6] - 50.0  # the armature
+    q = 0.5 * (panda.q_lower + panda.q_upper)
+    rows, extremes = np.empty((1, 11, 3 * 7 + 1 + 3)), np.empty((1, 2, 3 * 7))
+    chain_kernel.rollout_batch(tuple(params), q[None], np.zeros((1, 7)), (q + 0.3)[None], 0.002, rows, extremes)
+    assert np.all(np.isfinite(rows[0, 0])) and np.all(np.isnan(rows[0, 1:])) and np.all(np.isnan(extremes))
+    np.testing.assert_allclose(rows[0, 0, 14:21], PANDA_LAW.torque(panda, q, np.zeros(7), q + 0.3), rtol=1e-12)
+
+
+@needs_numba
+def test_chain_kernel_sine_and_cosine_are_the_library_ones():
+    """The kernel's own sin and cos (one argument reduction for both) are the library's to 2 ulp, and
+    hand inf and nan (a diverging prediction) to the library."""
+    sincos = chain_kernel.numba.njit(lambda x: chain_kernel._sincos(x))
+    rng = np.random.default_rng(0)
+    for scale in (1.0, 4.0, 100.0, 1e4, 1e6):
+        for x in (*rng.uniform(-scale, scale, 2000), *(np.arange(-40, 41) * np.pi / 4)):
+            cosine, sine = sincos(x)
+            assert abs(cosine - np.cos(x)) <= 2 * np.spacing(abs(np.cos(x))) + 1e-300
+            assert abs(sine - np.sin(x)) <= 2 * np.spacing(abs(np.sin(x))) + 1e-300
+    for x in (np.inf, -np.inf, np.nan):
+        assert all(np.isnan(sincos(x)))
+    assert sincos(0.0) == (1.0, 0.0) and sincos(1e300) == (np.cos(1e300), np.sin(1e300))
 
 
 @needs_numba
