@@ -5,8 +5,9 @@ robot, law, constraint set and config, and one shared predictor. A tick of the w
 two batch predictions (run on the predictor's threads where it has them):
 
 1. every governor's first candidate (its Euler step of eq. 7; its held ``v`` when the step is zero),
-   each member's margins computed as soon as its prediction is ready (``predict_each``), so that this
-   Python work overlaps the threads' prediction of the other members;
+   streamed (``Predictor.stream``): each is predicted from the moment it is proposed and its margins are
+   computed as soon as its prediction is ready, so that the members' Python work overlaps the
+   threads' prediction of the others;
 2. for the governors whose first candidate failed certification, all their halvings *and* their held
    ``v`` at once (speculatively: on threads this costs no more latency than one prediction).
 
@@ -116,22 +117,28 @@ class BatchGovernor:
         """One tick of every member from its measured ``(qs[i], qds[i])`` towards ``rs[i]``; shapes
         (count, n). Returns what ``count`` independent :meth:`Governor.step` calls would."""
         qs, qds, rs = self._rows(qs, "qs"), self._rows(qds, "qds"), self._rows(rs, "rs")
-        ticks: list[Tick] = [g.begin_tick(q, qd, r, dt) for g, q, qd, r in zip(self.governors, qs, qds, rs)]
-        firsts = [tick.candidates[0] if tick.candidates else tick.v_old for tick in ticks]
-        results: list[GovernorResult | None] = [None] * len(ticks)
+        ticks: list[Tick] = []
+        firsts: list[np.ndarray] = []
+        results: list[GovernorResult | None] = [None] * len(self)
         pending = []
-        # each member's margins as soon as its prediction is ready, while the others are predicted
-        for i, trajectory in self.predictor.predict_each(
-            np.array([t.q for t in ticks]), np.array([t.qd for t in ticks]), np.array(firsts)
-        ):
-            governor, tick, first = self.governors[i], ticks[i], firsts[i]
-            evaluation = governor.evaluate_trajectory(tick.q, tick.qd, first, trajectory)
-            if not tick.candidates:  # v does not move: this was the held v's own evaluation
-                results[i] = governor.finish_tick(tick, None, evaluation)
-            elif evaluation.delta >= 0.0:
-                results[i] = governor.finish_tick(tick, first, evaluation)
-            else:
-                pending.append(i)
+        # Each member's first candidate is predicted from the moment it is proposed, and its margins are
+        # computed as soon as its prediction is done: the Python work of the members (fields, margins)
+        # overlaps the threads' predictions of the others.
+        with self.predictor.stream(len(self)) as stream:
+            for governor, q, qd, r in zip(self.governors, qs, qds, rs):
+                tick = governor.begin_tick(q, qd, r, dt)
+                ticks.append(tick)
+                firsts.append(tick.candidates[0] if tick.candidates else tick.v_old)
+                stream.submit(tick.q, tick.qd, firsts[-1])
+            for i, trajectory in stream.results():
+                governor, tick, first = self.governors[i], ticks[i], firsts[i]
+                evaluation = governor.evaluate_trajectory(tick.q, tick.qd, first, trajectory)
+                if not tick.candidates:  # v does not move: this was the held v's own evaluation
+                    results[i] = governor.finish_tick(tick, None, evaluation)
+                elif evaluation.delta >= 0.0:
+                    results[i] = governor.finish_tick(tick, first, evaluation)
+                else:
+                    pending.append(i)
         if pending:
             pending.sort()
             # the remaining halvings and the held v of every failed member, in one batch

@@ -122,8 +122,11 @@ def _rollout(parent, placement_rotation, placement_translation, mass, lever, ine
     for i in range(n):
         cosq[i], sinq[i] = _sincos(q[i])
     gx, gy, gz = gravity[0], gravity[1], gravity[2]
-    extremes[0, :] = np.inf  # so that row 0 sets them; then a plain min / max per sample
-    extremes[1, :] = -np.inf
+    # the running extremes in this call's own memory, copied out at the end: threads integrating
+    # neighbouring rows of one batch would otherwise write one cache line at every sample
+    ends = np.empty((2, 3 * n))
+    ends[0, :] = np.inf  # so that row 0 sets them; then a plain min / max per sample
+    ends[1, :] = -np.inf
     for k in range(rows):
         # ------------------------------------------ kinematics and velocities, from the base out
         for i in range(n):
@@ -328,15 +331,15 @@ def _rollout(parent, placement_rotation, placement_translation, mass, lever, ine
             out[k, 2 * n + i] = torque
             nonfinite += qi * 0.0 + qdi * 0.0 + torque * 0.0
             # branch-free min / max (a non-finite row overwrites them with nan below)
-            lo, hi = extremes[0, i], extremes[1, i]
-            extremes[0, i] = qi if qi < lo else lo
-            extremes[1, i] = qi if qi > hi else hi
-            lo, hi = extremes[0, n + i], extremes[1, n + i]
-            extremes[0, n + i] = qdi if qdi < lo else lo
-            extremes[1, n + i] = qdi if qdi > hi else hi
-            lo, hi = extremes[0, 2 * n + i], extremes[1, 2 * n + i]
-            extremes[0, 2 * n + i] = torque if torque < lo else lo
-            extremes[1, 2 * n + i] = torque if torque > hi else hi
+            lo, hi = ends[0, i], ends[1, i]
+            ends[0, i] = qi if qi < lo else lo
+            ends[1, i] = qi if qi > hi else hi
+            lo, hi = ends[0, n + i], ends[1, n + i]
+            ends[0, n + i] = qdi if qdi < lo else lo
+            ends[1, n + i] = qdi if qdi > hi else hi
+            lo, hi = ends[0, 2 * n + i], ends[1, 2 * n + i]
+            ends[0, 2 * n + i] = torque if torque < lo else lo
+            ends[1, 2 * n + i] = torque if torque > hi else hi
         energy = 0.5 * kinetic + 0.5 * potential
         out[k, 3 * n] = energy
         nonfinite += energy * 0.0
@@ -367,6 +370,7 @@ def _rollout(parent, placement_rotation, placement_translation, mass, lever, ine
             extremes[:, :] = np.nan
             return
         if k == rows - 1:
+            extremes[:, :] = ends
             return
         if singular:  # not positive definite: the prediction cannot go on
             out[k + 1:, :] = np.nan

@@ -44,9 +44,9 @@ model compiled anew, when unpickled (the robot model pickles; ``robot.source`` m
 
 from __future__ import annotations
 
-import itertools
 import os
 import queue
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from types import MappingProxyType
@@ -60,7 +60,7 @@ from mujoco import rollout as mj_rollout
 from cerg_gym import chain_kernel
 from cerg_gym.controllers import ControllerLaw, JointPD
 from cerg_gym.errors import ConfigError, InputError, ModelError
-from cerg_gym.prediction import BlockPoints, Extremes, Predictor, Trajectory
+from cerg_gym.prediction import BlockPoints, Extremes, PredictionStream, Predictor, Trajectory
 from cerg_gym.robot import PointRef, RobotModel
 
 _FULLPHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -557,84 +557,26 @@ class ChainPredictor(_RebuiltWhenUnpickled, Predictor):
         """
         qs, qds, vs = self._checked_batch(qs, qds, vs)
         batch = qs.shape[0]
-        rows, extremes = self._buffers(batch)
-        workers = min(self.nthread, batch)
-        if workers < 2:
+        if min(self.nthread, batch) < 2:
+            rows, extremes = self._buffers(batch)
             chain_kernel.rollout_batch(self._params, qs, qds, vs, self.dt, rows, extremes)
-        else:
-            # Rows are handed out one at a time to whichever thread is free, the calling one included (it
-            # would otherwise only wait): a static split would wait for the slowest share, and a core
-            # shared with another process makes its share slow. next() of a count is atomic under the GIL.
-            next_rows = itertools.count()
+            return [self._trajectory(block, ends) for block, ends in zip(rows, extremes)]
+        # on threads: the stream's blocks (the pool takes half of the waiting rows at once, the calling
+        # thread one at a time), so that few hand-overs between threads are paid
+        trajectories: list[Trajectory | None] = [None] * batch
+        with ChainStream(self, batch) as stream:
+            for q, qd, v in zip(qs, qds, vs):
+                stream.submit(q, qd, v)
+            for b, trajectory in stream.results():
+                trajectories[b] = trajectory
+        return trajectories  # type: ignore[return-value]  (every row was filled above)
 
-            def integrate_rows() -> None:
-                for b in next_rows:
-                    if b >= batch:
-                        return
-                    chain_kernel.rollout_batch(self._params, qs[b : b + 1], qds[b : b + 1], vs[b : b + 1], self.dt,
-                                               rows[b : b + 1], extremes[b : b + 1])
-
-            pool = self._threads()
-            jobs = [pool.submit(integrate_rows) for _ in range(workers - 1)]
-            integrate_rows()
-            for job in jobs:  # a job not started yet has nothing left to do: no wait for its thread
-                if not job.cancel():
-                    job.result()
-        return [self._trajectory(block, ends) for block, ends in zip(rows, extremes)]
-
-    def predict_each(self, qs: np.ndarray, qds: np.ndarray, vs: np.ndarray) -> Iterator[tuple[int, Trajectory]]:
-        """:meth:`predict_batch`'s rows as ``(row, trajectory)`` pairs in the order they finish.
-
-        The pool's threads take rows one at a time; the calling thread hands out each finished row and,
-        while none is waiting, integrates the next one itself. So what the caller does with a row (the
-        governor's margins, in Python) runs while the pool integrates others, instead of after the whole
-        batch. Row ``b`` equals ``predict(qs[b], qds[b], vs[b])`` bit for bit.
-        """
-        qs, qds, vs = self._checked_batch(qs, qds, vs)
-        batch = qs.shape[0]
-        rows, extremes = self._buffers(batch)
-        workers = min(self.nthread, batch)
-
-        def integrate(b: int) -> None:
-            chain_kernel.rollout_batch(self._params, qs[b : b + 1], qds[b : b + 1], vs[b : b + 1], self.dt,
-                                       rows[b : b + 1], extremes[b : b + 1])
-
-        if workers < 2:
-            for b in range(batch):
-                integrate(b)
-                yield b, self._trajectory(rows[b], extremes[b])
-            return
-        next_rows, finished = itertools.count(), queue.SimpleQueue()
-
-        def integrate_rows() -> None:
-            try:
-                for b in next_rows:  # next() of a count is atomic under the GIL
-                    if b >= batch:
-                        return
-                    integrate(b)
-                    finished.put(b)
-            except BaseException as error:  # handed to the caller, which would otherwise wait for the row
-                finished.put(error)
-
-        pool = self._threads()
-        jobs = [pool.submit(integrate_rows) for _ in range(workers - 1)]
-        try:
-            for _ in range(batch):
-                try:
-                    b = finished.get_nowait()
-                except queue.Empty:
-                    b = next(next_rows)
-                    if b < batch:
-                        integrate(b)
-                    else:  # every row is taken: wait for the pool's last ones
-                        b = finished.get()
-                if isinstance(b, BaseException):
-                    raise b
-                yield b, self._trajectory(rows[b], extremes[b])
-        finally:
-            for job in jobs:  # the pool's rows are written into this call's buffers: let them end first
-                if not job.cancel():
-                    job.result()
+    def stream(self, capacity: int) -> PredictionStream:
+        """A stream of up to ``capacity`` rows on ``nthread`` threads (:class:`ChainStream`); with fewer than
+        two threads, each row is integrated on the calling thread when its results are asked for."""
+        if min(self.nthread, capacity) < 2:
+            return PredictionStream(self, capacity)
+        return ChainStream(self, capacity)
 
     def _checked_batch(self, qs, qds, vs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         qs, qds, vs = (_checked_rows(self.robot, x, name) for x, name in ((qs, "qs"), (qds, "qds"), (vs, "vs")))
@@ -673,6 +615,101 @@ class ChainPredictor(_RebuiltWhenUnpickled, Predictor):
         if self._pool is not None:
             self._pool.shutdown()
             self._pool = None
+
+
+class ChainStream(PredictionStream):
+    """A :class:`ChainPredictor`'s rows integrated while the caller submits more and uses those done.
+
+    ``nthread - 1`` pool threads wait for submitted rows; each takes half of the rows waiting (at least
+    one) and integrates them in one compiled call. The calling thread hands out finished rows and, while
+    none is ready, integrates one waiting row itself. So the caller's Python work between rows (a
+    governor's field before a submission, its margins after a result) runs while the pool integrates.
+    Rows are taken in blocks rather than one by one because each hand-over between threads costs a
+    wake-up (measured here: a queue round trip between two threads about 80 µs, a third of a Panda
+    prediction). Row ``b`` equals ``predict`` of its inputs bit for bit. Only the calling thread touches
+    the robot model (Pinocchio's data are not shared with the pool).
+    """
+
+    def __init__(self, predictor: ChainPredictor, capacity: int) -> None:
+        super().__init__(predictor, capacity)
+        n = predictor.robot.n
+        self._inputs = np.empty((3, capacity, n))  # q, qd, v of each row
+        self._rows, self._extremes = predictor._buffers(capacity)
+        self._count = 0  # rows submitted; rows [0, _taken) are taken by a thread
+        self._taken = 0
+        self._closed = False
+        self._state = threading.Condition()
+        self._finished: queue.SimpleQueue = queue.SimpleQueue()  # (first, end) blocks done, or a pool error
+        pool = predictor._threads()
+        self._jobs = [pool.submit(self._serve) for _ in range(min(predictor.nthread, capacity) - 1)]
+
+    def _integrate(self, first: int, end: int) -> None:
+        q, qd, v = self._inputs[:, first:end]
+        chain_kernel.rollout_batch(self.predictor._params, q, qd, v, self.predictor.dt,
+                                   self._rows[first:end], self._extremes[first:end])
+
+    def _take(self, share: bool) -> tuple[int, int] | None:
+        """Take waiting rows (half of them with ``share``, else one), or ``None``; under ``_state``."""
+        waiting = self._count - self._taken
+        if waiting <= 0:
+            return None
+        first = self._taken
+        self._taken += (waiting + 1) // 2 if share else 1
+        return first, self._taken
+
+    def _serve(self) -> None:
+        try:
+            while True:
+                with self._state:  # waits without the GIL
+                    while (block := self._take(share=True)) is None:
+                        if self._closed:
+                            return
+                        self._state.wait()
+                self._integrate(*block)
+                self._finished.put(block)
+        except BaseException as error:  # handed to the caller, which would otherwise wait for the rows
+            self._finished.put(error)
+
+    def submit(self, q: np.ndarray, qd: np.ndarray, v: np.ndarray) -> int:
+        robot = self.predictor.robot
+        if self._count >= self.capacity:
+            raise InputError(f"this prediction stream holds {self.capacity} rows; submit no more")
+        b = self._count
+        self._inputs[0, b], self._inputs[1, b], self._inputs[2, b] = (
+            robot.check_q(q, "q"), robot.check_q(qd, "qd"), robot.check_q(v, "v"))
+        with self._state:
+            self._count += 1
+            self._state.notify()
+        return b
+
+    def results(self) -> Iterator[tuple[int, Trajectory]]:
+        ready: list[int] = []
+        for _ in range(self._count):
+            if not ready:
+                try:
+                    block = self._finished.get_nowait()
+                except queue.Empty:
+                    with self._state:
+                        block = self._take(share=False)
+                    if block is not None:  # nothing finished: integrate a waiting row here
+                        self._integrate(*block)
+                    else:  # every row is taken: wait for the pool's
+                        block = self._finished.get()
+                if isinstance(block, BaseException):
+                    raise block
+                ready.extend(range(*block))
+            b = ready.pop(0)
+            yield b, self.predictor._trajectory(self._rows[b], self._extremes[b])
+
+    def close(self) -> None:
+        """Stop the pool's loops on this stream and wait for them (their rows are in its buffers)."""
+        with self._state:
+            self._closed = True
+            self._state.notify_all()
+        for job in self._jobs:  # a job not started yet (its thread busy elsewhere) has nothing to do
+            if not job.cancel():
+                job.result()
+        self._jobs = []
 
 
 def _checked_rows(robot: RobotModel, x: np.ndarray, name: str) -> np.ndarray:

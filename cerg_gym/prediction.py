@@ -140,11 +140,59 @@ class Predictor(ABC):
             raise InputError(f"qs, qds and vs must have one shape (B, n), got {qs.shape}, {qds.shape} and {vs.shape}")
         return [self.predict(q, qd, v) for q, qd, v in zip(qs, qds, vs)]
 
+    def stream(self, capacity: int) -> PredictionStream:
+        """A :class:`PredictionStream` of up to ``capacity`` rows: rows are submitted one by one and
+        predicted while the caller prepares the next (on the predictor's threads, where it has them).
+        This default predicts every row on the calling thread when its results are asked for."""
+        return PredictionStream(self, capacity)
+
     def predict_each(self, qs: np.ndarray, qds: np.ndarray, vs: np.ndarray) -> Iterator[tuple[int, Trajectory]]:
-        """:meth:`predict_batch` as ``(row, trajectory)`` pairs, each as soon as it is ready: a threaded
-        predictor yields in the order rows finish, so the caller's work on one overlaps the prediction
-        of the others. Every row is yielded once. This default yields the batch's rows in order."""
-        yield from enumerate(self.predict_batch(qs, qds, vs))
+        """:meth:`predict_batch` as ``(row, trajectory)`` pairs, each as soon as it is ready (a threaded
+        predictor yields them in the order they finish); every row once, equal to ``predict`` of it."""
+        qs, qds, vs = (np.asarray(x, dtype=float) for x in (qs, qds, vs))
+        if qs.ndim != 2 or not qs.shape == qds.shape == vs.shape:
+            raise InputError(f"qs, qds and vs must have one shape (B, n), got {qs.shape}, {qds.shape} and {vs.shape}")
+        with self.stream(qs.shape[0]) as stream:
+            for q, qd, v in zip(qs, qds, vs):
+                stream.submit(q, qd, v)
+            yield from stream.results()
+
+
+class PredictionStream:
+    """Rows predicted as they are submitted, handed back as they finish (:meth:`Predictor.stream`).
+
+    ``submit`` each row (it returns the row's index), then iterate ``results()`` once for every submitted
+    row's ``(row, trajectory)``; use it as a context manager so that its threads stop however the
+    caller leaves. This base class predicts each row with ``predictor.predict`` on the calling thread,
+    in order, as its results are asked for; threaded predictors start rows when they are submitted.
+    """
+
+    def __init__(self, predictor: Predictor, capacity: int) -> None:
+        if not (isinstance(capacity, int) and not isinstance(capacity, bool) and capacity >= 1):
+            raise ConfigError(f"a prediction stream needs a capacity >= 1, got {capacity!r}")
+        self.predictor, self.capacity = predictor, capacity
+        self._submitted: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+
+    def submit(self, q: np.ndarray, qd: np.ndarray, v: np.ndarray) -> int:
+        """Queue the prediction from ``(q, qd)`` under ``v``; returns its row index."""
+        if len(self._submitted) >= self.capacity:
+            raise InputError(f"this prediction stream holds {self.capacity} rows; submit no more")
+        self._submitted.append((q, qd, v))
+        return len(self._submitted) - 1
+
+    def results(self) -> Iterator[tuple[int, Trajectory]]:
+        """``(row, trajectory)`` of every submitted row, each once."""
+        for row, (q, qd, v) in enumerate(self._submitted):
+            yield row, self.predictor.predict(q, qd, v)
+
+    def close(self) -> None:
+        """Release what the stream holds (threads, in a threaded one)."""
+
+    def __enter__(self) -> PredictionStream:
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
 
 
 class ReferencePredictor(Predictor):

@@ -72,10 +72,9 @@ def test_every_second_batch_candidate_is_predicted_in_one_call(wall_spec, monkey
     spec, (q0, _) = wall_spec
     batch = BatchGovernor.from_spec(spec, 2, nthread=0)
     calls = []
-    for name in ("predict_batch", "predict_each"):
-        real = getattr(batch.predictor, name)
-        monkeypatch.setattr(batch.predictor, name,
-                            lambda qs, qds, vs, real=real: calls.append(len(qs)) or real(qs, qds, vs))
+    real_batch, real_stream = batch.predictor.predict_batch, batch.predictor.stream
+    monkeypatch.setattr(batch.predictor, "predict_batch", lambda qs, qds, vs: calls.append(len(qs)) or real_batch(qs, qds, vs))
+    monkeypatch.setattr(batch.predictor, "stream", lambda capacity: calls.append(capacity) or real_stream(capacity))
     batch.reset(np.array([q0, q0]))
     calls.clear()
     qd_fast = 0.9 * spec.robot.qd_max  # near the speed limit: every candidate fails, both members hold
@@ -143,7 +142,7 @@ def test_predict_each_raises_a_thread_s_error_instead_of_waiting(wall_spec, monk
     real = chain_kernel.rollout_batch
 
     def failing(params, qs, *rest):
-        if qs[0, 0] == 1.0:  # the marked row fails, whichever thread integrates it
+        if np.any(qs[:, 0] == 1.0):  # the marked row fails, whichever thread integrates it
             raise FloatingPointError("row 3 failed")
         return real(params, qs, *rest)
 

@@ -14,9 +14,11 @@ For each Panda task at its default settings (``safety_spec.governor_config()``):
 * ``throughput``: env steps per second, bare and CERG-wrapped, the same recorded actions in the same run,
   alternated; ``wrapped_throughput_ratio`` = wrapped / bare.
 * ``batch_scaling``: member ticks per second of a :class:`~cerg_gym.batch.BatchGovernor` of 1, 2 and 8
-  envs on 1 and 2 threads, the runs alternated; ``batch_8_two_threads_over_one`` is the median over the
-  repeats of the ratio of a repeat's two batch-of-8 runs (adjacent in time). Two threads can only scale
-  when the second core is free: read it with the load average.
+  envs on 1 and 2 threads, the two filtering the same inputs tick by tick in alternating order;
+  ``batch_8_two_threads_over_one`` is the median of the per-tick ratios. Two threads can only scale
+  when the second core is free: read it with the load average, and beside
+  ``predict_batch_8_two_threads_over_one``, the same ratio for the batch's predictions alone (compiled
+  code on both threads, no Python in between): the most this machine's second core gives the workload.
 
 Timings are wall-clock medians over ``repeats`` runs; CPU-time medians of the calling thread are listed
 beside them, because a loaded machine (other processes on the same cores) inflates wall time. The
@@ -198,32 +200,47 @@ def _throughput(env_id: str, actions, repeats: int) -> dict:
 
 
 def _batch_scaling(spec, config, records, batch_ticks: int, repeats: int) -> dict:
-    """Member ticks per second of batches of 1, 2, 8 on 1 and 2 threads. The six runs alternate within
-    each repeat (not all one-thread runs first), so that a change in the machine's load (another process
-    on a core) weighs on both sides of the two-thread / one-thread ratio alike."""
+    """Member ticks per second of batches of 1, 2 and 8 on 1 and 2 threads.
+
+    For each batch size a one-thread and a two-thread batch filter the same inputs tick by tick, in
+    alternating order, so that both see the machine at the same moments (its speed here changes from
+    second to second: another tenant on the host); ticks per second are ``count`` over the median tick,
+    and ``batch_8_two_threads_over_one`` is the median of the per-tick time ratios. The predictions of
+    the batch of 8 alone are timed the same way."""
     from cerg_gym.batch import BatchGovernor
 
-    layouts = [(threads, count) for count in (1, 2, 8) for threads in (1, 2)]  # the pairs side by side
-    batches = {layout: BatchGovernor(spec.robot, spec.law, spec.hard, spec.soft, config, layout[1], nthread=layout[0])
-               for layout in layouts}
-    rates: dict[tuple[int, int], list[float]] = {layout: [] for layout in layouts}
-    for _ in range(repeats):
-        for (threads, count), batch in batches.items():
-            rows = [records[(7 * i) % len(records)] for i in range(count)]
-            batch.reset(np.array([row[0] for row in rows]), np.array([row[1] for row in rows]))
-            start = time.perf_counter()
-            for t in range(batch_ticks):
-                rows = [records[(t + 7 * i) % len(records)] for i in range(count)]
-                batch.step(np.array([row[0] for row in rows]), np.array([row[1] for row in rows]),
-                           np.array([row[2] for row in rows]))
-            rates[(threads, count)].append(count * batch_ticks / (time.perf_counter() - start))
-    for batch in batches.values():
-        batch.close()
-    results = {f"batch_{count}_threads_{threads}": round(float(np.median(rates[(threads, count)])), 1)
-               for threads, count in layouts}
-    # the ratio of each repeat's pair of runs (adjacent in time), then the median of those ratios
-    pairs = [two / one for two, one in zip(rates[(2, 8)], rates[(1, 8)])]
-    results["batch_8_two_threads_over_one"] = round(float(np.median(pairs)), 3)
+    results, ratios = {}, {}
+    ticks = batch_ticks * repeats
+    for count in (1, 2, 8):
+        batches = {threads: BatchGovernor(spec.robot, spec.law, spec.hard, spec.soft, config, count, nthread=threads)
+                   for threads in (1, 2)}
+        start = [records[(7 * i) % len(records)] for i in range(count)]
+        for batch in batches.values():
+            batch.reset(np.array([row[0] for row in start]), np.array([row[1] for row in start]))
+        seconds: dict[int, list[float]] = {1: [], 2: []}
+        for t in range(ticks):
+            rows = [records[(t + 7 * i) % len(records)] for i in range(count)]
+            inputs = tuple(np.array([row[j] for row in rows]) for j in (0, 1, 2))
+            for threads in ((1, 2) if t % 2 == 0 else (2, 1)):
+                began = time.perf_counter()
+                batches[threads].step(*inputs)
+                seconds[threads].append(time.perf_counter() - began)
+        for threads in (1, 2):
+            results[f"batch_{count}_threads_{threads}"] = round(count / float(np.median(seconds[threads])), 1)
+        ratios[count] = float(np.median(np.array(seconds[1]) / np.array(seconds[2])))
+        if count == 8:  # the same batch's predictions alone: compiled code on both threads
+            qs, qds, vs = (np.array([row[j] for row in start]) for j in (0, 1, 3))
+            alone: dict[int, list[float]] = {1: [], 2: []}
+            for t in range(ticks):
+                for threads in ((1, 2) if t % 2 == 0 else (2, 1)):
+                    began = time.perf_counter()
+                    batches[threads].predictor.predict_batch(qs, qds, vs)
+                    alone[threads].append(time.perf_counter() - began)
+            results["predict_batch_8_two_threads_over_one"] = round(
+                float(np.median(np.array(alone[1]) / np.array(alone[2]))), 3)
+        for batch in batches.values():
+            batch.close()
+    results["batch_8_two_threads_over_one"] = round(ratios[8], 3)
     return results
 
 
@@ -303,6 +320,8 @@ def format_table(report: dict) -> str:
         ("batch ticks/s 1 / 2 / 8, 1 thread", lambda t: " / ".join(f"{t['batch_scaling'][f'batch_{c}_threads_1']:.0f}" for c in (1, 2, 8))),
         ("batch ticks/s 1 / 2 / 8, 2 threads", lambda t: " / ".join(f"{t['batch_scaling'][f'batch_{c}_threads_2']:.0f}" for c in (1, 2, 8))),
         ("batch 8: 2 threads / 1", lambda t: f"{t['batch_scaling']['batch_8_two_threads_over_one']:.2f}"),
+        ("predictions alone, batch 8: 2 threads / 1",
+         lambda t: f"{t['batch_scaling']['predict_batch_8_two_threads_over_one']:.2f}"),
     ]
     width = max(len(label) for label, _ in rows) + 2
     columns = [[fmt(task) for task in tasks.values()] for _, fmt in rows]
