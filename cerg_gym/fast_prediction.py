@@ -622,7 +622,8 @@ class ChainStream(PredictionStream):
 
     ``nthread - 1`` pool threads wait for submitted rows; each takes half of the rows waiting (at least
     one) and integrates them in one compiled call. The calling thread hands out finished rows and, while
-    none is ready, integrates one waiting row itself. So the caller's Python work between rows (a
+    none is ready, integrates one waiting row itself (and one when half the rows are submitted, so that
+    the pool can start: it needs the interpreter lock, which the caller holds while preparing rows). So the caller's Python work between rows (a
     governor's field before a submission, its margins after a result) runs while the pool integrates.
     Rows are taken in blocks rather than one by one because each hand-over between threads costs a
     wake-up (measured here: a queue round trip between two threads about 80 µs, a third of a Panda
@@ -637,6 +638,7 @@ class ChainStream(PredictionStream):
         self._rows, self._extremes = predictor._buffers(capacity)
         self._count = 0  # rows submitted; rows [0, _taken) are taken by a thread
         self._taken = 0
+        self._ready: list[int] = []  # rows done and not yet handed out
         self._closed = False
         self._state = threading.Condition()
         self._finished: queue.SimpleQueue = queue.SimpleQueue()  # (first, end) blocks done, or a pool error
@@ -680,10 +682,18 @@ class ChainStream(PredictionStream):
         with self._state:
             self._count += 1
             self._state.notify()
+            # The pool's threads need the interpreter lock to start, and the caller holds it while it
+            # prepares rows: once half the rows are in and none is taken, integrate one here, which
+            # releases the lock while the pool takes its share.
+            start = self._taken == 0 and self._count >= max(2, self.capacity // 2)
+            block = self._take(share=False) if start else None
+        if block is not None:
+            self._integrate(*block)
+            self._ready.extend(range(*block))
         return b
 
     def results(self) -> Iterator[tuple[int, Trajectory]]:
-        ready: list[int] = []
+        ready = self._ready  # rows integrated here during submit, then blocks as they finish
         for _ in range(self._count):
             if not ready:
                 try:
