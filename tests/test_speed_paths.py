@@ -242,3 +242,14 @@ def test_a_point_is_placed_alike_in_any_group(panda):
         for row, point in enumerate(points):
             np.testing.assert_array_equal(panda.positions(q, (point,))[0], together[row])
             np.testing.assert_allclose(together[row], panda.position(q, point), rtol=0, atol=1e-15)
+
+
+def test_the_bench_takes_medians_over_runs_and_the_worst_difference():
+    from training.bench import _median_of_runs
+
+    runs = [{"tick": {"median_us": 400.0, "ticks": 150}, "predictor_max_abs_diff": 1e-16, "name": "a"},
+            {"tick": {"median_us": 900.0, "ticks": 150}, "predictor_max_abs_diff": 4e-16, "name": "b"},
+            {"tick": {"median_us": 410.0, "ticks": 152}, "predictor_max_abs_diff": 0.0, "name": "c"}]
+    merged = _median_of_runs(runs)
+    assert merged["tick"] == {"median_us": 410.0, "ticks": 150}  # one slow run does not set the figure
+    assert merged["predictor_max_abs_diff"] == 4e-16 and merged["name"] == "a"

@@ -20,9 +20,10 @@ For each Panda task at its default settings (``safety_spec.governor_config()``):
   ``predict_batch_8_two_threads_over_one``, the same ratio for the batch's predictions alone (compiled
   code on both threads, no Python in between): the most this machine's second core gives the workload.
 
-Timings are wall-clock medians over ``repeats`` runs; CPU-time medians of the calling thread are listed
-beside them, because a loaded machine (other processes on the same cores) inflates wall time. The
-machine is named (platform, CPU model, cores, load average before and after) with the peak memory.
+The whole bench is run ``runs`` times (3 by default) and each figure is the median over the runs
+(every run's figures are kept in the JSON under ``every_run``). Timings within a run are wall-clock
+medians over repeated passes; CPU-time medians of the calling thread are listed beside them, because a
+loaded machine (other processes on the same cores) inflates wall time. The machine is named (platform, CPU model, cores, load average before and after) with the peak memory.
 """
 
 from __future__ import annotations
@@ -340,23 +341,54 @@ def format_table(report: dict) -> str:
     return "\n".join(lines)
 
 
-def run_bench(json_path: str | os.PathLike | None = None, quick: bool = False, tasks=PANDA_TASKS) -> dict:
-    """Run the bench over ``tasks`` (the three Panda tasks), print the table, write JSON to ``json_path``
-    when given, and return the report dictionary. ``quick`` runs fewer and shorter repetitions."""
+def _median_of_runs(runs: list, worst: bool = False) -> object:
+    """One figure per leaf: the median over the runs of each number (an int stays an int), the largest
+    for the predictors' differences (a bound must hold in every run), the first run's value of anything
+    else."""
+    first = runs[0]
+    if isinstance(first, dict):
+        return {key: _median_of_runs([run[key] for run in runs],
+                                     worst or key in ("predictor_max_abs_diff", "predictor_differences"))
+                for key in first}
+    if isinstance(first, (int, float)) and not isinstance(first, bool):
+        if worst:
+            return max(runs)
+        middle = float(np.median([float(run) for run in runs]))
+        return int(round(middle)) if isinstance(first, int) else round(middle, 6)
+    return first
+
+
+def run_bench(json_path: str | os.PathLike | None = None, quick: bool = False, tasks=PANDA_TASKS,
+              runs: int | None = None) -> dict:
+    """Run the bench over ``tasks`` (the three Panda tasks) ``runs`` times (default 3, 1 when ``quick``),
+    task after task within each run, print the table of the per-figure medians over the runs, write
+    JSON (medians, and every run's figures under ``runs``) to ``json_path`` when given, and return the
+    report dictionary. The machine's speed changes over seconds (another tenant on its host): repeating
+    whole runs keeps one slow stretch from setting a task's figures."""
+    from cerg_gym.errors import ConfigError
     from cerg_gym.wrapper import load_env_plugins
 
+    runs = (1 if quick else 3) if runs is None else runs
+    if not (isinstance(runs, int) and not isinstance(runs, bool) and runs >= 1):
+        raise ConfigError(f"runs must be an integer >= 1, got {runs!r}")
     load_env_plugins()
     machine = machine_info()
     started = time.perf_counter()
-    results = {env_id: bench_task(env_id, quick=quick) for env_id in tasks}
+    every = {env_id: [] for env_id in tasks}
+    for _ in range(runs):
+        for env_id in tasks:
+            every[env_id].append(bench_task(env_id, quick=quick))
+    results = {env_id: _median_of_runs(figures) for env_id, figures in every.items()}
     report = {
         "machine": machine,
         "quick": quick,
+        "runs": runs,
         "tasks": results,
         "targets": _targets(results),
         "load_average_after": [round(x, 2) for x in os.getloadavg()],
         "peak_memory_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,  # ru_maxrss is KiB on Linux
         "seconds": round(time.perf_counter() - started, 1),
+        "every_run": every,
     }
     print(format_table(report))
     if json_path is not None:

@@ -43,7 +43,8 @@ def _parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--out", default=None, help="write the metrics as JSON here")
     bench = commands.add_parser("bench", help="governor tick and env throughput figures, side by side")
     bench.add_argument("--json", default=None, help="also write the figures as JSON here")
-    bench.add_argument("--quick", action="store_true", help="fewer and shorter repetitions")
+    bench.add_argument("--quick", action="store_true", help="fewer and shorter repetitions (one run)")
+    bench.add_argument("--runs", type=int, default=None, help="whole runs to take medians over (default 3)")
 
     fuzz = commands.add_parser("fuzz", help="adversarial policies against the CERG on every task")
     fuzz.add_argument("--episodes", type=int, default=1000, help="episodes over all tasks and policies")
@@ -102,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     elif args.command == "bench":
         from training.bench import run_bench
 
-        run_bench(json_path=args.json, quick=args.quick)
+        run_bench(json_path=args.json, quick=args.quick, runs=args.runs)
     elif args.command == "fuzz":
         from training.fuzz import run_fuzz
 
