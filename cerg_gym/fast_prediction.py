@@ -573,7 +573,7 @@ class ChainPredictor(_RebuiltWhenUnpickled, Predictor):
 
     def stream(self, capacity: int) -> PredictionStream:
         """A stream of up to ``capacity`` rows on ``nthread`` threads (:class:`ChainStream`); with fewer than
-        two threads, each row is integrated on the calling thread when its results are asked for."""
+        two threads, the rows are integrated in one call on the calling thread when results are asked for."""
         if min(self.nthread, capacity) < 2:
             return PredictionStream(self, capacity)
         return ChainStream(self, capacity)
@@ -623,8 +623,9 @@ class ChainStream(PredictionStream):
     ``nthread - 1`` pool threads wait for submitted rows; each takes half of the rows waiting (at least
     one) and integrates them in one compiled call. The calling thread hands out finished rows and, while
     none is ready, integrates one waiting row itself (and one when half the rows are submitted, so that
-    the pool can start: it needs the interpreter lock, which the caller holds while preparing rows). So the caller's Python work between rows (a
-    governor's field before a submission, its margins after a result) runs while the pool integrates.
+    the pool can start: it needs the interpreter lock, which the caller holds while preparing rows).
+    So the caller's Python work between rows (a governor's field before a submission, its margins after
+    a result) runs while the pool integrates.
     Rows are taken in blocks rather than one by one because each hand-over between threads costs a
     wake-up (measured here: a queue round trip between two threads about 80 µs, a third of a Panda
     prediction). Row ``b`` equals ``predict`` of its inputs bit for bit. Only the calling thread touches

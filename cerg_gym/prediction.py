@@ -163,8 +163,9 @@ class PredictionStream:
 
     ``submit`` each row (it returns the row's index), then iterate ``results()`` once for every submitted
     row's ``(row, trajectory)``; use it as a context manager so that its threads stop however the
-    caller leaves. This base class predicts each row with ``predictor.predict`` on the calling thread,
-    in order, as its results are asked for; threaded predictors start rows when they are submitted.
+    caller leaves. This base class predicts the submitted rows in one ``predictor.predict_batch`` when
+    its results are asked for, and yields them in order; a threaded predictor's stream starts rows as
+    they are submitted.
     """
 
     def __init__(self, predictor: Predictor, capacity: int) -> None:
@@ -182,8 +183,9 @@ class PredictionStream:
 
     def results(self) -> Iterator[tuple[int, Trajectory]]:
         """``(row, trajectory)`` of every submitted row, each once."""
-        for row, (q, qd, v) in enumerate(self._submitted):
-            yield row, self.predictor.predict(q, qd, v)
+        if self._submitted:
+            qs, qds, vs = (np.array(rows) for rows in zip(*self._submitted))
+            yield from enumerate(self.predictor.predict_batch(qs, qds, vs))
 
     def close(self) -> None:
         """Release what the stream holds (threads, in a threaded one)."""

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -73,8 +75,14 @@ def test_every_second_batch_candidate_is_predicted_in_one_call(wall_spec, monkey
     batch = BatchGovernor.from_spec(spec, 2, nthread=0)
     calls = []
     real_batch, real_stream = batch.predictor.predict_batch, batch.predictor.stream
-    monkeypatch.setattr(batch.predictor, "predict_batch", lambda qs, qds, vs: calls.append(len(qs)) or real_batch(qs, qds, vs))
-    monkeypatch.setattr(batch.predictor, "stream", lambda capacity: calls.append(capacity) or real_stream(capacity))
+
+    def from_the_batch() -> bool:  # a call BatchGovernor makes (not one a stream makes inside)
+        return sys._getframe(2).f_globals["__name__"] == "cerg_gym.batch"
+
+    monkeypatch.setattr(batch.predictor, "predict_batch",
+                        lambda qs, qds, vs: (from_the_batch() and calls.append(len(qs))) or real_batch(qs, qds, vs))
+    monkeypatch.setattr(batch.predictor, "stream",
+                        lambda capacity: (from_the_batch() and calls.append(capacity)) or real_stream(capacity))
     batch.reset(np.array([q0, q0]))
     calls.clear()
     qd_fast = 0.9 * spec.robot.qd_max  # near the speed limit: every candidate fails, both members hold
