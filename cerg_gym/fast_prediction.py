@@ -565,8 +565,7 @@ class ChainPredictor(_RebuiltWhenUnpickled, Predictor):
         # thread one at a time), so that few hand-overs between threads are paid
         trajectories: list[Trajectory | None] = [None] * batch
         with ChainStream(self, batch) as stream:
-            for q, qd, v in zip(qs, qds, vs):
-                stream.submit(q, qd, v)
+            stream.submit_rows(qs, qds, vs)
             for b, trajectory in stream.results():
                 trajectories[b] = trajectory
         return trajectories  # type: ignore[return-value]  (every row was filled above)
@@ -692,6 +691,16 @@ class ChainStream(PredictionStream):
             self._integrate(*block)
             self._ready.extend(range(*block))
         return b
+
+    def submit_rows(self, qs: np.ndarray, qds: np.ndarray, vs: np.ndarray) -> None:
+        """Submit every row of checked (B, n) arrays at once (``predict_batch``): one hand-over, not B."""
+        first, end = self._count, self._count + qs.shape[0]
+        if end > self.capacity:
+            raise InputError(f"this prediction stream holds {self.capacity} rows; submit no more")
+        self._inputs[0, first:end], self._inputs[1, first:end], self._inputs[2, first:end] = qs, qds, vs
+        with self._state:
+            self._count = end
+            self._state.notify_all()
 
     def results(self) -> Iterator[tuple[int, Trajectory]]:
         ready = self._ready  # rows integrated here during submit, then blocks as they finish

@@ -227,9 +227,13 @@ def test_training_killed_after_a_checkpoint_resumes_and_keeps_every_row(killed_a
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["timesteps"] == 2048
     rows_after = (run_dir / "episodes.csv").read_text().splitlines()
-    assert len(rows_before) >= 1 + 10  # header and the 100-step episodes of 1024+ steps
-    assert rows_after[: len(rows_before)] == rows_before  # nothing written before the kill is lost
-    assert len(rows_after) > len(rows_before)
+    # rows of episodes that ended by the checkpoint (1024 steps) are kept as written; those the killed run
+    # wrote after it (the kill waits for the checkpoint file to be complete, so some may be) belong to
+    # steps the resumed run takes again, and are written once, by it
+    kept = [row for row in rows_before[1:] if int(row.split(",")[0]) <= 1024]
+    assert len(kept) >= 10  # the 100-step episodes of the first 1024 steps
+    assert rows_after[: 1 + len(kept)] == rows_before[: 1 + len(kept)]  # nothing before the checkpoint is lost
+    assert len(rows_after) > 1 + len(kept)
     assert (run_dir / "final_model.zip").exists()
 
 
