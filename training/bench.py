@@ -7,6 +7,8 @@ For each Panda task at its default settings (``safety_spec.governor_config()``):
   tick is replayed from the recorded governor state, so every predictor filters exactly the same
   inputs; the predictors' passes alternate, so that load changes weigh on each alike. ``speedup`` is
   reference median / fast median, at equal horizon and step.
+* ``machine_speed_before_us`` / ``_after_us``: one fixed fast prediction timed before and after the
+  tick measurements, a yardstick of how fast the machine ran meanwhile.
 * ``tick_fast_profile``: where a fast tick's time goes (input checks and field, prediction, margins,
   finish), medians over the same ticks.
 * ``predictor_max_abs_diff``: the largest ``|q_fast - q_reference|`` [rad] over the trajectories of the
@@ -140,6 +142,17 @@ def _time_ticks(runs: dict) -> dict:
     return figures
 
 
+def _prediction_time(predictor, q, qd, v, calls: int = 50) -> float:
+    """Median µs of one fixed prediction: a yardstick of the machine's speed at that moment (here it
+    changes from minute to minute, by up to 2x, with the load of other tenants on the host)."""
+    seconds = []
+    for _ in range(calls):
+        began = time.perf_counter()
+        predictor.predict(q, qd, v)
+        seconds.append(time.perf_counter() - began)
+    return round(float(np.median(seconds)) * 1e6, 1)
+
+
 def _tick_profile(governor, records, repeats: int) -> dict:
     """Where a fast tick's time goes, median µs over the recorded ticks: ``begin`` (input checks and the
     navigation field), ``predict`` (the kernel call and its trajectory), ``margins``
@@ -265,12 +278,15 @@ def bench_task(env_id: str, quick: bool = False) -> dict:
         "prediction_steps": config.prediction_steps,
         "fast_predictor": type(fast.predictor).__name__,
     }
+    q, qd, _, v, _ = records[0]
+    result["machine_speed_before_us"] = _prediction_time(fast.predictor, q, qd, v)
     result.update(_time_ticks({
         "tick_reference": (reference, reference_records, 1 if quick else 3),
         "tick_fast": (fast, records, 3 if quick else 7),
         "tick_rollout": (rollout, records, 1 if quick else 3),
     }))
     result["tick_fast_profile"] = _tick_profile(fast, records, 1 if quick else 3)
+    result["machine_speed_after_us"] = _prediction_time(fast.predictor, q, qd, v)
     result["speedup"] = round(result["tick_reference"]["median_us"] / result["tick_fast"]["median_us"], 2)
     result["speedup_cpu"] = round(result["tick_reference"]["cpu_median_us"] / result["tick_fast"]["cpu_median_us"], 2)
     difference = _predictor_difference(fast, reference, records[:: 30 if quick else 10])
@@ -311,6 +327,8 @@ def format_table(report: dict) -> str:
         ("tick fast median [us]", lambda t: f"{t['tick_fast']['median_us']:.0f}"),
         ("tick fast p95 [us]", lambda t: f"{t['tick_fast']['p95_us']:.0f}"),
         ("tick fast median / p95, CPU time [us]", lambda t: f"{t['tick_fast']['cpu_median_us']:.0f} / {t['tick_fast']['cpu_p95_us']:.0f}"),
+        ("yardstick: one fast prediction before / after [us]",
+         lambda t: f"{t['machine_speed_before_us']:.0f} / {t['machine_speed_after_us']:.0f}"),
         ("fast tick: begin / predict / margins / finish [us]", lambda t: " / ".join(
             f"{t['tick_fast_profile'][f'{part}_us']:.0f}" for part in ("begin", "predict", "margins", "finish"))),
         ("speedup (wall / CPU)", lambda t: f"{t['speedup']:.1f} / {t['speedup_cpu']:.1f}"),
