@@ -10,11 +10,11 @@ Faster predictors implement the same ``Predictor`` interface and are tested agai
 
 from __future__ import annotations
 
-from abc import ABC, abstractmethod
 import math
+from abc import ABC, abstractmethod
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from collections.abc import Iterator, Mapping
 
 import numpy as np
 
@@ -143,7 +143,7 @@ class Predictor(ABC):
     def stream(self, capacity: int) -> PredictionStream:
         """A :class:`PredictionStream` of up to ``capacity`` rows: rows are submitted one by one and
         predicted while the caller prepares the next (on the predictor's threads, where it has them).
-        This default predicts every row on the calling thread when its results are asked for."""
+        This default predicts the rows in one :meth:`predict_batch` when their results are asked for."""
         return PredictionStream(self, capacity)
 
     def predict_each(self, qs: np.ndarray, qds: np.ndarray, vs: np.ndarray) -> Iterator[tuple[int, Trajectory]]:
