@@ -662,8 +662,8 @@ class ChainStream(PredictionStream):
     def _serve(self) -> None:
         try:
             while True:
-                with self._state:  # waits without the GIL
-                    while (block := self._take(share=True)) is None:
+                with self._state:  # waits without the GIL; a closed stream's rows are no one's any more
+                    while self._closed or (block := self._take(share=True)) is None:
                         if self._closed:
                             return
                         self._state.wait()
