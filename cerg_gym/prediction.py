@@ -146,17 +146,6 @@ class Predictor(ABC):
         This default predicts the rows in one :meth:`predict_batch` when their results are asked for."""
         return PredictionStream(self, capacity)
 
-    def predict_each(self, qs: np.ndarray, qds: np.ndarray, vs: np.ndarray) -> Iterator[tuple[int, Trajectory]]:
-        """:meth:`predict_batch` as ``(row, trajectory)`` pairs, each as soon as it is ready (a threaded
-        predictor yields them in the order they finish); every row once, equal to ``predict`` of it."""
-        qs, qds, vs = (np.asarray(x, dtype=float) for x in (qs, qds, vs))
-        if qs.ndim != 2 or not qs.shape == qds.shape == vs.shape:
-            raise InputError(f"qs, qds and vs must have one shape (B, n), got {qs.shape}, {qds.shape} and {vs.shape}")
-        with self.stream(qs.shape[0]) as stream:
-            for q, qd, v in zip(qs, qds, vs):
-                stream.submit(q, qd, v)
-            yield from stream.results()
-
 
 class PredictionStream:
     """Rows predicted as they are submitted, handed back as they finish (:meth:`Predictor.stream`).

@@ -121,9 +121,17 @@ def test_reset_one_restarts_a_single_member(wall_spec):
     np.testing.assert_array_equal(batch.governors[1].v, moved)
 
 
+def _streamed(predictor, qs, qds, vs):
+    """Every row through ``predictor.stream``, submitted one by one as BatchGovernor does: (row, trajectory)."""
+    with predictor.stream(len(qs)) as stream:
+        for q, qd, v in zip(qs, qds, vs):
+            stream.submit(q, qd, v)
+        yield from stream.results()
+
+
 @pytest.mark.parametrize("nthread", [0, 2])
 @pytest.mark.parametrize("rows", [1, 7])
-def test_predict_each_yields_every_row_once_as_predict_does(wall_spec, nthread, rows):
+def test_a_stream_yields_every_row_once_as_predict_does(wall_spec, nthread, rows):
     """The rows come in the order they finish, each once, each the single prediction bit for bit."""
     spec, (q0, _) = wall_spec
     batch = BatchGovernor.from_spec(spec, 1, nthread=nthread)
@@ -133,7 +141,7 @@ def test_predict_each_yields_every_row_once_as_predict_does(wall_spec, nthread, 
     qds = rng.uniform(-0.5, 0.5, qs.shape)
     vs = qs + rng.uniform(-0.1, 0.1, qs.shape)
     seen = []
-    for row, trajectory in predictor.predict_each(qs, qds, vs):
+    for row, trajectory in _streamed(predictor, qs, qds, vs):
         seen.append(row)
         alone = predictor.predict(qs[row], qds[row], vs[row])
         np.testing.assert_array_equal(trajectory.q, alone.q)
@@ -142,7 +150,7 @@ def test_predict_each_yields_every_row_once_as_predict_does(wall_spec, nthread, 
     batch.close()
 
 
-def test_predict_each_raises_a_thread_s_error_instead_of_waiting(wall_spec, monkeypatch):
+def test_a_stream_raises_a_thread_s_error_instead_of_waiting(wall_spec, monkeypatch):
     from cerg_gym import chain_kernel
 
     spec, (q0, _) = wall_spec
@@ -158,5 +166,5 @@ def test_predict_each_raises_a_thread_s_error_instead_of_waiting(wall_spec, monk
     qs = np.tile(q0, (6, 1))
     qs[3, 0] = 1.0
     with pytest.raises(FloatingPointError, match="row 3"):
-        list(batch.predictor.predict_each(qs, np.zeros_like(qs), qs))
+        list(_streamed(batch.predictor, qs, np.zeros_like(qs), qs))
     batch.close()
