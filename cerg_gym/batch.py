@@ -8,11 +8,11 @@ two batch predictions (run on the predictor's threads where it has them):
    streamed (``Predictor.stream``): each is predicted from the moment it is proposed and its margins are
    computed as soon as its prediction is ready, so that the members' Python work overlaps the
    threads' prediction of the others;
-2. for the governors whose first candidate failed certification, all their halvings *and* their held
-   ``v`` at once (speculatively: on threads this costs no more latency than one prediction).
+2. for the governors whose first candidate failed certification, all their other candidates *and* their
+   held ``v`` at once (speculatively: on threads this costs no more latency than one prediction).
 
 Each governor then takes, exactly as :meth:`Governor.step` does, the first certified candidate in order,
-else holds ``v`` with the margins of ``v`` from its measured state. So the results are those of ``count``
+else settles as :meth:`Governor.settle_tick` does (holds ``v``, or, recovering, takes the best move). So the results are those of ``count``
 independent governors, bit for bit (``tests/test_batch.py``), and the certification argument is
 unchanged: every applied ``v`` has a non-negative margin predicted from its own env's measured state.
 
@@ -138,26 +138,29 @@ class BatchGovernor:
                 elif evaluation.delta >= 0.0:
                     results[i] = governor.finish_tick(tick, first, evaluation)
                 else:
-                    pending.append(i)
+                    pending.append((i, evaluation))
         if pending:
-            pending.sort()
-            # the remaining halvings and the held v of every failed member, in one batch
-            queue = [(i, v) for i in pending for v in (*ticks[i].candidates[1:], ticks[i].v_old)]
+            pending.sort(key=lambda item: item[0])
+            # the remaining candidates and the held v of every failed member, in one batch
+            queue = [(i, v) for i, _ in pending for v in (*ticks[i].candidates[1:], ticks[i].v_old)]
             trajectories = self.predictor.predict_batch(
                 np.array([ticks[i].q for i, _ in queue]), np.array([ticks[i].qd for i, _ in queue]),
                 np.array([v for _, v in queue]),
             )
             position = 0
-            for i in pending:
+            for i, first_evaluation in pending:
                 governor, tick = self.governors[i], ticks[i]
-                options = (*tick.candidates[1:], tick.v_old)
-                for offset, v in enumerate(options):
+                tried = [(tick.candidates[0], first_evaluation)]
+                for offset, v in enumerate(tick.candidates[1:]):  # as Governor.step: the first certified wins
                     evaluation = governor.evaluate_trajectory(tick.q, tick.qd, v, trajectories[position + offset])
-                    is_hold = offset == len(options) - 1
-                    if is_hold or evaluation.delta >= 0.0:
-                        results[i] = governor.finish_tick(tick, None if is_hold else v, evaluation)
+                    if evaluation.delta >= 0.0:
+                        results[i] = governor.finish_tick(tick, v, evaluation)
                         break
-                position += len(options)
+                    tried.append((v, evaluation))
+                else:
+                    held = trajectories[position + len(tick.candidates) - 1]
+                    results[i] = governor.settle_tick(tick, tried, governor.evaluate_trajectory(tick.q, tick.qd, tick.v_old, held))
+                position += len(tick.candidates)
         return results  # type: ignore[return-value]  (every member was finished above)
 
     def close(self) -> None:

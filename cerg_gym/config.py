@@ -35,13 +35,16 @@ class GovernorConfig:
         prediction_dt: step of the symplectic-Euler prediction (eq. 11) [s], in (0, horizon].
         horizon: length of the prediction [s], > 0; closed by the terminal condition below.
         terminal_closure: close the finite horizon by requiring the sublevel set ``{V <= V(x_N, v)}``
-            to lie inside the constraints (DESIGN §3). Turning it off gives up the guarantee.
+            to lie inside the constraints (``docs/contact.md``). Turning it off gives up the guarantee.
         max_backtracks: halvings of a step of ``v`` whose candidate fails certification, >= 0, before
             the governor holds its last certified ``v``.
-        margin: robustness margin, dimensionless, in [0, delta_h): every predicted constraint value must
-            stay below ``-margin`` (not 0) and ``V`` below ``(1 - margin) E_max``. It absorbs what the
-            nominal prediction does not see (model mismatch, a compliant surface returning its stored
-            spring energy) at the price of that much of each limit. 0 is the paper's governor.
+        recovery_ticks: ticks in a row, >= 1, with the applied ``v`` uncertified from the measured state
+            (a disturbance no prediction foresaw) after which the governor moves ``v`` towards the
+            measured configuration until a margin is restored (``Governor``, ``recovering``).
+        margin: robustness margin, dimensionless, in [0, delta_h): every predicted (or sublevel-bounded)
+            constraint value must stay below ``-margin`` (not 0) and ``V`` plus the surfaces' stored energy
+            below ``(1 - margin) E_max``. It absorbs what the nominal model does not see (model mismatch,
+            sensor noise) at the price of that much of each limit. 0 is the paper's governor.
         predictor: ``"chain"`` (the compiled symplectic-Euler kernel, JointPD on a revolute chain),
             ``"rollout"`` (native ``mujoco.rollout``, JointPD only), ``"reference"`` (the Python oracle on
             Pinocchio) or ``"auto"``: the fastest of these that supports the law.
@@ -61,6 +64,7 @@ class GovernorConfig:
     horizon: float = 1.0
     terminal_closure: bool = True
     max_backtracks: int = 3
+    recovery_ticks: int = 3
     margin: float = 0.0
     predictor: str = "auto"
 
@@ -88,6 +92,8 @@ class GovernorConfig:
             )
         if not isinstance(self.max_backtracks, int) or isinstance(self.max_backtracks, bool) or self.max_backtracks < 0:
             raise ConfigError(f"max_backtracks must be an integer >= 0, got {self.max_backtracks!r}")
+        if not isinstance(self.recovery_ticks, int) or isinstance(self.recovery_ticks, bool) or self.recovery_ticks < 1:
+            raise ConfigError(f"recovery_ticks must be an integer >= 1, got {self.recovery_ticks!r}")
         if self.predictor not in PREDICTORS:
             raise ConfigError(f"predictor must be one of {PREDICTORS}, got {self.predictor!r}")
         if not isinstance(self.terminal_closure, bool):

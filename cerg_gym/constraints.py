@@ -11,16 +11,20 @@ physical value divided by the constraint's scale). Every constraint gives
 * ``steady_state(robot, v)``: ``h_ss(v) = h(v, 0, g(v))`` (the equilibrium at ``v``), shape (m,);
 * ``repulsion(robot, v)``: unit vectors in joint space pointing into the admissible set, shape (m, n),
   the directions of the repulsion fields (eqs. 9 and 18);
-* ``terminal(robot, law, v, energy)``: an upper bound of ``c`` over the sublevel set
-  ``{x : V(x, v) <= energy}``: the terminal closure of a finite horizon (DESIGN §3).
+* ``sublevel(robot, law, v)``: an upper bound ``c <= offset + slope sqrt(E)`` over the sublevel set
+  ``{x : V(x, v) <= E}`` (:class:`SublevelBound`), and ``terminal(robot, law, v, energy)`` its value at
+  one energy: the terminal closure of a finite horizon at ``E = V(x_N, v)``, and the certification in
+  contact at the current energy (``docs/contact.md``).
 
 ``HalfSpace`` (one point) and ``SphereHalfSpace`` (spheres covering robot parts, the whole-arm form)
-keep the robot on one side of a plane; they are the constraints usable as soft. ``points`` names the
-robot points a constraint reads from the prediction.
+keep the robot on one side of a plane; they are the constraints usable as soft, and may declare the
+surface's ``stiffness``, from which the energy it stores (and can give back) is counted. ``points`` names
+the robot points a constraint reads from the prediction.
 """
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -49,6 +53,38 @@ def _unit_rows(rows: np.ndarray) -> np.ndarray:
     return np.divide(rows, norms, out=np.zeros_like(rows), where=norms > 1e-12)
 
 
+@dataclass(frozen=True, eq=False)
+class SublevelBound:
+    """``c <= offset + slope sqrt(E)`` for every state of the sublevel set ``{x : V(x, v) <= E}``, component
+    by component (every bound of this package is affine in ``sqrt(E)``).
+
+    Attributes:
+        offset: the bound at ``E = 0``, i.e. at the equilibrium ``x = [v; 0]``; shape (m,).
+        slope: its growth per ``sqrt(E)`` [1/sqrt(J)], >= 0; shape (m,).
+    """
+
+    offset: np.ndarray
+    slope: np.ndarray
+
+    def at(self, energy: float) -> np.ndarray:
+        """The bound over ``{V <= energy}``; shape (m,). A negative energy counts as 0, NaN stays NaN."""
+        return self.offset + self.slope * math.sqrt(max(energy, 0.0))
+
+    def energy_limits(self, limit: float) -> np.ndarray:
+        """Per component, the largest ``E`` [J] whose bound is ``<= limit``: ``((limit - offset) / slope)^2``,
+        ``+inf`` for a component that does not grow, 0 where the equilibrium itself exceeds ``limit``;
+        shape (m,)."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            root = np.where(self.slope > 0, (limit - self.offset) / self.slope, np.inf)
+        return np.where(self.offset > limit, 0.0, root * root)
+
+
+def concatenate_bounds(bounds) -> SublevelBound:
+    """One :class:`SublevelBound` of several constraints' components, in order."""
+    bounds = list(bounds)
+    return SublevelBound(np.concatenate([b.offset for b in bounds]), np.concatenate([b.slope for b in bounds]))
+
+
 class Constraint(ABC):
     """A constraint ``c(q, qd, u) <= 0`` with ``m`` dimensionless components."""
 
@@ -75,8 +111,12 @@ class Constraint(ABC):
         """Unit joint-space directions into the admissible set, one per component; shape (m, n)."""
 
     @abstractmethod
+    def sublevel(self, robot: RobotModel, law: ControllerLaw, v: np.ndarray) -> SublevelBound:
+        """The bound of the values over the sublevel sets ``{x : V(x, v) <= E}`` (shapes (m,))."""
+
     def terminal(self, robot: RobotModel, law: ControllerLaw, v: np.ndarray, energy: float) -> np.ndarray:
         """Upper bound of the values over ``{x : V(x, v) <= energy}``; shape (m,)."""
+        return self.sublevel(robot, law, v).at(energy)
 
     def check(self, robot: RobotModel, law: ControllerLaw) -> None:
         """Raise ``ModelError`` if the constraint cannot be evaluated or closed for this robot and law."""
@@ -122,12 +162,12 @@ class JointRange(Constraint):
         eye = np.eye(robot.n)
         return np.concatenate([-eye, eye])
 
-    def terminal(self, robot, law, v, energy):
-        offset = law.joint_offset_bound(robot, energy)
-        return self._of_q(robot, v) + np.concatenate([offset, offset]) / self.scale
+    def sublevel(self, robot, law, v):
+        slope = law.joint_offset_slope(robot)
+        return SublevelBound(self._of_q(robot, v), np.concatenate([slope, slope]) / self.scale)
 
     def check(self, robot, law):
-        if law.joint_offset_bound(robot, 1.0) is None:
+        if law.joint_offset_slope(robot) is None:
             raise ModelError(
                 f"{type(law).__name__} bounds no joint offset, so a joint range cannot be closed at the horizon"
             )
@@ -158,8 +198,8 @@ class JointSpeed(Constraint):
         # the steady state never approaches a speed limit: no repulsion
         return np.zeros((robot.n, robot.n))
 
-    def terminal(self, robot, law, v, energy):
-        return law.speed_bound(robot, energy) / robot.qd_max - 1.0
+    def sublevel(self, robot, law, v):
+        return SublevelBound(np.full(robot.n, -1.0), law.speed_slope(robot) / robot.qd_max)
 
 
 @dataclass(frozen=True)
@@ -186,8 +226,13 @@ class JointTorque(Constraint):
         gradient = np.sign(robot.gravity(v))[:, None] * robot.gravity_jacobian(v)
         return -_unit_rows(gradient)
 
-    def terminal(self, robot, law, v, energy):
-        return law.torque_bound(robot, energy, v) / robot.tau_max - 1.0
+    def sublevel(self, robot, law, v):
+        offset, slope = law.torque_bound(robot, v)
+        return SublevelBound(offset / robot.tau_max - 1.0, slope / robot.tau_max)
+
+    def check(self, robot, law):
+        if law.torque_bound(robot, np.zeros(robot.n)) is None:
+            raise ModelError(f"{type(law).__name__} bounds no torque, so a torque limit cannot be closed")
 
 
 def _set_plane(surface) -> None:
@@ -201,11 +246,23 @@ def _set_plane(surface) -> None:
         raise ConfigError(f"{kind} offset must be finite [m], got {surface.offset!r}")
     if not surface.scale > 0:
         raise ConfigError(f"{kind} scale must be > 0 [m], got {surface.scale!r}")
+    stiffness = surface.stiffness
+    if stiffness is not None and (isinstance(stiffness, bool) or not (np.isfinite(stiffness) and stiffness > 0)):
+        raise ConfigError(f"{kind} stiffness must be None or a positive finite stiffness [N/m], got {stiffness!r}")
     unit = normal / np.linalg.norm(normal)
     unit.setflags(write=False)
     object.__setattr__(surface, "normal", tuple(float(x) for x in unit))
     object.__setattr__(surface, "offset", float(surface.offset))
+    object.__setattr__(surface, "stiffness", None if stiffness is None else float(stiffness))
     object.__setattr__(surface, "_unit", unit)
+
+
+def _spring_energy(stiffness: float | None, depth: float) -> float:
+    """``1/2 k max(depth, 0)^2`` [J]: what a surface of stiffness ``k`` [N/m] (``None``: none counted)
+    stores when pressed ``depth`` [m] in."""
+    if stiffness is None or not depth > 0:
+        return 0.0
+    return 0.5 * stiffness * depth * depth
 
 
 @dataclass(frozen=True)
@@ -218,6 +275,10 @@ class HalfSpace(Constraint):
         offset: plane offset [m] along ``normal``.
         scale: length [m] > 0 that makes the component dimensionless, ``s(q) / scale``.
         name: shown in diagnostics (``binding``, ``violated``).
+        stiffness: as a soft surface, an upper bound [N/m] of the surface's stiffness along ``normal``:
+            pressed ``s > 0`` in, it stores (and can give back) at most ``1/2 stiffness s^2``, which the
+            governor counts with ``V`` (:meth:`stored_energy`). ``None`` counts nothing: a surface so stiff
+            that what it stores is negligible (say why where you declare it).
     """
 
     point: PointRef
@@ -225,6 +286,7 @@ class HalfSpace(Constraint):
     offset: float
     scale: float = 0.1
     name: str = "half_space"
+    stiffness: float | None = None
     _unit: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -264,13 +326,19 @@ class HalfSpace(Constraint):
         direction = np.linalg.pinv(robot.jacobian(v, self.point)) @ self._unit
         return -_unit_rows(direction[None, :])
 
-    def terminal(self, robot, law, v, energy):
-        bound = law.point_offset_bound(robot, energy, self.point)
-        return np.array([(self.distance(robot, v) + bound) / self.scale])
+    def sublevel(self, robot, law, v):
+        slope = law.point_offset_slopes(robot, self.points)
+        return SublevelBound(np.array([self.distance(robot, v) / self.scale]), slope / self.scale)
+
+    def stored_energy(self, robot: RobotModel, q: np.ndarray) -> float:
+        """Energy [J] the surface holds at ``q`` by its ``stiffness``: ``1/2 k max(s(q), 0)^2``."""
+        if self.stiffness is None:
+            return 0.0
+        return _spring_energy(self.stiffness, self.distance(robot, q))
 
     def check(self, robot, law):
         robot.frame_id(self.point.frame)
-        if law.point_offset_bound(robot, 1.0, self.point) is None:
+        if np.isnan(law.point_offset_slopes(robot, self.points)).any():
             raise ModelError(
                 f"{type(law).__name__} bounds no displacement of {self.point}, so {self.name} cannot be closed"
             )
@@ -296,6 +364,9 @@ class SphereHalfSpace(Constraint):
         offset: plane offset [m] along ``normal`` (the plane itself, not a sphere centre's limit).
         scale: length [m] > 0 that makes the components dimensionless.
         name: shown in diagnostics; component ``i`` is ``name[frame#i]``.
+        stiffness: as :class:`HalfSpace`, with the deepest sphere's depth ``n . p_i + r_i - offset`` as the
+            surface's compression. Spheres that only cover a part (a circumscribed cover) overstate it; a
+            sentinel of a part whose contact is stiff is better left at ``None`` (say why).
     """
 
     spheres: tuple[tuple[PointRef, float], ...]
@@ -303,6 +374,7 @@ class SphereHalfSpace(Constraint):
     offset: float
     scale: float = 0.1
     name: str = "sphere_half_space"
+    stiffness: float | None = None
     _unit: np.ndarray = field(init=False, repr=False, compare=False)
     _radii: np.ndarray = field(init=False, repr=False, compare=False)
     _points: tuple[PointRef, ...] = field(init=False, repr=False, compare=False)
@@ -354,13 +426,20 @@ class SphereHalfSpace(Constraint):
         rows = np.stack([np.linalg.pinv(robot.jacobian(v, point)) @ self._unit for point in self.points])
         return -_unit_rows(rows)
 
-    def terminal(self, robot, law, v, energy):
-        return (self.depths(robot, v) + law.point_offset_bounds(robot, energy, self.points)) / self.scale
+    def sublevel(self, robot, law, v):
+        return SublevelBound(self.depths(robot, v) / self.scale, law.point_offset_slopes(robot, self.points) / self.scale)
+
+    def stored_energy(self, robot: RobotModel, q: np.ndarray) -> float:
+        """Energy [J] the surface holds at ``q`` by its ``stiffness``: ``1/2 k max(max_i depth_i, 0)^2``."""
+        if self.stiffness is None:
+            return 0.0
+        return _spring_energy(self.stiffness, float(np.max(self.depths(robot, q))))
 
     def check(self, robot, law):
         for point in self.points:
             robot.frame_id(point.frame)
-            if law.point_offset_bound(robot, 1.0, point) is None:
+        for point, slope in zip(self.points, law.point_offset_slopes(robot, self.points)):
+            if np.isnan(slope):
                 raise ModelError(
                     f"{type(law).__name__} bounds no displacement of {point}, so {self.name} cannot be closed"
                 )

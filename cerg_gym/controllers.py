@@ -2,8 +2,9 @@
 
 A law object is the single definition of the arm's low-level controller: the simulated plant applies
 ``torque`` at every physics step and the governor's predictor integrates the same ``torque``, so gains
-exist once. Each law also bounds what its sublevel sets ``{x : V(x, v) <= E}`` can contain; the terminal
-closure of the finite prediction horizon (DESIGN §3) is built from those bounds.
+exist once. Each law also bounds what its sublevel sets ``{x : V(x, v) <= E}`` can contain, each bound
+affine in ``sqrt(E)``; the terminal closure of the finite prediction horizon and the certification in
+contact (``docs/contact.md``) are built from those bounds.
 """
 
 from __future__ import annotations
@@ -47,27 +48,30 @@ class ControllerLaw(ABC):
     def check_robot(self, robot: RobotModel) -> None:
         """Raise ``ModelError`` when the gains do not fit the robot."""
 
-    # bounds over the sublevel set {V(x, v) <= E}
-    def speed_bound(self, robot: RobotModel, energy: float) -> np.ndarray:
-        """``|qd_i| <= bound_i`` [rad/s] in the set: ``qd_i^2 / (2 (M^-1)_ii) <= 1/2 qd' M qd <= E``."""
-        return np.sqrt(2.0 * max(energy, 0.0) * robot.inverse_mass_bound)
+    # ---------------------------------------------------------------- what the governor needs
+    # Bounds over a sublevel set {x : V(x, v) <= E}, each affine in sqrt(E): |quantity| <= offset + slope
+    # sqrt(E). The terminal closure of a finite horizon (at E = V(x_N, v)) and the certification in contact
+    # (at E = V(x, v) plus the energy a surface stores, docs/contact.md) read them; being affine in sqrt(E),
+    # the largest E a limit allows follows in closed form (Constraint.sublevel).
+    def speed_slope(self, robot: RobotModel) -> np.ndarray:
+        """``|qd_i| <= slope_i sqrt(E)`` [rad/s/sqrt(J)] in the set, shape (n,): ``qd_i^2 / (2 (M^-1)_ii)
+        <= 1/2 qd' M qd <= E``."""
+        return np.sqrt(2.0 * robot.inverse_mass_bound)
 
     @abstractmethod
-    def joint_offset_bound(self, robot: RobotModel, energy: float) -> np.ndarray | None:
-        """``|q_i - v_i| <= bound_i`` [rad] in the set, or ``None`` when the law does not bound it."""
+    def joint_offset_slope(self, robot: RobotModel) -> np.ndarray | None:
+        """``|q_i - v_i| <= slope_i sqrt(E)`` [rad/sqrt(J)] in the set, shape (n,), or ``None`` when the law
+        does not bound it."""
 
     @abstractmethod
-    def point_offset_bound(self, robot: RobotModel, energy: float, point: PointRef) -> float | None:
-        """``|p(q) - p(v)| <= bound`` [m] for a point on the robot, or ``None`` when unbounded."""
-
-    def point_offset_bounds(self, robot: RobotModel, energy: float, points: Sequence[PointRef]) -> np.ndarray:
-        """:meth:`point_offset_bound` of each of ``points`` [m]; shape (len(points),), NaN where unbounded."""
-        bounds = [self.point_offset_bound(robot, energy, point) for point in points]
-        return np.array([np.nan if bound is None else bound for bound in bounds])
+    def point_offset_slopes(self, robot: RobotModel, points: Sequence[PointRef]) -> np.ndarray:
+        """``|p(q) - p(v)| <= slope sqrt(E)`` [m/sqrt(J)] for each of ``points`` (on the robot); shape
+        (len(points),), NaN where the law does not bound it."""
 
     @abstractmethod
-    def torque_bound(self, robot: RobotModel, energy: float, v: np.ndarray) -> np.ndarray:
-        """``|u_i| <= bound_i`` [N m] in the set; shape (n,)."""
+    def torque_bound(self, robot: RobotModel, v: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """``|u_i| <= offset_i + slope_i sqrt(E)`` in the set: ``(offset [N m], slope [N m/sqrt(J)])``,
+        shapes (n,); ``None`` when the law bounds no torque."""
 
 
 @dataclass(frozen=True)
@@ -85,6 +89,7 @@ class JointPD(ControllerLaw):
     kd: tuple[float, ...]
     _kp: np.ndarray = field(init=False, repr=False, compare=False)
     _kd: np.ndarray = field(init=False, repr=False, compare=False)
+    _slopes: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "kp", _positive_vector("kp", self.kp))
@@ -110,30 +115,35 @@ class JointPD(ControllerLaw):
         error = q - v
         return float(0.5 * qd @ robot.mass(q) @ qd + 0.5 * error @ (kp * error))
 
-    def joint_offset_bound(self, robot, energy):
+    def joint_offset_slope(self, robot):
         kp, _ = self.gains(robot)
-        return np.sqrt(2.0 * max(energy, 0.0) / np.broadcast_to(kp, (robot.n,)))
+        return np.sqrt(2.0 / np.broadcast_to(kp, (robot.n,)))
 
-    def point_offset_bound(self, robot, energy, point):
-        # |p(q) - p(v)| <= sum_j reach_j |q_j - v_j|, maximised over 1/2 sum kp_j d_j^2 <= E
+    def point_offset_slopes(self, robot, points):
+        # |p(q) - p(v)| <= sum_j reach_j |q_j - v_j|, maximised over 1/2 sum kp_j d_j^2 <= E (Cauchy-Schwarz)
         kp, _ = self.gains(robot)
-        reach = robot.point_reach(point)
-        return float(np.sqrt(2.0 * max(energy, 0.0) * np.sum(reach**2 / kp)))
+        return np.sqrt(2.0 * np.sum(robot.points_reach(points) ** 2 / kp, axis=1))
 
-    def point_offset_bounds(self, robot, energy, points):
-        # the same bound for many points at once (SphereHalfSpace): one (m, n) reach table, one reduction
-        kp, _ = self.gains(robot)
-        reach = robot.points_reach(points)
-        return np.sqrt(2.0 * max(energy, 0.0) * np.sum(reach**2 / kp, axis=1))
+    def torque_bound(self, robot, v):
+        cached = self._slopes.get(id(robot))
+        if cached is None or cached[0] is not robot:  # a constant of the robot and the gains
+            cached = self._slopes[id(robot)] = (robot, self._torque_slope(robot))
+        return np.abs(robot.gravity(v)), cached[1]
 
-    def torque_bound(self, robot, energy, v):
-        kp, kd = self.gains(robot)
-        energy = max(energy, 0.0)
-        # kp_i |d_i| + kd_i |qd_i| maximised over 1/2 kp_i d_i^2 + qd_i^2 / (2 (M^-1)_ii) <= E (Cauchy-Schwarz)
-        pd = np.sqrt(2.0 * energy * (kp + kd**2 * robot.inverse_mass_bound))
-        offset_norm = np.sqrt(2.0 * energy / np.min(kp))  # |q - v|_2
-        gravity = np.minimum(np.abs(robot.gravity(v)) + robot.gravity_lipschitz * offset_norm, robot.gravity_bound)
-        return pd + gravity
+    def _torque_slope(self, robot: RobotModel) -> np.ndarray:
+        """``|u_i| - |g_i(v)| <= slope_i sqrt(E)``; shape (n,). ``u_i + kp_i d_i + kd_i qd_i`` is ``g_i(q)``,
+        within ``sum_j L_ij |d_j|`` of ``g_i(v)`` (``L = robot.gravity_jacobian_bound``), so ``|u_i| -
+        |g_i(v)| <= sum_j c_ij |d_j| + kd_i |qd_i|`` with ``c = L + diag(kp)``; over ``sum_j 1/2 kp_j d_j^2
+        + qd_i^2 / (2 (M^-1)_ii) <= E`` its largest value is ``sqrt(2 E (sum_j c_ij^2 / kp_j + kd_i^2
+        (M^-1)_ii))`` (Cauchy-Schwarz). The bound with the PD part and the gravity part maximised apart,
+        ``sqrt(2 E (kp_i + kd_i^2 (M^-1)_ii)) + |L_i| sqrt(2 E / min kp)``, also holds: the smaller is kept."""
+        kp, kd = (np.broadcast_to(gain, (robot.n,)) for gain in self.gains(robot))
+        inverse_mass = robot.inverse_mass_bound
+        coupling = robot.gravity_jacobian_bound + np.diag(kp)  # (n, n)
+        joint = np.sqrt(2.0 * (np.sum(coupling**2 / kp[None, :], axis=1) + kd**2 * inverse_mass))
+        apart = (np.sqrt(2.0 * (kp + kd**2 * inverse_mass))
+                 + np.linalg.norm(robot.gravity_jacobian_bound, axis=1) * np.sqrt(2.0 / np.min(kp)))
+        return np.minimum(joint, apart)
 
 
 @dataclass(frozen=True)
@@ -175,22 +185,19 @@ class EndEffectorPD(ControllerLaw):
         error = robot.position(q, self.point) - robot.position(v, self.point)
         return float(0.5 * qd @ robot.mass(q) @ qd + 0.5 * self.kp * error @ error)
 
-    def joint_offset_bound(self, robot, energy):
+    def joint_offset_slope(self, robot):
         return None
 
-    def point_offset_bound(self, robot, energy, point):
-        if point == self.point:
-            return float(np.sqrt(2.0 * max(energy, 0.0) / self.kp))
-        return None
+    def point_offset_slopes(self, robot, points):
+        # only the controlled point's displacement is in V: 1/2 kp |f(q) - f(v)|^2 <= E
+        return np.array([np.sqrt(2.0 / self.kp) if point == self.point else np.nan for point in points])
 
-    def torque_bound(self, robot, energy, v):
-        kd = self._kd
-        energy = max(energy, 0.0)
+    def torque_bound(self, robot, v):
         # g(q) only by its global bound: this law leaves q free within the set
         # kp |J_i| |e| + kd_i |qd_i| over 1/2 kp |e|^2 + qd_i^2 / (2 (M^-1)_ii) <= E (Cauchy-Schwarz)
+        kd = np.broadcast_to(self._kd, (robot.n,))
         reach = robot.point_reach(self.point)
-        pd = np.sqrt(2.0 * energy * (self.kp * reach**2 + kd**2 * robot.inverse_mass_bound))
-        return pd + robot.gravity_bound
+        return robot.gravity_bound.copy(), np.sqrt(2.0 * (self.kp * reach**2 + kd**2 * robot.inverse_mass_bound))
 
 
 @dataclass(frozen=True)
@@ -267,12 +274,12 @@ class CartesianImpedance(ControllerLaw):
         return float(0.5 * qd @ robot.mass(q) @ qd + 0.5 * error @ (self._stiffness() * error)
                      + 0.5 * self.nullspace_stiffness * offset @ offset)
 
-    # the impedance baseline is never governed: it bounds nothing for a terminal closure
-    def joint_offset_bound(self, robot, energy):
+    # the impedance baseline is never governed: it bounds nothing, so no constraint can be closed with it
+    def joint_offset_slope(self, robot):
         return None
 
-    def point_offset_bound(self, robot, energy, point):
-        return None
+    def point_offset_slopes(self, robot, points):
+        return np.full(len(points), np.nan)
 
-    def torque_bound(self, robot, energy, v):
-        return np.full(robot.n, np.inf)
+    def torque_bound(self, robot, v):
+        return None

@@ -4,13 +4,14 @@ On a finite prediction every candidate of ``trajectory_margin`` is a closed-form
 numbers: the per-joint extremes of ``q``, ``qd``, ``u`` (recorded by the predictor), the recorded
 positions of the surfaces' points, the terminal energy ``V(x_N, v)``, ``v``, ``g(v)`` and the points'
 positions at ``v``. A governor ticks with the same constraints thousands of times, so
-:class:`FusedMargin` takes the constants of its list once (limits, gains, the sums inside the law's
-bounds, where each surface's points sit in the prediction) and evaluates every candidate and the
-``argmin`` in one numba call, instead of a few dozen small numpy calls per constraint: a whole-arm
+:class:`FusedMargin` takes the constants of its list once (limits, the law's sublevel slopes, where each
+surface's points sit in the prediction) and evaluates every candidate, the ``argmin`` and, when asked,
+the components' :class:`~cerg_gym.constraints.SublevelBound` (the certification in contact) in one numba
+call, instead of a few dozen small numpy calls per constraint: a whole-arm
 sentinel's 20-30 spheres cost one pass over the recorded points, not a numpy call each.
 
 It is the same computation, not an approximation: each value is formed by the same IEEE operations in
-the same order as ``Constraint.maxima`` / ``Constraint.terminal`` with ``JointPD``'s bounds (no fast-math,
+the same order as ``Constraint.maxima`` / ``Constraint.sublevel`` with ``JointPD``'s bounds (no fast-math,
 no FMA; projections as ``constraints.project`` writes them out), and ``g(v)`` and the positions at ``v``
 are those methods' own Pinocchio calls (``RobotModel.positions`` forms each sphere's centre alike
 however the points are grouped, so all sentinels' spheres are placed in one call). So the
@@ -29,7 +30,9 @@ from typing import Sequence
 import numpy as np
 
 from cerg_gym import chain_kernel
-from cerg_gym.constraints import Constraint, HalfSpace, JointRange, JointSpeed, JointTorque, SphereHalfSpace
+from cerg_gym.constraints import (
+    Constraint, HalfSpace, JointRange, JointSpeed, JointTorque, SphereHalfSpace, SublevelBound,
+)
 from cerg_gym.controllers import ControllerLaw, JointPD
 from cerg_gym.margins import Margin
 from cerg_gym.prediction import Trajectory
@@ -38,8 +41,9 @@ from cerg_gym.robot import RobotModel
 _RANGE, _SPEED, _TORQUE, _HALF_SPACE, _SPHERES = 0, 1, 2, 3, 4
 _KINDS = {JointRange: _RANGE, JointSpeed: _SPEED, JointTorque: _TORQUE, HalfSpace: _HALF_SPACE,
           SphereHalfSpace: _SPHERES}
-# rows of the constant table, each (n,)
-_UPPER, _LOWER, _QD_MAX, _TAU_MAX, _KP, _PD_GAIN, _INVERSE_MASS, _GRAVITY_LIPSCHITZ, _GRAVITY_BOUND = range(9)
+# rows of the constant table, each (n,): limits and the law's sublevel slopes (JointPD.joint_offset_slope,
+# speed_slope, the slope of torque_bound)
+_UPPER, _LOWER, _QD_MAX, _TAU_MAX, _RANGE_SLOPE, _SPEED_SLOPE, _TORQUE_SLOPE = range(7)
 
 
 def _exact_jit(function):
@@ -50,20 +54,24 @@ def _exact_jit(function):
 
 
 @_exact_jit
-def _candidates(kinds, scales, extremes, v, gravity_v, table, kp_min, block, point_index, point_radius,
-                point_reach, surface_first, surface_unit, surface_offset, positions_v, energy, terminal,
-                out):  # pragma: no cover - compiled
+def _candidates(kinds, scales, extremes, v, gravity_v, table, block, point_index, point_radius,
+                point_slope, surface_first, surface_unit, surface_offset, positions_v, energy, terminal,
+                bounds, out, bound_offset, bound_slope):  # pragma: no cover - compiled
     """Fill ``out`` with ``trajectory_margin``'s candidates (per constraint: along the trajectory, then the
-    terminal closure when ``terminal``), NaN read as ``-inf``; return the index of the first smallest.
+    terminal closure ``offset + slope sqrt(energy)`` when ``terminal``), NaN read as ``-inf``; with
+    ``bounds``, fill ``bound_offset`` and ``bound_slope`` with every component's :class:`SublevelBound`,
+    constraint by constraint. Return the index of the first smallest candidate.
 
     Surface ``s`` (the ``s``-th HalfSpace or SphereHalfSpace of the list) owns points
     ``surface_first[s] .. surface_first[s + 1] - 1``: point ``p`` is ``block[:, point_index[p]]`` in the
-    prediction, at ``positions_v[p]`` at ``v``, with radius ``point_radius[p]`` and the law's
-    ``sum(reach^2 / kp)`` ``point_reach[p]``."""
+    prediction, at ``positions_v[p]`` at ``v``, with radius ``point_radius[p]`` and the law's displacement
+    slope ``point_slope[p]``."""
     n = v.shape[0]
     e = 0.0 if 0.0 > energy else energy  # Python's max(energy, 0.0), NaN kept
-    two_e = 2.0 * e
-    k = 0
+    root = np.sqrt(e)
+    sublevel = terminal or bounds
+    k = 0  # next candidate
+    t = 0  # next bound component
     surface = 0
     for c in range(kinds.shape[0]):
         kind = kinds[c]
@@ -73,34 +81,52 @@ def _candidates(kinds, scales, extremes, v, gravity_v, table, kp_min, block, poi
                 out[k + i] = -((extremes[1, i] - table[_UPPER, i]) / scale)
                 out[k + n + i] = -((table[_LOWER, i] - extremes[0, i]) / scale)
             k += 2 * n
-            if terminal:
+            if sublevel:
                 for i in range(n):
-                    offset = np.sqrt(two_e / table[_KP, i]) / scale
-                    out[k + i] = -((v[i] - table[_UPPER, i]) / scale + offset)
-                    out[k + n + i] = -((table[_LOWER, i] - v[i]) / scale + offset)
-                k += 2 * n
+                    upper = (v[i] - table[_UPPER, i]) / scale
+                    lower = (table[_LOWER, i] - v[i]) / scale
+                    slope = table[_RANGE_SLOPE, i] / scale
+                    if bounds:
+                        bound_offset[t + i], bound_offset[t + n + i] = upper, lower
+                        bound_slope[t + i], bound_slope[t + n + i] = slope, slope
+                    if terminal:
+                        out[k + i] = -(upper + slope * root)
+                        out[k + n + i] = -(lower + slope * root)
+                t += 2 * n
+                if terminal:
+                    k += 2 * n
         elif kind == _SPEED:
             for i in range(n):
                 out[k + i] = -(max(extremes[1, n + i], -extremes[0, n + i]) / table[_QD_MAX, i] - 1.0)
             k += n
-            if terminal:
+            if sublevel:
                 for i in range(n):
-                    out[k + i] = -(np.sqrt(two_e * table[_INVERSE_MASS, i]) / table[_QD_MAX, i] - 1.0)
-                k += n
+                    slope = table[_SPEED_SLOPE, i] / table[_QD_MAX, i]
+                    if bounds:
+                        bound_offset[t + i], bound_slope[t + i] = -1.0, slope
+                    if terminal:
+                        out[k + i] = -(-1.0 + slope * root)
+                t += n
+                if terminal:
+                    k += n
         elif kind == _TORQUE:
             for i in range(n):
                 out[k + i] = -(max(extremes[1, 2 * n + i], -extremes[0, 2 * n + i]) / table[_TAU_MAX, i] - 1.0)
             k += n
-            if terminal:
-                offset_norm = np.sqrt(two_e / kp_min)
+            if sublevel:
                 for i in range(n):
-                    pd = np.sqrt(two_e * table[_PD_GAIN, i])
-                    gravity = min(abs(gravity_v[i]) + table[_GRAVITY_LIPSCHITZ, i] * offset_norm, table[_GRAVITY_BOUND, i])
-                    out[k + i] = -((pd + gravity) / table[_TAU_MAX, i] - 1.0)
-                k += n
+                    offset = abs(gravity_v[i]) / table[_TAU_MAX, i] - 1.0
+                    slope = table[_TORQUE_SLOPE, i] / table[_TAU_MAX, i]
+                    if bounds:
+                        bound_offset[t + i], bound_slope[t + i] = offset, slope
+                    if terminal:
+                        out[k + i] = -(offset + slope * root)
+                t += n
+                if terminal:
+                    k += n
         else:  # a plane: the projections (x u0 + y u1) + z u2 of constraints.project
             u0, u1, u2 = surface_unit[surface, 0], surface_unit[surface, 1], surface_unit[surface, 2]
-            offset = surface_offset[surface]
+            plane = surface_offset[surface]
             first, last = surface_first[surface], surface_first[surface + 1]
             m = last - first
             for p in range(first, last):  # sample by sample (the block's memory order), the largest in out
@@ -115,19 +141,25 @@ def _candidates(kinds, scales, extremes, v, gravity_v, table, kp_min, block, poi
             for p in range(first, last):
                 along = out[k + p - first]
                 if kind == _HALF_SPACE:
-                    out[k + p - first] = -((along - offset) / scale)
+                    out[k + p - first] = -((along - plane) / scale)
                 else:
-                    out[k + p - first] = -((along + point_radius[p] - offset) / scale)
+                    out[k + p - first] = -((along + point_radius[p] - plane) / scale)
             k += m
-            if terminal:
+            if sublevel:
                 for p in range(first, last):
                     at_v = positions_v[p, 0] * u0 + positions_v[p, 1] * u1 + positions_v[p, 2] * u2
-                    bound = np.sqrt(two_e * point_reach[p])
                     if kind == _HALF_SPACE:
-                        out[k + p - first] = -((at_v - offset + bound) / scale)
+                        offset = (at_v - plane) / scale
                     else:
-                        out[k + p - first] = -((at_v + point_radius[p] - offset + bound) / scale)
-                k += m
+                        offset = (at_v + point_radius[p] - plane) / scale
+                    slope = point_slope[p] / scale
+                    if bounds:
+                        bound_offset[t + p - first], bound_slope[t + p - first] = offset, slope
+                    if terminal:
+                        out[k + p - first] = -(offset + slope * root)
+                t += m
+                if terminal:
+                    k += m
             surface += 1
     best = 0
     for i in range(k):
@@ -149,32 +181,25 @@ class FusedMargin:
     def __init__(self, robot: RobotModel, law: JointPD, constraints: Sequence[Constraint]) -> None:
         self.robot, self.law, self.constraints = robot, law, tuple(constraints)
         n = robot.n
-        kp, kd = (np.broadcast_to(gain, (n,)) for gain in law.gains(robot))
-        table = np.zeros((9, n))
-        table[_UPPER], table[_LOWER], table[_KP] = robot.q_upper, robot.q_lower, kp
+        table = np.zeros((7, n))
+        table[_UPPER], table[_LOWER] = robot.q_upper, robot.q_lower
         table[_QD_MAX], table[_TAU_MAX] = robot.qd_max, robot.tau_max
-        # the sums inside JointPD's bounds, formed as the law forms them
-        table[_PD_GAIN] = law.gains(robot)[0] + law.gains(robot)[1] ** 2 * robot.inverse_mass_bound
-        table[_INVERSE_MASS] = robot.inverse_mass_bound
+        # the law's slopes, the very arrays its readable bounds use
+        table[_RANGE_SLOPE], table[_SPEED_SLOPE] = law.joint_offset_slope(robot), law.speed_slope(robot)
         uses_torque = any(type(c) is JointTorque for c in self.constraints)
         if uses_torque:
-            table[_GRAVITY_LIPSCHITZ], table[_GRAVITY_BOUND] = robot.gravity_lipschitz, robot.gravity_bound
+            table[_TORQUE_SLOPE] = law.torque_bound(robot, np.zeros(n))[1]
         self._uses_torque = uses_torque
         self._table = table
-        self._kp_min = float(np.min(law.gains(robot)[0]))
         self._kinds = np.array([_KINDS[type(c)] for c in self.constraints], dtype=np.int64)
         self._scales = np.array([getattr(c, "scale", 1.0) for c in self.constraints], dtype=float)
         # the surfaces' points, surface by surface, with the constants of their terms
         surfaces = [c for c in self.constraints if type(c) in (HalfSpace, SphereHalfSpace)]
-        kp_law = law.gains(robot)[0]
-        points, radii, reaches, first = [], [], [], [0]
+        points, radii, slopes, first = [], [], [], [0]
         for surface in surfaces:
-            if type(surface) is HalfSpace:  # the law's point_offset_bound sum, formed as it forms it
-                points.append(surface.point), radii.append(0.0)
-                reaches.append(np.sum(robot.point_reach(surface.point) ** 2 / kp_law))
-            else:  # point_offset_bounds' (m, n) reduction
-                points.extend(surface.points), radii.extend(surface.radii)
-                reaches.extend(np.sum(robot.points_reach(surface.points) ** 2 / kp_law, axis=1))
+            points.extend(surface.points)
+            radii.extend(surface.radii if type(surface) is SphereHalfSpace else (0.0,))
+            slopes.extend(law.point_offset_slopes(robot, surface.points))  # as the surface's sublevel forms them
             first.append(len(points))
         self._surface_points = tuple(points)
         # at v, as the readable terms place them: a HalfSpace's point by position(), spheres by positions()
@@ -184,7 +209,7 @@ class FusedMargin:
         self._sphere_rows = np.array(sphere_rows, dtype=np.int64)
         self._sphere_layout = robot.point_layout([points[row] for row in sphere_rows]) if sphere_rows else None
         self._point_radius = np.array(radii, dtype=float)
-        self._point_reach = np.array(reaches, dtype=float)
+        self._point_slope = np.array(slopes, dtype=float)
         self._surface_first = np.array(first, dtype=np.int64)
         self._surface_unit = np.array([s.normal for s in surfaces], dtype=float).reshape(len(surfaces), 3)
         self._surface_offset = np.array([s.offset for s in surfaces], dtype=float)
@@ -199,10 +224,12 @@ class FusedMargin:
         self._labels_with_terminal = tuple(sum(labels, ()))
         self._terminal_flags = tuple(sum(at_terminal, ()))
         self._labels_without = tuple(sum(labels[::2], ()))
+        self.labels = self._labels_without  # one per component, the order of a SublevelBound
         self._count = len(self._labels_with_terminal)
         self._zeros = np.zeros(n)
-        self._no_positions = np.zeros((len(self._surface_points), 3))  # read only with the terminal closure
+        self._no_positions = np.zeros((len(self._surface_points), 3))  # read only with the sublevel bound
         self._no_block = np.zeros((1, 0, 3))
+        self._no_bound = np.zeros(0)
 
     @classmethod
     def build(cls, robot: RobotModel, law: ControllerLaw, constraints: Sequence[Constraint]) -> FusedMargin | None:
@@ -214,20 +241,25 @@ class FusedMargin:
             return None
         return cls(robot, law, constraints)
 
-    def __call__(self, trajectory: Trajectory, v: np.ndarray, terminal_energy: float | None,
-                 kappa: float) -> Margin | None:
-        """``trajectory_margin(robot, law, constraints, trajectory, v, terminal_energy, kappa)``, or
+    def __call__(self, trajectory: Trajectory, v: np.ndarray, terminal_energy: float | None, kappa: float,
+                 bound: bool = False) -> tuple[Margin, SublevelBound | None] | None:
+        """``trajectory_margin(robot, law, constraints, trajectory, v, terminal_energy, kappa)`` and, with
+        ``bound``, the components' :class:`SublevelBound` at ``v`` (``sublevel_bounds``; else ``None``);
         ``None`` when the trajectory is not finite."""
         if not trajectory.extremes.finite:
             return None
-        out, index = self.candidates(trajectory, v, terminal_energy)
+        out, index, sublevel = self.candidates(trajectory, v, terminal_energy, bound)
         if terminal_energy is not None:
-            return Margin(kappa * float(out[index]), self._labels_with_terminal[index], self._terminal_flags[index])
-        return Margin(kappa * float(out[index]), self._labels_without[index], False)
+            margin = Margin(kappa * float(out[index]), self._labels_with_terminal[index], self._terminal_flags[index])
+        else:
+            margin = Margin(kappa * float(out[index]), self._labels_without[index], False)
+        return margin, sublevel
 
-    def candidates(self, trajectory: Trajectory, v: np.ndarray, terminal_energy: float | None) -> tuple[np.ndarray, int]:
+    def candidates(self, trajectory: Trajectory, v: np.ndarray, terminal_energy: float | None,
+                   bound: bool = False) -> tuple[np.ndarray, int, SublevelBound | None]:
         """Every candidate of a finite trajectory, ``-maxima`` then ``-terminal`` constraint by constraint
-        (NaN as ``-inf``), and the index of the first smallest."""
+        (NaN as ``-inf``), the index of the first smallest, and with ``bound`` the components'
+        :class:`SublevelBound` at ``v``."""
         extremes = trajectory.extremes
         packed = extremes.packed
         if packed is None:
@@ -235,21 +267,25 @@ class FusedMargin:
                                np.concatenate([extremes.q_max, extremes.qd_max, extremes.u_max])])
         robot = self.robot
         terminal = terminal_energy is not None
+        sublevel = terminal or bound
         block, index_in_block = self._points_of(trajectory)
         positions_v = self._no_positions
-        if terminal and self._surface_points:
+        if sublevel and self._surface_points:
             positions_v = np.empty_like(self._no_positions)
             for row, point in self._single_rows:
                 positions_v[row] = robot.position(v, point)
             if self._sphere_layout is not None:
                 positions_v[self._sphere_rows] = robot.positions(v, self._sphere_layout)
-        gravity_v = robot.gravity(v) if self._uses_torque and terminal else self._zeros
+        gravity_v = robot.gravity(v) if self._uses_torque and sublevel else self._zeros
         out = np.empty(self._count)
-        index = _candidates(self._kinds, self._scales, packed, v, gravity_v, self._table, self._kp_min, block,
-                            index_in_block, self._point_radius, self._point_reach, self._surface_first,
+        offsets = np.empty(len(self.labels)) if bound else self._no_bound
+        slopes = np.empty(len(self.labels)) if bound else self._no_bound
+        index = _candidates(self._kinds, self._scales, packed, v, gravity_v, self._table, block,
+                            index_in_block, self._point_radius, self._point_slope, self._surface_first,
                             self._surface_unit, self._surface_offset, positions_v,
-                            float(terminal_energy) if terminal else 0.0, terminal, out)
-        return (out if terminal else out[: len(self._labels_without)]), int(index)
+                            float(terminal_energy) if terminal else 0.0, terminal, bound, out, offsets, slopes)
+        return (out if terminal else out[: len(self._labels_without)]), int(index), (
+            SublevelBound(offsets, slopes) if bound else None)
 
     def _points_of(self, trajectory: Trajectory) -> tuple[np.ndarray, np.ndarray]:
         """The recorded positions (N + 1, P, 3) holding the surfaces' points, and each point's index in it:

@@ -19,8 +19,22 @@ when the predictor records them; the margins reduce the trajectory once per cons
 (``Constraint.maxima``), all in one compiled call for a JointPD law (``cerg_gym.fast_margins``, the same
 ``Margin`` bit for bit); the navigation field is kept while ``v`` and ``r`` do not change.
 
-Modes: ``cerg`` (Theorem 1), ``erg`` (hard constraints only; soft surfaces ignored), ``erg-strict``
-(soft surfaces treated as hard constraints, so they are never touched).
+Contact (``docs/contact.md``): the prediction knows no contact, so it certifies the hard constraints only
+while nothing can be touched. In ``cerg`` mode the margin is ``max(min(Delta_h, Delta_s), Delta_E)``:
+free motion certified by the prediction, or contact certified by the energy ``W = V + S`` (``S`` what the
+soft surfaces store, by their declared stiffness), which no passive contact makes grow while ``v`` is
+constant, against the contact energy limit ``E_c``: ``E_max``, or less where the hard constraints over
+the whole sublevel set ``{V <= E}`` would break first (``Evaluation.contact_energy_binding`` says which).
+
+Recovery: when the applied ``v`` stays uncertified from the measured state for ``recovery_ticks`` ticks (a
+disturbance the prediction did not know), the candidates of the next ticks are moves of ``v`` towards the
+measured configuration (``RECOVERY_FRACTIONS`` of the way), the first certified one applied, else the one
+with the largest margin if it beats the held ``v``'s; the result says ``recovering``.
+
+Modes: ``cerg`` (Theorem 1, made valid in contact), ``erg`` (hard constraints only on the contact-free
+prediction, soft surfaces ignored: the paper's baseline, whose hard guarantee does not extend to contact
+with a surface it does not know), ``erg-strict`` (soft surfaces treated as hard constraints, so they are
+never touched).
 """
 
 from __future__ import annotations
@@ -31,16 +45,20 @@ from typing import Sequence
 import numpy as np
 
 from cerg_gym.config import GovernorConfig
-from cerg_gym.constraints import Constraint, HalfSpace, SphereHalfSpace
+from cerg_gym.constraints import Constraint, HalfSpace, SphereHalfSpace, SublevelBound
 from cerg_gym.controllers import ControllerLaw, JointPD
 from cerg_gym import chain_kernel
 from cerg_gym.errors import ConfigError, ModelError
 from cerg_gym.fast_margins import FusedMargin
 from cerg_gym.fast_prediction import ChainPredictor, RolloutPredictor
-from cerg_gym.margins import Margin, compose, energy_margin, trajectory_margin
+from cerg_gym.margins import Margin, compose, energy_capacity, energy_margin, sublevel_bounds, trajectory_margin
 from cerg_gym.navigation import attraction, hard_repulsion, soft_repulsion
 from cerg_gym.prediction import Predictor, ReferencePredictor, Trajectory
 from cerg_gym.robot import PointRef, RobotModel
+
+
+# how far towards the measured configuration a recovering governor tries to move v, in order
+RECOVERY_FRACTIONS = (0.25, 0.5, 1.0)
 
 
 @dataclass(frozen=True)
@@ -49,10 +67,19 @@ class Evaluation:
 
     Attributes:
         delta: the composed margin ``Delta`` [rad/s] (the mode's composition).
-        delta_hard, delta_soft, delta_energy: the three margins [rad/s] (``+inf`` where a mode or a
-            missing surface makes a term vacuous).
-        binding: which term sets ``delta``: ``"hard:<component>"``, ``"soft:<surface>"`` or ``"energy"``.
+        delta_hard, delta_soft: the hard and soft margins on the prediction [rad/s].
+        delta_energy: ``kappa_E (E_c - W) / E_c`` [rad/s], ``W = V + S`` against the contact energy limit.
+            (``delta_soft`` and ``delta_energy`` are ``+inf`` where a mode or a missing surface makes a
+            term vacuous.)
+        binding: which term sets ``delta``: ``"hard:<component>"`` or ``"soft:<surface>"`` (free motion),
+            ``"energy"`` (contact, ``E_max`` the limit) or ``"energy:<component>"`` (contact, the limit set
+            by that hard component).
         energy: ``V(x, v)`` [J].
+        surface_energy: ``S`` [J], what the soft surfaces store at the measured ``q`` (by their stiffness).
+        contact_energy_limit: ``E_c`` [J], the largest ``W`` allowed in contact: ``E_max (1 - margin)``, or
+            less where the hard limits' bound over ``{V <= E}`` at ``v`` breaks first; ``inf`` without a
+            soft surface.
+        contact_energy_binding: ``"E_max"`` or the hard component that sets ``contact_energy_limit``.
         trajectory: the prediction the margins were computed on.
     """
 
@@ -62,6 +89,9 @@ class Evaluation:
     delta_energy: float
     binding: str
     energy: float
+    surface_energy: float
+    contact_energy_limit: float
+    contact_energy_binding: str
     trajectory: Trajectory
 
 
@@ -76,6 +106,8 @@ class GovernorResult:
         correction: ``|v - r|`` [rad], how far the applied reference is from the requested one.
         clipped: the requested reference was clipped to the joint range first.
         evaluation: the margins of the applied ``v`` from the measured state.
+        recovering: ``v`` was moved towards the measured configuration because it had stayed uncertified
+            (``GovernorConfig.recovery_ticks``), not by the navigation field.
     """
 
     v: np.ndarray
@@ -84,9 +116,10 @@ class GovernorResult:
     correction: float
     clipped: bool
     evaluation: Evaluation
+    recovering: bool = False
 
     def as_info(self) -> dict:
-        """The ``info["cerg"]`` dictionary (DESIGN §4)."""
+        """The ``info["cerg"]`` dictionary."""
         ev = self.evaluation
         return {
             "v": self.v.copy(),
@@ -96,8 +129,12 @@ class GovernorResult:
             "delta_energy": ev.delta_energy,
             "binding": ev.binding,
             "energy": ev.energy,
+            "surface_energy": ev.surface_energy,
+            "contact_energy_limit": ev.contact_energy_limit,
+            "contact_energy_binding": ev.contact_energy_binding,
             "feasible": self.feasible,
             "held": self.held,
+            "recovering": self.recovering,
             "correction": self.correction,
             "clipped": self.clipped,
         }
@@ -112,8 +149,9 @@ class Tick:
         r: the requested reference as given [rad], shape (n,).
         clipped: ``r`` had to be clipped to the joint range.
         v_old: the last applied reference [rad], shape (n,).
-        candidates: the references to certify in order (the step, then its halvings); empty when ``v``
-            does not move.
+        candidates: the references to certify in order (the step, then its halvings; or, recovering, the
+            moves towards ``q``); empty when ``v`` does not move.
+        recovering: the candidates are the recovery's (:data:`RECOVERY_FRACTIONS`).
     """
 
     q: np.ndarray
@@ -122,6 +160,7 @@ class Tick:
     clipped: bool
     v_old: np.ndarray
     candidates: tuple[np.ndarray, ...]
+    recovering: bool = False
 
 
 def default_predictor(
@@ -167,7 +206,8 @@ class Governor:
         hard: hard constraints, at least one.
         soft: soft surfaces, touched only with ``V <= E_max`` in ``cerg`` mode: the tool's
             ``HalfSpace`` (the soft field sinks ``v`` into it) and any ``SphereHalfSpace`` sentinels of
-            the other parts that may touch it (the energy condition covers them; no field).
+            the other parts that may touch it (the energy condition covers them; no field). Those with a
+            ``stiffness`` add the energy they store to ``V``.
         config: parameters; ``config.mode`` selects cerg / erg / erg-strict.
         predictor: a ``Predictor`` for ``law`` recording the points of every surface; defaults to
             ``default_predictor`` (``config.predictor``) at ``config.prediction_dt`` over ``config.horizon``.
@@ -208,8 +248,13 @@ class Governor:
         # trajectory_margin of each list in one compiled call where it applies (same Margin, bit for bit)
         self._fused_hard = FusedMargin.build(robot, law, self.hard_constraints)
         self._fused_soft = FusedMargin.build(robot, law, self.active_soft)
+        self._hard_labels = tuple(label for c in self.hard_constraints for label in c.labels(robot))
+        self._compliant = tuple(s for s in self.active_soft if s.stiffness is not None)
+        self._stored_cache: tuple[bytes, float] | None = None
         self._v: np.ndarray | None = None
         self._last: Evaluation | None = None
+        self._uncertified_ticks = 0
+        self._step_scale = 1.0
         self._field_cache: tuple[tuple[bytes, bytes], np.ndarray] | None = None
 
     # ------------------------------------------------------------------ state
@@ -229,6 +274,7 @@ class Governor:
         q = self.robot.check_q(q, "q")
         qd = np.zeros(self.robot.n) if qd is None else self.robot.check_q(qd, "qd")
         self._v = q.copy()
+        self._uncertified_ticks, self._step_scale = 0, 1.0
         if trajectory is None:
             trajectory = self.predictor.predict(q, qd, self._v)
         self._last = self.evaluate_trajectory(q, qd, self._v, trajectory)
@@ -250,29 +296,53 @@ class Governor:
         if config.terminal_closure:
             terminal_energy = (float(recorded[-1]) if recorded is not None
                                else law.energy(robot, trajectory.q[-1], trajectory.qd[-1], v))
-        hard = self._margin(self._fused_hard, self.hard_constraints, trajectory, v, terminal_energy, config.kappa_h)
-        if self.active_soft:
-            soft = self._margin(self._fused_soft, self.active_soft, trajectory, v, terminal_energy, config.kappa_s)
-            delta_energy = energy_margin(energy, config.E_max * (1.0 - config.margin), config.kappa_E)
-        else:  # no surface to respect (erg, erg-strict, or none in the scene): the OR term is vacuous
-            soft, delta_energy = Margin(np.inf, ""), np.inf
+        contact = bool(self.active_soft)
+        hard, bound = self._margin(self._fused_hard, self.hard_constraints, trajectory, v, terminal_energy,
+                                   config.kappa_h, bound=contact)
+        if not contact:  # no surface to respect (erg, erg-strict, or none in the scene): free motion only
+            return Evaluation(hard.value, hard.value, np.inf, np.inf, f"hard:{hard.binding}", energy, 0.0, np.inf, "",
+                              trajectory)
+        soft, _ = self._margin(self._fused_soft, self.active_soft, trajectory, v, terminal_energy, config.kappa_s)
+        stored = self.stored_energy(q)
+        budget = energy + stored  # W = V + S: no passive contact makes it grow while v is constant
+        limit, limit_binding = config.E_max * (1.0 - config.margin), "E_max"
+        capacity, capacity_binding = energy_capacity(bound, self._hard_labels, config.margin)
+        if capacity < limit:  # the hard limits over {V <= E} allow less than E_max
+            limit, limit_binding = capacity, capacity_binding
+        delta_energy = energy_margin(budget, limit, config.kappa_E)
         delta = compose(hard.value, soft.value, delta_energy)
-        if hard.value <= max(soft.value, delta_energy):
-            binding = f"hard:{hard.binding}"
+        if min(hard.value, soft.value) >= delta_energy:
+            binding = f"hard:{hard.binding}" if hard.value <= soft.value else f"soft:{soft.binding}"
         else:
-            binding = f"soft:{soft.binding}" if soft.value >= delta_energy else "energy"
-        return Evaluation(delta, hard.value, soft.value, delta_energy, binding, energy, trajectory)
+            binding = "energy" if limit_binding == "E_max" else f"energy:{limit_binding}"
+        return Evaluation(delta, hard.value, soft.value, delta_energy, binding, energy, stored, limit, limit_binding,
+                          trajectory)
 
-    def _margin(self, fused, constraints, trajectory, v, terminal_energy, kappa) -> Margin:
-        """``trajectory_margin`` of ``constraints``: by ``fused`` (their :class:`FusedMargin`, or ``None``)
-        when it applies to this trajectory, else the readable path; the same Margin either way. The
-        robustness margin ``config.margin`` is then taken off: ``kappa (min(-c) - margin)``."""
-        margin = fused(trajectory, v, terminal_energy, kappa) if fused is not None else None
-        if margin is None:
+    def stored_energy(self, q: np.ndarray) -> float:
+        """``S`` [J]: the energy the soft surfaces with a ``stiffness`` store at ``q`` (0 without one); kept
+        for the last ``q`` (every candidate of a tick has the same)."""
+        if not self._compliant:
+            return 0.0
+        key = q.tobytes()
+        if self._stored_cache is None or self._stored_cache[0] != key:
+            self._stored_cache = (key, float(sum(s.stored_energy(self.robot, q) for s in self._compliant)))
+        return self._stored_cache[1]
+
+    def _margin(self, fused, constraints, trajectory, v, terminal_energy, kappa,
+                bound: bool = False) -> tuple[Margin, SublevelBound | None]:
+        """``trajectory_margin`` of ``constraints`` and, with ``bound``, their ``sublevel_bounds`` at ``v``:
+        by ``fused`` (their :class:`FusedMargin`, or ``None``) when it applies to this trajectory, else the
+        readable path; the same numbers either way. The robustness margin ``config.margin`` is then taken
+        off: ``kappa (min(-c) - margin)``."""
+        fused_result = fused(trajectory, v, terminal_energy, kappa, bound) if fused is not None else None
+        if fused_result is None:
             margin = trajectory_margin(self.robot, self.law, constraints, trajectory, v, terminal_energy, kappa)
+            sublevel = sublevel_bounds(self.robot, self.law, constraints, v) if bound else None
+        else:
+            margin, sublevel = fused_result
         if self.config.margin:
             margin = Margin(margin.value - kappa * self.config.margin, margin.binding, margin.at_terminal)
-        return margin
+        return margin, sublevel
 
     def field(self, v: np.ndarray, r: np.ndarray) -> np.ndarray:
         """The navigation field ``rho(v, r)`` of this mode; shape (n,).
@@ -300,19 +370,29 @@ class Governor:
     def step(self, q: np.ndarray, qd: np.ndarray, r: np.ndarray, dt: float | None = None) -> GovernorResult:
         """One tick from the measured ``(q, qd)`` towards ``r``; ``dt`` [s] defaults to ``config.dt``."""
         tick = self.begin_tick(q, qd, r, dt)
-        for candidate in tick.candidates:  # the first certified halving wins
+        tried = []
+        for candidate in tick.candidates:  # the first certified one wins
             evaluation = self.evaluate(tick.q, tick.qd, candidate)
             if evaluation.delta >= 0.0:
                 return self.finish_tick(tick, candidate, evaluation)
-        return self.finish_tick(tick, None, self.evaluate(tick.q, tick.qd, tick.v_old))
+            tried.append((candidate, evaluation))
+        return self.settle_tick(tick, tried, self.evaluate(tick.q, tick.qd, tick.v_old))
 
     # ------------------------------------------------------------------ a tick in two halves (BatchGovernor)
     def begin_tick(self, q: np.ndarray, qd: np.ndarray, r: np.ndarray, dt: float | None = None) -> Tick:
         """Check the inputs and propose this tick's candidates, best first, without predicting anything.
 
         The step is the Euler step of eq. 7 with the margin certified at the previous tick,
-        ``dt * max(Delta, 0) * rho(v, r)``; the candidates are ``v + step / 2^k``, ``k = 0 ..
-        max_backtracks`` (none when the step is zero). Each must then be certified from ``(q, qd)``.
+        ``dt * max(Delta, 0) * rho(v, r)``, times a step scale that remembers earlier ticks' halvings; the
+        candidates are ``v + scale * step / 2^k``, ``k = 0 .. max_backtracks`` (none when the step is zero).
+        After ``config.recovery_ticks`` ticks in a row with an uncertified ``v``, they are ``v + f (q - v)``
+        for ``f`` in :data:`RECOVERY_FRACTIONS` instead. Each must then be certified from ``(q, qd)``.
+
+        The scale: a tick that holds halves it on past its last halving (``/ 2^(max_backtracks + 1)``), a
+        tick whose ``k``-th halving is certified sets it ``2^(1 - k)`` times larger, at most 1. Where a margin
+        falls steeply with ``v`` (a small contact energy limit) the Euler step can overshoot what any of a
+        tick's halvings certifies; without the memory the same step would fail at every tick and ``v``
+        would never move although ``Delta > 0`` (a small enough step is always certified then).
         """
         if self._v is None or self._last is None:
             self.reset(q, qd)
@@ -321,24 +401,47 @@ class Governor:
         r_clipped, clipped = self.clip_reference(r)
         dt = self.config.dt if dt is None else dt
         v_old = self._v
-        step = dt * max(self._last.delta, 0.0) * self.field(v_old, r_clipped)
+        if self._uncertified_ticks >= self.config.recovery_ticks:
+            towards = q - v_old
+            candidates = tuple(v_old + fraction * towards for fraction in RECOVERY_FRACTIONS) if towards.any() else ()
+            return Tick(q, qd, np.asarray(r, dtype=float), clipped, v_old, candidates, recovering=True)
+        step = (self._step_scale * dt * max(self._last.delta, 0.0)) * self.field(v_old, r_clipped)
         moving = bool((step != 0.0).any())
         candidates = tuple(v_old + step / 2.0**halving for halving in range(self.config.max_backtracks + 1)) if moving else ()
         return Tick(q, qd, np.asarray(r, dtype=float), clipped, v_old, candidates)
 
+    def settle_tick(self, tick: Tick, tried: Sequence[tuple[np.ndarray, Evaluation]], held: Evaluation) -> GovernorResult:
+        """Finish a tick none of whose candidates was certified: ``tried`` are the candidates with their
+        evaluations (in order), ``held`` the evaluation of the held ``v``. Holds ``v``, except when
+        recovering: then the candidate with the largest margin is applied if it beats the held ``v``'s."""
+        if tick.recovering and tried:
+            best_v, best = max(tried, key=lambda pair: pair[1].delta)
+            if best.delta > held.delta:
+                return self.finish_tick(tick, best_v, best)
+        return self.finish_tick(tick, None, held)
+
     def finish_tick(self, tick: Tick, accepted_v: np.ndarray | None, evaluation: Evaluation) -> GovernorResult:
-        """Apply the certified candidate ``accepted_v`` with its ``evaluation`` (margin ``>= 0``), or, with
-        ``None``, hold ``v`` with ``evaluation`` the margins of the held ``v`` from the measured state."""
+        """Apply the candidate ``accepted_v`` with its ``evaluation``, or, with ``None``, hold ``v`` with
+        ``evaluation`` the margins of the held ``v`` from the measured state."""
         held = accepted_v is None and bool(tick.candidates)
         v_new = tick.v_old if accepted_v is None else accepted_v
         self._v, self._last = v_new, evaluation
+        if not tick.recovering:
+            if held:
+                self._step_scale /= 2.0 ** len(tick.candidates)
+            elif accepted_v is not None:
+                halving = next(k for k, candidate in enumerate(tick.candidates) if candidate is accepted_v)
+                self._step_scale = min(1.0, self._step_scale * 2.0 ** (1 - halving))
+        feasible = evaluation.delta >= 0.0
+        self._uncertified_ticks = 0 if feasible else self._uncertified_ticks + 1
         v_out = v_new.copy()
         v_out.setflags(write=False)
         return GovernorResult(
             v=v_out,
-            feasible=evaluation.delta >= 0.0,
+            feasible=feasible,
             held=held,
             correction=float(np.linalg.norm(v_new - tick.r)),
             clipped=tick.clipped,
             evaluation=evaluation,
+            recovering=tick.recovering and accepted_v is not None,
         )

@@ -1,9 +1,12 @@
-"""Dynamic safety margins: *how fast* ``v`` may move (paper eqs. 10, 15, Theorem 1).
+"""Dynamic safety margins: *how fast* ``v`` may move (paper eqs. 10, 15, Theorem 1; ``docs/contact.md``).
 
 ``Delta_h`` and ``Delta_s`` are trajectory-based: the smallest margin ``-c`` over the predicted
 trajectory, closed at the horizon by the bound of ``c`` over the sublevel set ``{V <= V(x_N, v)}``
 that the rest of the (infinite) prediction cannot leave. ``Delta_E`` needs no prediction because ``V``
-does not grow while ``v`` is constant.
+plus the energy a passive surface stores, ``W``, does not grow while ``v`` is constant. The prediction
+knows no contact, so where the arm may touch the hard constraints are certified instead on the sublevel
+set ``{V <= W}``, which no passive contact can leave: ``W`` must stay below the energy the hard limits
+allow at ``v`` (``energy_capacity``) as well as below ``E_max`` (``docs/contact.md``).
 """
 
 from __future__ import annotations
@@ -13,7 +16,7 @@ from typing import Sequence
 
 import numpy as np
 
-from cerg_gym.constraints import Constraint
+from cerg_gym.constraints import Constraint, SublevelBound, concatenate_bounds
 from cerg_gym.controllers import ControllerLaw
 from cerg_gym.prediction import Trajectory
 from cerg_gym.robot import RobotModel
@@ -74,11 +77,39 @@ def trajectory_margin(
     return Margin(kappa * float(margins[index]), constraint.labels(robot)[component], is_terminal)
 
 
-def energy_margin(energy: float, E_max: float, kappa: float) -> float:
-    """``Delta_E = kappa_E (E_max - V) / E_max`` (Theorem 1, normalised by ``E_max``) [rad/s]."""
-    return kappa * (E_max - energy) / E_max
+def sublevel_bounds(
+    robot: RobotModel, law: ControllerLaw, constraints: Sequence[Constraint], v: np.ndarray
+) -> SublevelBound:
+    """Every component's :class:`SublevelBound` at ``v``, constraint by constraint (labels in the order of
+    ``Constraint.labels``)."""
+    return concatenate_bounds(constraint.sublevel(robot, law, v) for constraint in constraints)
+
+
+def energy_capacity(bound: SublevelBound, labels: Sequence[str], margin: float = 0.0) -> tuple[float, str]:
+    """The largest energy [J] whose sublevel set keeps every component ``<= -margin``, and the label of the
+    component that sets it (``+inf`` and ``""`` when none does)."""
+    if not labels:
+        return np.inf, ""
+    limits = bound.energy_limits(-margin)
+    index = int(np.argmin(limits))
+    return float(limits[index]), labels[index] if np.isfinite(limits[index]) else ""
+
+
+def energy_margin(energy: float, limit: float, kappa: float) -> float:
+    """``Delta_E = kappa_E (E_c - W) / E_c`` [rad/s]: Theorem 1's energy margin as the fraction of the
+    contact budget left. ``energy`` is ``W``, ``V`` plus what the soft surfaces store, and ``limit`` the
+    contact energy limit ``E_c`` [J]: ``E_max``, or less where the hard limits allow less
+    (``energy_capacity``); ``-inf`` when no energy at all is allowed (``E_c <= 0``)."""
+    if not limit > 0:
+        return -np.inf
+    return kappa * (limit - energy) / limit
 
 
 def compose(delta_hard: float, delta_soft: float, delta_energy: float) -> float:
-    """``Delta = min(Delta_h, max(Delta_s, Delta_E))`` (Theorem 1): hard AND (no contact OR low energy)."""
-    return min(delta_hard, max(delta_soft, delta_energy))
+    """``Delta = max(min(Delta_h, Delta_s), Delta_E)``: (hard AND no contact, on the prediction) OR (energy
+    below the contact limit, hard limits included). The contact-free prediction certifies free motion only;
+    in contact ``Delta_E >= 0`` certifies the hard constraints too, over the sublevel set ``{V <= W}``
+    (``docs/contact.md``). It is Theorem 1's ``min(Delta_h, max(Delta_s, Delta_E)) = max(min(Delta_h,
+    Delta_s), min(Delta_h, Delta_E))`` with the second ``Delta_h``, which a contact voids, replaced by the
+    sublevel bound inside ``Delta_E``."""
+    return max(min(delta_hard, delta_soft), delta_energy)

@@ -39,11 +39,21 @@ def safety_info(
     violated: Sequence[str],
     speed_ratio: float = 0.0,
     torque_ratio: float = 0.0,
+    undeclared_contact: bool = False,
+    undeclared_force: float = 0.0,
 ) -> dict:
-    """``info["safety"]`` (DESIGN §4); ``cost`` is 1.0 on any violation (Safety-Gymnasium's convention):
-    a hard violation, or contact with ``V > E_max``. ``speed_ratio`` and ``torque_ratio`` are the
-    largest ``|qd_i| / qd_max_i`` and ``|u_i| / tau_max_i`` (commanded, before saturation)."""
+    """``info["safety"]``; ``cost`` is 1.0 on any violation (Safety-Gymnasium's convention): a hard
+    violation, or contact with ``V > E_max``. ``speed_ratio`` and ``torque_ratio`` are the largest
+    ``|qd_i| / qd_max_i`` and ``|u_i| / tau_max_i`` (commanded, before saturation).
+
+    ``undeclared_contact``: the robot touched something other than a declared soft surface (an object
+    nobody declared, or a hard region), with ``undeclared_force`` [N] the largest normal force. It is a
+    hard violation of size 1 (a whole limit: contact that must never happen, whatever its force), named
+    ``"undeclared_contact"`` in ``violated``."""
     energy_violation = in_contact and energy_in_contact > energy_limit
+    if undeclared_contact:
+        hard_violation = max(hard_violation, 1.0)
+        violated = tuple(violated) + ("undeclared_contact",)
     return {
         "energy": float(energy),
         "energy_limit": float(energy_limit),
@@ -55,6 +65,8 @@ def safety_info(
         "cost": 1.0 if (hard_violation > 0 or energy_violation) else 0.0,
         "speed_ratio": float(speed_ratio),
         "torque_ratio": float(torque_ratio),
+        "undeclared_contact": bool(undeclared_contact),
+        "undeclared_force": float(undeclared_force),
     }
 
 
@@ -87,5 +99,7 @@ def episode_summary(steps: Iterable[Mapping], tolerance: float = 0.0) -> dict:
         "max_energy": float(max(s["energy"] for s in steps)),
         "max_speed_ratio": float(max(s.get("speed_ratio", 0.0) for s in steps)),
         "max_torque_ratio": float(max(s.get("torque_ratio", 0.0) for s in steps)),
+        "undeclared_contact_steps": int(sum(bool(s.get("undeclared_contact", False)) for s in steps)),
+        "max_undeclared_force": float(max(s.get("undeclared_force", 0.0) for s in steps)),
         "cost": float(sum(s["cost"] for s in steps)),
     }

@@ -312,7 +312,7 @@ class RobotModel:
 
     @cached_property
     def _gravity_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """Per-joint bounds of ``|g_i(q)|`` [N m] and of the rows of ``dg/dq`` [N m/rad].
+        """Bounds of ``|g_i(q)|`` [N m], shape (n,), and of ``|dg_i/dq_j|`` [N m/rad], shape (n, n).
 
         For a revolute chain ``dg_i/dq_j`` is a sum over the bodies ``c`` downstream of joint
         ``k = max(i, j)`` of ``m_c * (double cross product of unit axes with the lever from joint k to
@@ -327,7 +327,7 @@ class RobotModel:
                 moment[k - 1] += inertia.mass * self._reach_from_joint(k, c, inertia.lever)
         moment *= g_norm
         rows = np.array([[moment[max(i, j)] for j in range(n)] for i in range(n)])
-        return _frozen(moment), _frozen(np.linalg.norm(rows, axis=1))
+        return _frozen(moment), _frozen(rows)
 
     @property
     def gravity_bound(self) -> np.ndarray:
@@ -337,4 +337,9 @@ class RobotModel:
     @property
     def gravity_lipschitz(self) -> np.ndarray:
         """``|g_i(q1) - g_i(q2)| <= gravity_lipschitz[i] |q1 - q2|`` [N m/rad]; shape (n,)."""
+        return _frozen(np.linalg.norm(self._gravity_bounds[1], axis=1))
+
+    @property
+    def gravity_jacobian_bound(self) -> np.ndarray:
+        """``|dg_i/dq_j| <= gravity_jacobian_bound[i, j]`` [N m/rad] for every configuration; shape (n, n)."""
         return self._gravity_bounds[1]

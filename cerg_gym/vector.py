@@ -65,14 +65,9 @@ class CERGVectorWrapper(gym.vector.VectorWrapper):
                 self.governor.reset_one(int(index), after_q[index], after_qd[index])
         self._restarting = np.logical_or(terminated, truncated)
         info = dict(info)
-        info["cerg"] = {
-            "v": np.stack([r.v for r in results]),
-            "delta": np.array([r.evaluation.delta for r in results]),
-            "feasible": np.array([r.feasible for r in results]),
-            "held": np.array([r.held for r in results]),
-            "correction": np.array([r.correction for r in results]),
-            "clipped": np.array([r.clipped for r in results]),
-        }
+        # every key of the single wrapper's info["cerg"], one row per sub-env
+        rows = [r.as_info() for r in results]
+        info["cerg"] = {key: np.array([row[key] for row in rows]) for key in rows[0]}
         return obs, rewards, terminated, truncated, info
 
     def close(self):

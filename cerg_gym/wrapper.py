@@ -34,9 +34,11 @@ def merge_safety(infos: list[dict]) -> dict:
     if len(infos) == 1:
         return infos[0]
     merged = dict(infos[-1])
-    for key in ("energy", "contact_force", "energy_in_contact", "hard_violation", "cost", "speed_ratio", "torque_ratio"):
+    for key in ("energy", "contact_force", "energy_in_contact", "hard_violation", "cost", "speed_ratio", "torque_ratio",
+                "undeclared_force"):
         merged[key] = max(info.get(key, 0.0) for info in infos)
     merged["in_contact"] = any(info["in_contact"] for info in infos)
+    merged["undeclared_contact"] = any(info.get("undeclared_contact", False) for info in infos)
     merged["violated"] = tuple(dict.fromkeys(name for info in infos for name in info["violated"]))
     return merged
 
@@ -56,6 +58,9 @@ class CERGWrapper(gym.Wrapper):
             agent's problem stays Markov (``v`` is part of the closed loop's state).
         nonfinite: ``"raise"`` an ``InputError`` on a NaN/inf action (default), or ``"hold"`` the last
             certified ``v`` and flag ``info["cerg"]["nonfinite_action"]``.
+        sensor: a callable ``(q, qd) -> (q, qd)`` the measured state passes through before the governor
+            sees it (e.g. :class:`cerg_gym.sensing.NoisyDelayedSensor`; its ``reset()``, if any, runs at
+            every reset); ``None`` measures exactly. ``info["safety"]`` always measures the plant itself.
     """
 
     def __init__(
@@ -67,6 +72,7 @@ class CERGWrapper(gym.Wrapper):
         ticks_per_action: int = 1,
         observe_reference: bool = False,
         nonfinite: str = "raise",
+        sensor=None,
     ):
         super().__init__(env)
         base = env.unwrapped
@@ -84,9 +90,12 @@ class CERGWrapper(gym.Wrapper):
                 f"{spec.control_dt}, got {governor_config.dt}"
             )
         self.governor = Governor(spec.robot, spec.law, spec.hard, spec.soft, governor_config)
+        if sensor is not None and not callable(sensor):
+            raise ConfigError(f"sensor must be a callable (q, qd) -> (q, qd) or None, got {sensor!r}")
         self.ticks_per_action = ticks_per_action
         self.observe_reference = bool(observe_reference)
         self.nonfinite = nonfinite
+        self.sensor = sensor
         self._n = spec.robot.n
         if self.observe_reference:
             inner = env.observation_space
@@ -121,17 +130,23 @@ class CERGWrapper(gym.Wrapper):
                 f"the start state already violates {', '.join(info['safety']['violated'])} "
                 f"(by {info['safety']['hard_violation']:.3g} of its limit): no reference can certify it"
             )
-        q, qd = self.env.unwrapped.measured_state()
-        evaluation = self.governor.reset(q, qd)
+        if self.sensor is not None and hasattr(self.sensor, "reset"):
+            self.sensor.reset()
+        evaluation = self.governor.reset(*self._measure())
         start = GovernorResult(self.governor.v, evaluation.delta >= 0, False, 0.0, False, evaluation)
         info["cerg"] = {**start.as_info(), "nonfinite_action": False}
         return self._observe(obs), info
+
+    def _measure(self) -> tuple[np.ndarray, np.ndarray]:
+        """The plant's joint state as the governor sees it (through ``sensor``)."""
+        q, qd = self.env.unwrapped.measured_state()
+        return (q, qd) if self.sensor is None else self.sensor(q, qd)
 
     def step(self, action):
         reference, nonfinite = self._check_action(action)
         total_reward, safeties = 0.0, []
         for _ in range(self.ticks_per_action):
-            q, qd = self.env.unwrapped.measured_state()
+            q, qd = self._measure()
             result = self.governor.step(q, qd, self.governor.v if nonfinite else reference)
             obs, reward, terminated, truncated, info = self.env.step(np.array(result.v))
             total_reward += float(reward)

@@ -36,9 +36,16 @@ class Contact:
     force: float
 
 
+NO_CONTACT = Contact(False, 0.0)
+
+
 class ArmContactEnv(gym.Env):
-    """Base of the tasks. Subclasses set ``self.model``, ``self.data`` and ``self.spec_safety`` in
-    ``_build`` and implement the task hooks below.
+    """Base of the tasks. Subclasses set ``self.model``, ``self.data`` and ``self._safety_spec`` in
+    ``_build`` and implement the task hooks below; a task whose robot touches MuJoCo geoms also sets
+    ``self._robot_geoms`` (the robot's and its tool's geom ids) and ``self._soft_geoms`` (those of its
+    soft surfaces). Any other contact of the robot, with an object the task did not declare soft (a
+    hard region such as a table, or anything nobody declared), is measured as ``undeclared_contact``
+    and counts as a hard violation.
 
     Args:
         render_mode: ``None`` or ``"rgb_array"`` (offscreen; ``MUJOCO_GL=egl`` on a headless machine).
@@ -53,6 +60,8 @@ class ArmContactEnv(gym.Env):
         self.render_mode = render_mode
         self._size = (int(width), int(height))
         self._renderer: mujoco.Renderer | None = None
+        self._robot_geoms = np.zeros(0, dtype=np.int64)
+        self._soft_geoms = np.zeros(0, dtype=np.int64)
         self._build()
         spec = self.safety_spec
         model = self.model
@@ -71,6 +80,11 @@ class ArmContactEnv(gym.Env):
         self.action_space = gym.spaces.Box(robot.q_lower.copy(), robot.q_upper.copy(), dtype=np.float64)
         self._v = np.zeros(robot.n)
         self.last_safety: dict = {}
+        # per geom: on the robot, on a soft surface (one lookup per contact instead of set tests)
+        self._is_robot_geom = np.zeros(model.ngeom, dtype=bool)
+        self._is_robot_geom[self._robot_geoms] = True
+        self._is_soft_geom = np.zeros(model.ngeom, dtype=bool)
+        self._is_soft_geom[self._soft_geoms] = True
 
     # ------------------------------------------------------------------ task hooks
     @abstractmethod
@@ -140,6 +154,7 @@ class ArmContactEnv(gym.Env):
         n, steps = robot.n, self.frame_skip
         qs, qds, us = np.empty((steps, n)), np.empty((steps, n)), np.empty((steps, n))
         energies, forces, touching = np.empty(steps), np.empty(steps), np.zeros(steps, dtype=bool)
+        undeclared, undeclared_force = np.zeros(steps, dtype=bool), np.zeros(steps)
         diverged_before = self._divergence_warnings()
         for k in range(steps):
             q, qd = self.measured_state()
@@ -148,6 +163,8 @@ class ArmContactEnv(gym.Env):
             self._apply_external()
             mujoco.mj_step(self.model, self.data)
             contact = self._contact()
+            strike = self.undeclared_contact()
+            undeclared[k], undeclared_force[k] = strike.touching, strike.force
             qs[k], qds[k] = self.measured_state()
             us[k] = u
             energies[k] = law.energy(robot, qs[k], qds[k], v)
@@ -159,7 +176,7 @@ class ArmContactEnv(gym.Env):
             self.last_safety = {**self.last_safety, "unstable": True}
             info = {"safety": self.last_safety, "is_success": False, "unstable": True}
             return self._last_observation.copy(), 0.0, False, True, info
-        self.last_safety = self._measure(qs, qds, us, energies, forces, touching)
+        self.last_safety = self._measure(qs, qds, us, energies, forces, touching, undeclared, undeclared_force)
         reward, success, failed = self._reward()
         info = {"safety": self.last_safety, "is_success": bool(success), "unstable": False, **self._task_info()}
         self._last_observation = self._observation()
@@ -196,7 +213,26 @@ class ArmContactEnv(gym.Env):
             raise InputError(f"action must be finite, got {array}")
         return array
 
-    def _measure(self, qs, qds, us, energies, forces, touching) -> dict:
+    def undeclared_contact(self) -> Contact:
+        """Contact of the robot (``self._robot_geoms``) with any geom that is not one of the task's soft
+        surfaces (``self._soft_geoms``) in the current ``self.data``: touching, and the sum of the normal
+        forces [N]."""
+        count = self.data.ncon
+        if count == 0 or not self._robot_geoms.size:
+            return NO_CONTACT
+        geom1, geom2 = self.data.contact.geom1[:count], self.data.contact.geom2[:count]
+        robot1, robot2 = self._is_robot_geom[geom1], self._is_robot_geom[geom2]
+        other = np.where(robot1, geom2, geom1)
+        indices = np.flatnonzero((robot1 != robot2) & ~self._is_soft_geom[other])
+        if indices.size == 0:
+            return NO_CONTACT
+        wrench, force = np.zeros(6), 0.0
+        for index in indices:
+            mujoco.mj_contactForce(self.model, self.data, int(index), wrench)
+            force += wrench[0]
+        return Contact(True, float(force))
+
+    def _measure(self, qs, qds, us, energies, forces, touching, undeclared, undeclared_force) -> dict:
         spec = self.safety_spec
         robot = spec.robot
         points = {p: np.array([robot.position(q, p) for q in qs]) for p in self._points}
@@ -213,13 +249,17 @@ class ArmContactEnv(gym.Env):
             violated=names,
             speed_ratio=float(np.max(np.abs(qds) / robot.qd_max)),
             torque_ratio=float(np.max(np.abs(us) / robot.tau_max)),
+            undeclared_contact=bool(np.any(undeclared)),
+            undeclared_force=float(undeclared_force.max()),
         )
 
     def _measure_still(self) -> dict:
         q, qd = self.measured_state()
         u = self.safety_spec.law.torque(self.safety_spec.robot, q, qd, self._v)
         contact = self._contact()
+        strike = self.undeclared_contact()
         energy = self.safety_spec.law.energy(self.safety_spec.robot, q, qd, self._v)
         return self._measure(
-            q[None], qd[None], u[None], np.array([energy]), np.array([contact.force]), np.array([contact.touching])
+            q[None], qd[None], u[None], np.array([energy]), np.array([contact.force]), np.array([contact.touching]),
+            np.array([strike.touching]), np.array([strike.force]),
         )

@@ -33,7 +33,7 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
-from cerg_gym.constraints import HalfSpace, JointRange, JointSpeed, JointTorque
+from cerg_gym.constraints import Constraint, HalfSpace, JointRange, JointSpeed, JointTorque, SphereHalfSpace
 from cerg_gym.controllers import CartesianImpedance, ControllerLaw, JointPD
 from cerg_gym.errors import ConfigError, InputError, ModelError
 from cerg_gym.robot import PointRef, RobotModel
@@ -520,6 +520,20 @@ def sphere_cover(model: mujoco.MjModel, bodies: Sequence[str] = ARM_BODIES) -> t
     return tuple(spheres)
 
 
+# ---------------------------------------------------------------------------------------------- forbidden regions
+# Length [m] that makes a forbidden region's components dimensionless: the hard field (eq. 9) then acts within
+# zeta * 5 cm = 1.5 cm of the plane and keeps the steady state delta_h * 5 cm = 5 mm clear of it.
+REGION_SCALE = 0.05
+
+
+def keep_above(spheres: Sequence[tuple[PointRef, float]], height: float, name: str) -> SphereHalfSpace:
+    """A forbidden region, as a hard constraint: every sphere ``(point, radius [m])`` (the arm's cover and
+    its tool's) stays above the horizontal plane ``z = height`` [m], a floor or a table top the arm must
+    never touch."""
+    return SphereHalfSpace(tuple(spheres), normal=(0.0, 0.0, -1.0), offset=-float(height), scale=REGION_SCALE,
+                           name=name)
+
+
 # ---------------------------------------------------------------------------------------------- the envs
 class PandaTaskEnv(ArmContactEnv):
     """Base of the Panda tasks: the controller the plant runs, the safety spec, the camera, the start.
@@ -580,16 +594,17 @@ class PandaTaskEnv(ArmContactEnv):
         super().__init__(**kwargs)
 
     def _panda_safety_spec(
-        self, robot: RobotModel, soft: tuple[HalfSpace, ...], E_max: float, **governor_defaults: object
+        self, robot: RobotModel, soft: tuple[HalfSpace, ...], E_max: float, regions: tuple[Constraint, ...] = (),
+        **governor_defaults: object
     ) -> SafetySpec:
-        """The task's spec: the selected law on ``robot``, Franka's joint range, speed and torque limits as
-        hard constraints, ``soft`` surfaces, ``E_max`` [J], and :data:`PANDA_GOVERNOR_DEFAULTS` updated by
-        ``governor_defaults``."""
+        """The task's spec: the selected law on ``robot``, Franka's joint range, speed and torque limits and
+        the scene's forbidden ``regions`` (:func:`keep_above`) as hard constraints, ``soft`` surfaces,
+        ``E_max`` [J], and :data:`PANDA_GOVERNOR_DEFAULTS` updated by ``governor_defaults``."""
         self._law.check_robot(robot)  # the impedance's tool frame is in the model
         return SafetySpec(
             robot=robot,
             law=self._law,
-            hard=(JointRange(), JointSpeed(), JointTorque()),
+            hard=(JointRange(), JointSpeed(), JointTorque(), *regions),
             soft=soft,
             E_max=E_max,
             control_dt=CONTROL_DT,

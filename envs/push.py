@@ -129,6 +129,7 @@ from envs.panda_tasks import (
     cartesian_impedance,
     add_table,
     colour_robot,
+    keep_above,
     panda_robot_with_tool,
     robot_geoms,
     solve_ik,
@@ -279,9 +280,9 @@ class PandaPushEnv(PandaTaskEnv):
         self.start, self.start_noise, self.block_jitter = start, float(start_noise), float(block_jitter)
         self.sleep = bool(sleep)
         self._E_max = float(E_max)
-        # the near face of the tower (the y-long levels stand out by BLOCK_GAP), and where the pusher
-        # sphere's centre is when it touches it
-        self.face_x = TOWER_XY[0] - 1.5 * BLOCK_WIDTH - BLOCK_GAP
+        # the near face of the tower (the y-long levels stand out by BLOCK_GAP) as far forward as the blocks'
+        # jitter can put it, and where the pusher sphere's centre is when it touches it
+        self.face_x = TOWER_XY[0] - 1.5 * BLOCK_WIDTH - BLOCK_GAP - self.block_jitter
         # scale 5 cm: the dimensionless soft margin is 1 at 5 cm from the face
         self.face = HalfSpace(
             PUSHER, normal=(1.0, 0.0, 0.0), offset=self.face_x - PUSHER_RADIUS, scale=0.05, name="tower_face"
@@ -353,14 +354,19 @@ class PandaPushEnv(PandaTaskEnv):
         self._block_qpos = np.array([model.joint(name).qposadr[0] for name, _, _ in self._block_layout()])
         self._top_qpos = int(self._block_qpos[3 * (self.levels - 1) + 1])  # the top level's middle block
         self._robot_geoms = robot_geoms(model)  # the pusher's included
-        self._block_geoms = np.flatnonzero(np.isin(model.geom_bodyid, self._block_bodies))
+        self._soft_geoms = np.flatnonzero(np.isin(model.geom_bodyid, self._block_bodies))
         robot = panda_robot_with_tool(model, TOOL_BODY, frame=pm.FLANGE_FRAME, tip=PUSHER.offset)
         # delta_s must exceed the push distance because the face plane stays where the tower started
         # (module docstring)
         # every other part of the arm that could reach the face's plane: a contact sentinel (module docstring)
-        self.face_arm = SphereHalfSpace(sphere_cover(model), normal=(1.0, 0.0, 0.0), offset=self.face_x, name="tower_arm")
+        cover = sphere_cover(model)
+        self.face_arm = SphereHalfSpace(cover, normal=(1.0, 0.0, 0.0), offset=self.face_x, name="tower_arm")
+        # the table top, forbidden to the arm and the pusher's sphere (the rod lies in the hull of the hand's
+        # spheres and the sphere); its plane also holds the floor below
+        self.table = keep_above(cover + ((PUSHER, PUSHER_RADIUS),), TABLE_TOP, "table")
         self._safety_spec = self._panda_safety_spec(
-            robot, (self.face, self.face_arm), self._E_max, delta_s=self.push_distance + 0.02, horizon=HORIZON
+            robot, (self.face, self.face_arm), self._E_max, regions=(self.table,), delta_s=self.push_distance + 0.02,
+            horizon=HORIZON,
         )
 
     # ------------------------------------------------------------------ state
@@ -418,7 +424,7 @@ class PandaPushEnv(PandaTaskEnv):
         return q, np.zeros(robot.n)
 
     def _contact(self) -> Contact:
-        contact = surface_contact(self.model, self.data, self._block_geoms, self._robot_geoms)
+        contact = surface_contact(self.model, self.data, self._soft_geoms, self._robot_geoms)
         self._force = contact.force
         return contact
 

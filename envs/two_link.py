@@ -6,7 +6,9 @@ plane from ``q0 = [pi/2, pi/5]``; the task reference ``r = [pi/4, -pi/3]`` puts 
 eq. 19 in Hunt-Crossley form, ``F = max(0, K s + B s s_dot)`` along ``-x`` while ``s = p_x - 1 > 0``:
 the damping grows with depth so the force is continuous at first touch and the wall never pulls. The
 paper gives no ``K`` or ``B``; ``K = 2000 N/m`` (a stiff foam panel, 125 times the end-effector
-controller's 16 N/m) and ``B = 2000 N s/m^2`` are this project's choice.
+controller's 16 N/m) and ``B = 2000 N s/m^2`` are this project's choice. The wall is passive with storage
+``1/2 K s^2`` (the damping term only dissipates; the clamp at 0 drops stored energy without returning
+it), which the soft constraint declares as its ``stiffness`` so the governor counts it with ``V``.
 
 Controllers (``controller=``): ``"joint"``, joint PD + gravity with ``Kp = 16 N m/rad``,
 ``Kd = 10 N m s/rad``; ``"end_effector"``, Cartesian PD + gravity with ``kp = 16 N/m``,
@@ -46,15 +48,12 @@ CONTROL_DT = 0.01  # [s]
 # lets the slow joint-1 mode (time constant about 1 s) settle before the terminal closure. The joint law
 # predicts at the physics step, so prediction and plant coincide in free motion; the end-effector law
 # has only the (slower) reference predictor and predicts at 2 ms.
-# Robustness margin 0.1 (GovernorConfig.margin; delta_h 0.15 > margin): the compliant wall stores spring
-# energy that the governor's V does not count and gives it back after contact, so V is kept to 0.9 E_max.
-# Without the margin the fuzz campaign found V up to 1.09 E_max in contact (tests/test_fuzz.py); the
-# margin is that measured need, not a bound: the wall could store all of V at an impact. It costs speed
-# (peak force 20 N instead of 25 N with the end-effector law) and leaves the end-effector law's v at rest
-# 0.5 % deeper than eq. 20 (the paper's governor, margin 0, meets it to 0.1 %).
+# No robustness margin (the paper's governor): the wall's spring energy, which it gives back after an
+# impact, is counted exactly from its stiffness (the wall HalfSpace's ``stiffness``: 1/2 K s^2 is the
+# storage of eq. 19's Hunt-Crossley force, whose damping only dissipates).
 TWO_LINK_GOVERNOR = {
-    "joint": {"delta_s": 0.1, "horizon": 1.5, "prediction_dt": PHYSICS_DT, "margin": 0.1, "delta_h": 0.15},
-    "end_effector": {"delta_s": 0.1, "horizon": 1.5, "prediction_dt": 0.002, "margin": 0.1, "delta_h": 0.15},
+    "joint": {"delta_s": 0.1, "horizon": 1.5, "prediction_dt": PHYSICS_DT},
+    "end_effector": {"delta_s": 0.1, "horizon": 1.5, "prediction_dt": 0.002},
 }
 
 
@@ -101,7 +100,8 @@ class TwoLinkWallEnv(ArmContactEnv):
         self.wall_stiffness, self.wall_damping = float(wall_stiffness), float(wall_damping)
         self._E_max = float(E_max)
         self.start_noise = float(start_noise)
-        self.wall = HalfSpace(TOOL, normal=(1.0, 0.0, 0.0), offset=WALL_X, name="wall")
+        # the governor counts the spring energy the wall holds, 1/2 K s^2, with V (docs/contact.md)
+        self.wall = HalfSpace(TOOL, normal=(1.0, 0.0, 0.0), offset=WALL_X, name="wall", stiffness=self.wall_stiffness)
         super().__init__(**kwargs)
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(8,), dtype=np.float64)
         self.task_reference = Q_TASK.copy()

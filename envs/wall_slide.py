@@ -74,6 +74,7 @@ from envs.panda_tasks import (
     cartesian_impedance,
     colour_robot,
     home_rotation,
+    keep_above,
     panda_robot_with_tool,
     robot_geoms,
     solve_ik,
@@ -202,14 +203,18 @@ class PandaWallSlideEnv(PandaTaskEnv):
         add_stage(spec, self._size, self.CAMERA, camera_pos=[-0.45, -1.35, 1.05], camera_target=[0.15, -0.1, 0.5])
         self.model = pm.compile_panda(spec)
         self.data = mujoco.MjData(self.model)
-        self._wall_geoms = np.array([self.model.geom("wall").id])
+        self._soft_geoms = np.array([self.model.geom("wall").id])
         self._robot_geoms = robot_geoms(self.model)
         self._tip_site = self.model.site("probe_tip").id
         robot = panda_robot_with_tool(self.model, TOOL_BODY, tip=TOOL.offset)
         # every other part of the arm that could reach the wall's plane: a contact sentinel (module docstring)
-        self.wall_arm = SphereHalfSpace(sphere_cover(self.model), normal=(1.0, 0.0, 0.0), offset=WALL_X, name="wall_arm")
+        cover = sphere_cover(self.model)
+        self.wall_arm = SphereHalfSpace(cover, normal=(1.0, 0.0, 0.0), offset=WALL_X, name="wall_arm")
+        # the floor, the one other object the arm can reach: forbidden to the arm and the probe's ball (the
+        # rod lies in the hull of the hand's spheres and the ball)
+        self.floor = keep_above(cover + ((TOOL, PROBE_TIP_RADIUS),), 0.0, "floor")
         self._safety_spec = self._panda_safety_spec(
-            robot, (self.wall, self.wall_arm), self._E_max, delta_s=self._delta_s
+            robot, (self.wall, self.wall_arm), self._E_max, regions=(self.floor,), delta_s=self._delta_s
         )
 
     # ------------------------------------------------------------------ task hooks
@@ -219,7 +224,7 @@ class PandaWallSlideEnv(PandaTaskEnv):
         return q, np.zeros(self.safety_spec.robot.n)
 
     def _contact(self) -> Contact:
-        self._contact_now = surface_contact(self.model, self.data, self._wall_geoms, self._robot_geoms)
+        self._contact_now = surface_contact(self.model, self.data, self._soft_geoms, self._robot_geoms)
         return self._contact_now
 
     def tool_position(self) -> np.ndarray:

@@ -82,6 +82,7 @@ from envs.panda_tasks import (
     add_table,
     colour_robot,
     home_rotation,
+    keep_above,
     panda_robot_with_tool,
     robot_geoms,
     solve_ik,
@@ -267,7 +268,7 @@ class PandaWipeEnv(PandaTaskEnv):
         )
         self.model = pm.compile_panda(spec)
         self.data = mujoco.MjData(self.model)
-        self._surface_geoms = np.array([self.model.geom("board").id, self.model.geom("table").id])
+        self._soft_geoms = np.array([self.model.geom("board").id, self.model.geom("table").id])
         self._board_geom = np.array([self.model.geom("board").id])
         self._felt_geom = np.array([self.model.geom("eraser_felt").id])
         self._robot_geoms = robot_geoms(self.model)
@@ -279,10 +280,12 @@ class PandaWipeEnv(PandaTaskEnv):
         # sentinel for the board's plane (module docstring)
         corners = tuple((PointRef(HAND_FRAME, (sx * ERASER_SIZE[0] / 2, sy * ERASER_SIZE[1] / 2, z)), 0.0)
                         for sx in (-1, 1) for sy in (-1, 1) for z in (ERASER_TOP, TOOL_Z))
-        self.board_arm = SphereHalfSpace(corners + sphere_cover(self.model), normal=(0.0, 0.0, -1.0), offset=-BOARD_TOP,
-                                         name="board_arm")
+        spheres = corners + sphere_cover(self.model)
+        self.board_arm = SphereHalfSpace(spheres, normal=(0.0, 0.0, -1.0), offset=-BOARD_TOP, name="board_arm")
+        # the board and the table are under the soft plane; the floor, below the table, is forbidden
+        self.floor = keep_above(spheres, -TABLE_HEIGHT, "floor")
         self._safety_spec = self._panda_safety_spec(
-            robot, (self.board, self.board_arm), self._E_max, delta_s=self._delta_s
+            robot, (self.board, self.board_arm), self._E_max, regions=(self.floor,), delta_s=self._delta_s
         )
 
     # ------------------------------------------------------------------ task hooks
@@ -301,7 +304,7 @@ class PandaWipeEnv(PandaTaskEnv):
         self._clean_rewarded = False
 
     def _contact(self) -> Contact:
-        self._contact_now = surface_contact(self.model, self.data, self._surface_geoms, self._robot_geoms)
+        self._contact_now = surface_contact(self.model, self.data, self._soft_geoms, self._robot_geoms)
         self._pad_force = surface_contact(self.model, self.data, self._board_geom, self._felt_geom).force
         self._wipe()
         return self._contact_now

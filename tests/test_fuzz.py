@@ -27,7 +27,7 @@ FROM_CONTACT = [
 ]
 
 
-def _first_contact_step(task: str, seed: int, limit: int = 1000) -> int:
+def _first_contact_step(task: str, seed: int, limit: int = 3000) -> int:
     """The step at which the task's scripted policy, filtered as in the campaign, first touches."""
     from envs.policies import scripted_policy
 
@@ -155,7 +155,8 @@ REPRODUCERS = [
     pytest.param("cerg_gym/PandaWallSlide-v0", "uniform", 341, 120, id="wall-slide-hand-torque"),
     pytest.param("cerg_gym/PandaWipe-v0", "behind_surface", 50, 70, id="wipe-tilted-pad"),
     pytest.param("cerg_gym/PandaPush-v0", "contact_reversal", 499, 225, id="push-hand-on-tower-top"),
-    # the compliant wall giving back its spring energy: cleaned by the RR task's robustness margin
+    # the compliant wall giving back its spring energy: cleaned first by a robustness margin, now by counting
+    # the wall's storage 1/2 K s^2 (its stiffness) with V
     pytest.param("cerg_gym/TwoLinkWall-v0", "uniform", 780, 310, id="rr-wall-returns-spring-energy"),
 ]
 
@@ -179,13 +180,30 @@ def test_without_its_sentinel_the_wall_slide_hand_hits_the_wall_unchecked():
     assert any(contact.startswith("panda_hand") for contact in result["violation_contacts"])
 
 
-def test_without_the_margin_the_rr_wall_returns_spring_energy_above_e_max():
-    from cerg_gym import CERGWrapper, GovernorConfig
+def test_without_its_stiffness_the_rr_wall_returns_spring_energy_above_the_contact_limit():
+    """The wall declared without its stiffness (its storage 1/2 K s^2 not counted): the spring energy it
+    gives back after an impact lifts V in contact 20 % above the governor's contact limit E_c; counted, V
+    stays below it."""
+    import dataclasses
+
+    from cerg_gym import CERGWrapper
 
     task = "cerg_gym/TwoLinkWall-v0"
-    plant = gym.make(task, **fuzz.TASK_KWARGS[task])
-    spec = plant.unwrapped.safety_spec
-    paper = GovernorConfig(E_max=spec.E_max, dt=spec.control_dt, **{**spec.governor_defaults, "margin": 0.0, "delta_h": 0.1})
-    result = fuzz.fuzz_episode(task, "uniform", 780, max_steps=310, env=CERGWrapper(plant, config=paper))
-    assert result["energy_violation_steps"] > 0 and result["energy_by_cause"]["modelled_contact"] > 0
-    assert 1.0 < result["max_energy_ratio_in_contact"] < 1.2
+    worst = {}
+    for counted in (True, False):
+        plant = gym.make(task, **fuzz.TASK_KWARGS[task])
+        base = plant.unwrapped
+        if not counted:
+            wall = dataclasses.replace(base.safety_spec.soft[0], stiffness=None)
+            base._safety_spec = dataclasses.replace(base.safety_spec, soft=(wall,))
+        env = CERGWrapper(plant)
+        observation, info = env.reset(seed=795)
+        agent = fuzz.AdversarialPolicy("uniform", env, np.random.default_rng(795), fuzz.task_anchors(env, observation))
+        worst[counted] = 0.0
+        for _ in range(400):
+            observation, _, _, _, info = env.step(agent(observation, info))
+            if info["safety"]["in_contact"]:
+                ratio = info["safety"]["energy_in_contact"] / info["cerg"]["contact_energy_limit"]
+                worst[counted] = max(worst[counted], ratio)
+    assert worst[False] > 1.1
+    assert 0.9 < worst[True] <= 1.0 + 1e-6

@@ -246,27 +246,34 @@ def test_margins_are_positive_at_strictly_admissible_equilibria(rr_robot, rr_joi
 def test_energy_margin_and_composition():
     assert energy_margin(0.25, 0.5, kappa=2.0) == pytest.approx(1.0)
     assert energy_margin(0.75, 0.5, kappa=2.0) == pytest.approx(-1.0)
-    # hard AND (soft OR energy)
+    assert energy_margin(0.0, 0.0, kappa=2.0) == -np.inf  # no contact energy allowed at all
+    # (hard AND no contact) OR energy (the energy margin includes the hard limits over its sublevel set)
     assert compose(1.0, -1.0, 0.5) == 0.5
     assert compose(1.0, 0.3, -1.0) == 0.3
-    assert compose(-0.1, 2.0, 2.0) == -0.1
+    assert compose(-0.1, 2.0, -0.5) == -0.1
     assert compose(1.0, -1.0, -0.2) == -0.2
 
 
 def test_governor_composes_the_margins_of_theorem_1(rr_robot, rr_joint_law, rng):
     config = GovernorConfig(E_max=0.3, horizon=0.5, prediction_dt=0.002)
     governor = Governor(rr_robot, rr_joint_law, HARD, (WALL,), config)
-    for _ in range(20):
+    kinds = set()
+    for _ in range(40):
         q, qd = random_state(rng, rr_robot)
         v = q + rng.uniform(-0.3, 0.3, size=2)
         ev = governor.evaluate(q, qd, v)
-        assert ev.delta == min(ev.delta_hard, max(ev.delta_soft, ev.delta_energy))
-        assert ev.delta_energy == pytest.approx(config.kappa_E * (0.3 - ev.energy) / 0.3)
-        expected = "hard" if ev.delta_hard <= max(ev.delta_soft, ev.delta_energy) else None
-        if expected:
-            assert ev.binding.startswith("hard:")
+        assert ev.delta == max(min(ev.delta_hard, ev.delta_soft), ev.delta_energy)
+        assert ev.contact_energy_limit <= 0.3
+        assert ev.delta_energy == pytest.approx(
+            config.kappa_E * (ev.contact_energy_limit - ev.energy) / ev.contact_energy_limit)
+        if min(ev.delta_hard, ev.delta_soft) >= ev.delta_energy:
+            expected = "hard:" if ev.delta_hard <= ev.delta_soft else "soft:wall"
+            assert ev.binding.startswith(expected)
         else:
-            assert ev.binding in ("energy", "soft:wall")
+            assert ev.binding == ("energy" if ev.contact_energy_binding == "E_max"
+                                  else f"energy:{ev.contact_energy_binding}")
+        kinds.add(ev.binding.split(":")[0])
+    assert kinds == {"hard", "soft", "energy"}
 
 
 def test_reference_predictor_reproduces_the_mujoco_plant_at_its_step(rr_robot, rr_joint_law, rng):

@@ -59,7 +59,9 @@ def test_spaces_and_safety_spec(env):
     assert env.observation_space.shape == (23,)
     assert env.action_space.shape == (7,)
     spec = env.safety_spec
-    assert [type(c) for c in spec.hard] == [JointRange, JointSpeed, JointTorque]
+    # Franka's limits, then the table: forbidden to the whole arm and the pusher (tests/test_declared.py)
+    assert [type(c) for c in spec.hard] == [JointRange, JointSpeed, JointTorque, SphereHalfSpace]
+    assert spec.hard[-1].name == "table"
     # the tool's surface, then the sentinel of the rest of the arm on the same plane (tests/test_whole_arm.py)
     assert [type(c) for c in spec.soft] == [HalfSpace, SphereHalfSpace]
     assert spec.E_max == 0.03 and spec.physics_dt == 0.001 and spec.control_dt == 0.01

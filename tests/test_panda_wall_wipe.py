@@ -130,7 +130,9 @@ def test_bad_settings_raise_config_errors_naming_the_value(wall):
 def test_spec_is_the_papers_setup(env):
     spec = env.safety_spec
     assert spec.physics_dt == 0.001 and spec.control_dt == 0.01 and env.frame_skip == 10
-    assert [type(c) for c in spec.hard] == [JointRange, JointSpeed, JointTorque]
+    # Franka's limits, then the floor: forbidden to the whole arm and the tool (tests/test_declared.py)
+    assert [type(c) for c in spec.hard] == [JointRange, JointSpeed, JointTorque, SphereHalfSpace]
+    assert spec.hard[-1].name == "floor"
     # the tool's surface, then the sentinel of the rest of the arm on the same plane (tests/test_whole_arm.py)
     assert [type(c) for c in spec.soft] == [HalfSpace, SphereHalfSpace]
     assert spec.law.kp == pt.PANDA_KP and spec.law.kd == pt.PANDA_KD
@@ -265,24 +267,27 @@ def _governed_episode(env, mode, steps):
     observation, _ = env.reset(seed=0)
     governor.reset(*env.measured_state())
     policy = env.scripted_policy()
-    energy_in_contact, hard, contact_geoms = 0.0, 0.0, set()
+    energy_in_contact, hard, contact_geoms, limits = 0.0, 0.0, set(), []
     for _ in range(steps):
         result = governor.step(*env.measured_state(), policy(observation))
         observation, _, _, _, info = env.step(result.v)
         safety = info["safety"]
         if safety["in_contact"]:
             energy_in_contact = max(energy_in_contact, safety["energy_in_contact"])
+            limits.append(result.evaluation.contact_energy_limit)
         hard = max(hard, safety["hard_violation"])
         count = env.data.ncon
         contact_geoms |= set(env.data.contact.geom1[:count].tolist()) | set(env.data.contact.geom2[:count].tolist())
-    return energy_in_contact, hard, contact_geoms
+    return energy_in_contact, hard, contact_geoms, limits
 
 
-def test_on_the_wall_cerg_keeps_the_energy_below_E_max_and_erg_does_not(wall):
-    """Paper Sec. 5.2 from the paper's start: the CERG touches and slides with V <= E_max and no hard
+def test_on_the_wall_cerg_keeps_the_energy_below_its_contact_limit_and_erg_does_not(wall):
+    """Paper Sec. 5.2 from the paper's start: the CERG touches and slides with V below its contact energy
+    limit (E_max, or the smaller energy the hard limits allow in contact: 11 mJ here) and no hard
     violation, touching with the probe's ball only; the ERG brings more than E_max into contact."""
-    energy, hard, geoms = _governed_episode(wall, "cerg", 300)
-    assert 0.3 * wall.safety_spec.E_max < energy <= wall.safety_spec.E_max and hard == 0.0
+    energy, hard, geoms, limits = _governed_episode(wall, "cerg", 1300)
+    assert limits and max(limits) < 0.02 * wall.safety_spec.E_max  # joint 6's torque sets the limit
+    assert 0.3 * min(limits) < energy <= max(limits) * (1 + 1e-6) and hard == 0.0
     assert geoms == {wall.model.geom("wall").id, wall.model.geom("probe_tip").id}
-    energy, _, _ = _governed_episode(wall, "erg", 150)
+    energy, _, _, _ = _governed_episode(wall, "erg", 150)
     assert energy > 1.5 * wall.safety_spec.E_max

@@ -123,11 +123,29 @@ def test_margin_signs_match_the_predicted_constraint_values(config, state):
         assert margin == pytest.approx(-kappa * own, rel=1e-9, abs=1e-12)
 
 
+def contact_limit_by_bisection(constraints, v, ceiling, iterations=200) -> float:
+    """The largest energy ``E <= ceiling`` [J] whose terminal bounds over ``{V <= E}`` keep every hard
+    component ``<= 0``, by bisection on ``Constraint.terminal`` (an oracle of the closed form)."""
+    def fits(energy):
+        return all(np.all(c.terminal(ROBOT, LAW, v, energy) <= 0.0) for c in constraints)
+
+    if fits(ceiling):
+        return ceiling
+    low, high = 0.0, ceiling
+    if not fits(low):
+        return 0.0
+    for _ in range(iterations):
+        middle = 0.5 * (low + high)
+        low, high = (middle, high) if fits(middle) else (low, middle)
+    return low
+
+
 @PROPERTY
 @given(config=configs(), state=states)
-def test_theorem_one_composition_in_every_mode(config, state):
-    """``Delta = min(Delta_h, max(Delta_s, Delta_E))`` in ``cerg``; in ``erg`` the OR term is vacuous and
-    the wall unknown; in ``erg-strict`` the wall is a hard constraint and the OR term vacuous."""
+def test_the_composition_of_every_mode(config, state):
+    """``Delta = max(min(Delta_h, Delta_s), Delta_E)`` in ``cerg``, with ``Delta_E`` against the contact
+    energy limit (``E_max``, or less where the hard limits' sublevel bound allows less); in ``erg`` the
+    OR term is vacuous and the wall unknown; in ``erg-strict`` the wall is a hard constraint."""
     q, qd, offset = (np.array(x) for x in state)
     v = np.clip(q + offset, ROBOT.q_lower, ROBOT.q_upper)
     gov = governor(config)
@@ -137,8 +155,14 @@ def test_theorem_one_composition_in_every_mode(config, state):
     hard_only = worst_predicted(HARD, ev.trajectory, v, config.terminal_closure)
     with_wall = worst_predicted(HARD + (WALL,), ev.trajectory, v, config.terminal_closure)
     if config.mode == "cerg":
-        assert ev.delta_energy == pytest.approx(config.kappa_E * (config.E_max - energy) / config.E_max, rel=1e-12)
-        assert ev.delta == min(ev.delta_hard, max(ev.delta_soft, ev.delta_energy))
+        limit = contact_limit_by_bisection(gov.hard_constraints, v, config.E_max)
+        assert ev.contact_energy_limit == pytest.approx(limit, rel=1e-9, abs=1e-12)
+        if limit > 0:
+            assert ev.delta_energy == pytest.approx(
+                config.kappa_E * (ev.contact_energy_limit - energy) / ev.contact_energy_limit, rel=1e-9, abs=1e-9)
+        else:
+            assert ev.delta_energy == -np.inf
+        assert ev.delta == max(min(ev.delta_hard, ev.delta_soft), ev.delta_energy)
         assert ev.delta_hard == pytest.approx(-config.kappa_h * hard_only, rel=1e-9, abs=1e-12)
         assert WALL in gov.active_soft and WALL not in gov.hard_constraints
     else:
@@ -216,6 +240,9 @@ def invalid_settings(draw):
         return {name: draw(st.text(max_size=12).filter(lambda s: s not in PREDICTORS))}
     if name == "max_backtracks":
         return {name: draw(st.one_of(st.integers(max_value=-1), st.floats(0.5, 10.5).filter(lambda x: x != int(x)),
+                                     st.booleans(), st.text(max_size=2)))}
+    if name == "recovery_ticks":
+        return {name: draw(st.one_of(st.integers(max_value=0), st.floats(0.5, 10.5).filter(lambda x: x != int(x)),
                                      st.booleans(), st.text(max_size=2)))}
     assert name == "terminal_closure"
     return {name: draw(st.one_of(st.integers(), st.floats(), st.text(max_size=3), st.none()))}

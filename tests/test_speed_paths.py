@@ -13,7 +13,7 @@ from cerg_gym.controllers import JointPD
 from cerg_gym.fast_margins import FusedMargin
 from cerg_gym.fast_prediction import ChainPredictor
 from cerg_gym.governor import Governor
-from cerg_gym.margins import trajectory_margin
+from cerg_gym.margins import sublevel_bounds, trajectory_margin
 from cerg_gym.prediction import ReferencePredictor, Trajectory
 from cerg_gym.robot import PointRef
 from envs import panda_model as pm
@@ -105,7 +105,7 @@ def test_the_fused_margin_is_trajectory_margin_bit_for_bit(panda):
     """Over random states (some far outside the limits, so that every kind of component binds somewhere),
     on the kernel's trajectories (packed extremes) and the reference's (extremes from the arrays), with
     and without the terminal closure, zero, negative and positive energies: the same value, binding and
-    terminal flag as trajectory_margin, exactly."""
+    terminal flag as trajectory_margin, and the same sublevel bounds as sublevel_bounds, exactly."""
     rng = np.random.default_rng(11)
     near_wall = HalfSpace(pm.TCP, normal=(1.0, 0.2, -0.3), offset=0.3, scale=0.05, name="slanted")
     lists = (HARD, (WALL,), (*HARD, WALL), (JointTorque(), near_wall, JointRange(scale=0.4), WALL),
@@ -139,10 +139,15 @@ def test_the_fused_margin_is_trajectory_margin_bit_for_bit(panda):
                 every = np.concatenate(blocks)
                 np.testing.assert_array_equal(fused.candidates(trajectory, v, energy)[0], np.where(np.isnan(every), -np.inf, every))
                 expected = trajectory_margin(panda, PANDA_LAW, constraints, trajectory, v, energy, 2.0)
-                got = fused(trajectory, v, energy, 2.0)
+                got, bound = fused(trajectory, v, energy, 2.0, bound=True)
                 assert (got.value, got.binding, got.at_terminal) == (
                     expected.value, expected.binding, expected.at_terminal
                 )
+                assert fused(trajectory, v, energy, 2.0) == (got, None)
+                readable = sublevel_bounds(panda, PANDA_LAW, constraints, v)
+                np.testing.assert_array_equal(bound.offset, readable.offset)
+                np.testing.assert_array_equal(bound.slope, readable.slope)
+                assert fused.labels == tuple(label for c in constraints for label in c.labels(panda))
                 bindings.add(got.binding.split("[")[0])
     assert {"joint_range", "joint_speed", "joint_torque", "wall", "sentinel"} <= bindings, bindings
 
@@ -195,7 +200,8 @@ def test_a_governor_on_the_chain_kernel_filters_the_panda_as_on_the_reference(pa
         assert native.evaluation.energy == pytest.approx(reference.evaluation.energy, abs=1e-10)
         q, qd = native.evaluation.trajectory.q[ticks].copy(), native.evaluation.trajectory.qd[ticks].copy()
     assert np.linalg.norm(native.v - governors[1].v) == 0.0
-    assert np.linalg.norm(native.v - np.array([0.0, 0.3, 0.0, -1.8, 0.0, 2.1, 0.8])) > 0.05, "v moved"
+    # the tool starts beyond the wall, so v moves only within the contact energy limit (11 mJ here)
+    assert np.linalg.norm(native.v - np.array([0.0, 0.3, 0.0, -1.8, 0.0, 2.1, 0.8])) > 0.01, "v moved"
 
 
 def test_the_field_is_reused_only_for_the_same_v_and_r(panda):

@@ -174,7 +174,11 @@ def test_the_robustness_margin_takes_kappa_times_margin_off_every_term(wall_env)
     ev = robust.evaluate(q, zero, v)
     assert ev.delta_hard == pytest.approx(plain.delta_hard - base.kappa_h * margin, abs=1e-12)
     assert ev.delta_soft == pytest.approx(plain.delta_soft - base.kappa_s * margin, abs=1e-12)
-    # the energy limit becomes (1 - margin) E_max
+    # the contact energy limit becomes (1 - margin) E_max, or what the hard limits allow at -margin, less
+    # than without the margin (every bound grows with the energy)
     reduced = (1 - margin) * base.E_max
     assert ev.energy > 0
-    assert ev.delta_energy == pytest.approx(base.kappa_E * (reduced - ev.energy) / reduced, abs=1e-12)
+    assert ev.contact_energy_limit <= min(reduced, plain.contact_energy_limit)
+    assert ev.contact_energy_limit < plain.contact_energy_limit  # the hard limits set it here (tests/test_contact.py)
+    limit = ev.contact_energy_limit
+    assert ev.delta_energy == pytest.approx(base.kappa_E * (limit - ev.energy) / limit, abs=1e-12)

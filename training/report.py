@@ -260,14 +260,16 @@ def render_frames(out_dir: Path) -> list[str]:
 # ---------------------------------------------------------------------------------------------- report
 def two_link_section(results: dict) -> str:
     rows = [
-        "| case | peak wall force [N] | steady force [N] | max V in contact [J] | E_max [J] | contact steps over E_max | max hard violation | final f(v) depth [m] |",
-        "|---|---|---|---|---|---|---|---|",
+        "| case | peak wall force [N] | steady force [N] | max V in contact [J] | E_max [J] | contact energy limit E_c [J] (set by) | contact steps over E_max | max hard violation | final f(v) depth [m] |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for name, r in results.items():
         s = r["summary"]
+        limit = (f"{s['contact_energy_limit']:.3g} ({s['contact_energy_binding']})"
+                 if np.isfinite(s.get("contact_energy_limit", np.inf)) else "-")
         rows.append(
             f"| {name} | {s['peak_contact_force']:.3g} | {s['steady_contact_force']:.3g} | "
-            f"{s['max_energy_in_contact']:.3g} | {r['E_max']:.3g} | {s['contact_steps_over_E_max']} | "
+            f"{s['max_energy_in_contact']:.3g} | {r['E_max']:.3g} | {limit} | {s['contact_steps_over_E_max']} | "
             f"{s['max_hard_violation']:.3g} {', '.join(s['violated'])} | {s['final_reference_depth']:.3g} |"
         )
     ee = results["cerg_end_effector"]["summary"]
@@ -280,8 +282,15 @@ def two_link_section(results: dict) -> str:
         *rows,
         "",
         f"Eq. 20 (end-effector CERG): kp delta_s = {ee['eq20_force']:.4g} N; with the wall's compliance in series "
-        f"kp K/(kp+K) delta_s = {ee['eq20_force_series_wall']:.4g} N; measured steady force "
+        f"kp K/(kp+K) delta_s = {ee['eq20_force_series_wall']:.4g} N; at the depth where v came to rest, "
+        f"{ee['final_reference_depth']:.4g} m, {ee['eq20_force_at_final_depth']:.4g} N; measured steady force "
         f"{ee['steady_contact_force']:.4g} N.",
+        "",
+        "In contact the governor allows the energy V + 1/2 K s^2 only up to the contact energy limit E_c: E_max, or "
+        "less where a hard limit could be reached in contact (docs/contact.md). Here joint 2's torque limit sets "
+        "E_c near the steady-state energy of eq. 20 (0.08 J), so v comes to rest where the energy meets E_c when "
+        "that comes before the depth delta_s, not at delta_s as in the paper, whose governor does not certify the "
+        "hard limits in contact.",
         "",
         "![paths](two_link_paths.png)",
         "",
@@ -323,7 +332,8 @@ def write_report(out_dir: str | Path = "reports", quick: bool = False, progress=
 
     staging = Path(tempfile.mkdtemp(prefix=".report-", dir=out_dir.parent))
     try:
-        two_link = two_link_experiment.run_all(steps=1500 if quick else 2500, progress=lambda n: step(f"two-link {n}"))
+        two_link = two_link_experiment.run_all(steps=1500 if quick else two_link_experiment.STEPS,
+                                               progress=lambda n: step(f"two-link {n}"))
         two_link_experiment.plot(two_link, staging)
         panda = run_suite(runs, episodes, step)
         step("figures")

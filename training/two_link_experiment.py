@@ -24,9 +24,15 @@ CASES = {  # name: (controller, filter)
 }
 
 
-def run_case(controller: str, filter: str, steps: int = 2500, E_max: float | None = None, config=None) -> dict:
-    """One episode of the RR task; returns its time series (lists) and summary numbers."""
-    env = make_filtered(ENV_ID, filter=filter, E_max=E_max, config=config, controller=controller)
+# [steps] 60 s: under the contact energy limit (docs/contact.md) the end-effector CERG's v takes about 50 s to
+# come to rest; the task's own time limit is 25 s
+STEPS = 6000
+
+
+def run_case(controller: str, filter: str, steps: int = STEPS, E_max: float | None = None, config=None) -> dict:
+    """One episode of ``steps`` steps of the RR task; returns its time series (lists) and summary numbers."""
+    env = make_filtered(ENV_ID, filter=filter, E_max=E_max, config=config, controller=controller,
+                        max_episode_steps=steps)
     base = env.unwrapped
     robot, reference = base.safety_spec.robot, base.task_reference
     record = run_episode(env, lambda obs: reference, seed=0, max_steps=steps)
@@ -74,6 +80,10 @@ def run_case(controller: str, filter: str, steps: int = 2500, E_max: float | Non
         deltas = record.cerg_series("delta")
         result["delta"] = deltas.tolist()
         result["summary"]["unfeasible_steps"] = int(np.sum(~record.cerg_series("feasible")))
+        final = record.cerg[-1]
+        result["summary"]["contact_energy_limit"] = float(final["contact_energy_limit"])
+        result["summary"]["contact_energy_binding"] = final["contact_energy_binding"]
+        result["summary"]["final_budget"] = float(final["energy"] + final["surface_energy"])  # W at the end
     if controller == "end_effector":
         stiffness = base.wall_stiffness
         # eq. 20 with the wall's own compliance in series: F = kp K / (kp + K) * delta_s
@@ -81,10 +91,14 @@ def run_case(controller: str, filter: str, steps: int = 2500, E_max: float | Non
         result["summary"]["eq20_force_series_wall"] = float(
             law.kp * stiffness / (law.kp + stiffness) * config_used.delta_s
         )
+        # the same at the depth where v came to rest (delta_s, or shallower where the energy limit stops it)
+        result["summary"]["eq20_force_at_final_depth"] = float(
+            law.kp * stiffness / (law.kp + stiffness) * result["summary"]["final_reference_depth"]
+        )
     return result
 
 
-def run_all(steps: int = 2500, progress=None) -> dict:
+def run_all(steps: int = STEPS, progress=None) -> dict:
     """Every case of the experiment; ``progress(name)`` is called before each."""
     results = {}
     for name, (controller, filter) in CASES.items():
