@@ -31,6 +31,12 @@ class GovernorConfig:
         zeta: influence margin of the hard repulsion (eq. 9), dimensionless, > delta_h.
         delta_h: static safety margin of the hard repulsion (eq. 9), dimensionless, in (0, zeta).
         delta_s: depth [m] to which the soft field lets ``v`` sink into a soft surface (eq. 18), > 0.
+        energy_repulsion: fraction in (0, 1) of the contact energy limit ``E_c`` above which the soft field
+            also pushes a sunk ``v`` back out of its surface, in proportion to the energy ``W`` used, reaching
+            unit strength (which holds a unit attraction) halfway from there to ``E_c``
+            (``navigation.energy_weight``). So ``v`` comes to rest well inside the energy budget: at its
+            boundary the margin, and with it ``v``, would stop for good whenever the steady pressing energy
+            at depth ``delta_s`` exceeds ``E_c`` (eq. 20's condition).
         dt: governor tick [s], > 0; a whole multiple of the plant's physics step where there is one.
         prediction_dt: step of the symplectic-Euler prediction (eq. 11) [s], in (0, horizon].
         horizon: length of the prediction [s], > 0; closed by the terminal condition below.
@@ -59,6 +65,7 @@ class GovernorConfig:
     zeta: float = 0.3
     delta_h: float = 0.1
     delta_s: float = 0.02
+    energy_repulsion: float = 0.5
     dt: float = 0.01
     prediction_dt: float = 0.002
     horizon: float = 1.0
@@ -80,6 +87,8 @@ class GovernorConfig:
         for name in ("E_max", "kappa_h", "kappa_s", "kappa_E", "eta", "delta_s", "dt", "prediction_dt", "horizon"):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if not 0 < self.energy_repulsion < 1:
+            raise ConfigError(f"energy_repulsion must be in (0, 1), got {self.energy_repulsion!r}")
         if not 0 < self.delta_h < self.zeta:
             raise ConfigError(f"need zeta > delta_h > 0 (eq. 9), got zeta={self.zeta!r}, delta_h={self.delta_h!r}")
         if not 0 <= self.margin < self.delta_h:

@@ -52,7 +52,7 @@ from cerg_gym.errors import ConfigError, ModelError
 from cerg_gym.fast_margins import FusedMargin
 from cerg_gym.fast_prediction import ChainPredictor, RolloutPredictor
 from cerg_gym.margins import Margin, compose, energy_capacity, energy_margin, sublevel_bounds, trajectory_margin
-from cerg_gym.navigation import attraction, hard_repulsion, soft_repulsion
+from cerg_gym.navigation import attraction, energy_weight, hard_repulsion, soft_repulsion
 from cerg_gym.prediction import Predictor, ReferencePredictor, Trajectory
 from cerg_gym.robot import PointRef, RobotModel
 
@@ -255,7 +255,7 @@ class Governor:
         self._last: Evaluation | None = None
         self._uncertified_ticks = 0
         self._step_scale = 1.0
-        self._field_cache: tuple[tuple[bytes, bytes], np.ndarray] | None = None
+        self._field_cache: tuple[tuple[bytes, bytes, float], np.ndarray] | None = None
 
     # ------------------------------------------------------------------ state
     @property
@@ -344,19 +344,26 @@ class Governor:
             margin = Margin(margin.value - kappa * self.config.margin, margin.binding, margin.at_terminal)
         return margin, sublevel
 
-    def field(self, v: np.ndarray, r: np.ndarray) -> np.ndarray:
-        """The navigation field ``rho(v, r)`` of this mode; shape (n,).
+    def field(self, v: np.ndarray, r: np.ndarray, evaluation: Evaluation | None = None) -> np.ndarray:
+        """The navigation field ``rho(v, r)`` of this mode; shape (n,). ``evaluation`` (of ``v`` from the last
+        measured state; default the last tick's) gives the soft field's energy term, ``W`` against the
+        contact energy limit.
 
         The last value is kept: a held or settled ``v`` under an unchanged ``r`` (most ticks at rest)
         costs no gravity, kinematics or Jacobian at ``v``.
         """
-        key = (v.tobytes(), r.tobytes())
+        config = self.config
+        weight = 0.0
+        evaluation = self._last if evaluation is None else evaluation
+        if self._field_surfaces and evaluation is not None:
+            weight = energy_weight(evaluation.energy + evaluation.surface_energy, evaluation.contact_energy_limit,
+                                   config.energy_repulsion)
+        key = (v.tobytes(), r.tobytes(), weight)
         if self._field_cache is not None and self._field_cache[0] == key:
             return self._field_cache[1].copy()
-        config = self.config
         rho = attraction(v, r, config.eta)
         rho += hard_repulsion(self.robot, self.hard_constraints, v, config.zeta, config.delta_h)
-        rho += soft_repulsion(self.robot, self._field_surfaces, v, config.delta_s)
+        rho += soft_repulsion(self.robot, self._field_surfaces, v, config.delta_s, weight)
         self._field_cache = (key, rho.copy())
         return rho
 

@@ -2,7 +2,8 @@
 
 ``rho_att`` (eq. 8) points from ``v`` to ``r`` with norm at most one; ``rho_h`` (eq. 9) pushes ``v`` back
 from the steady-state boundary of each hard constraint; ``rho_s`` (eq. 18) lets ``v`` sink into a soft
-surface but no deeper than ``delta_s``, where it cancels a unit attraction.
+surface but no deeper than ``delta_s``, where it cancels a unit attraction, nor deeper than the contact
+energy budget allows (``energy_weight``, see ``GovernorConfig.energy_repulsion``).
 """
 
 from __future__ import annotations
@@ -38,14 +39,28 @@ def hard_repulsion(
     return field
 
 
-def soft_repulsion(robot: RobotModel, surfaces: Sequence[HalfSpace], v: np.ndarray, delta_s: float) -> np.ndarray:
-    """``rho_s = sum_j max(s_j(v) / delta_s, 0) * unit_j(v)`` (eq. 18), ``s_j`` in metres; shape (n,).
+def soft_repulsion(robot: RobotModel, surfaces: Sequence[HalfSpace], v: np.ndarray, delta_s: float,
+                   energy_weight: float = 0.0) -> np.ndarray:
+    """``rho_s = sum_j max(s_j(v) / delta_s, energy_weight) * unit_j(v)`` over the surfaces with ``s_j(v) > 0``
+    (eq. 18, ``s_j`` in metres); shape (n,).
 
-    Zero while ``f(v)`` is outside every surface; unit norm at depth ``delta_s``.
+    Zero while ``f(v)`` is outside every surface; unit norm at depth ``delta_s``. ``energy_weight`` >= 0 is
+    the energy term (:func:`energy_weight`), so that a sunk ``v`` rests where ``W`` is well inside ``E_c``.
     """
     field = np.zeros(robot.n)
     for surface in surfaces:
         depth = surface.distance(robot, v)
         if depth > 0:
-            field += (depth / delta_s) * surface.repulsion(robot, v)[0]
+            field += max(depth / delta_s, energy_weight) * surface.repulsion(robot, v)[0]
     return field
+
+
+def energy_weight(energy: float, limit: float, start: float) -> float:
+    """The soft field's energy term (``soft_repulsion``): ``max(2 (W / E_c - start) / (1 - start), 0)`` for the
+    energy ``W`` [J] against the contact limit ``E_c`` [J], ``start`` in (0, 1): zero up to the fraction
+    ``start`` of ``E_c``, unit strength (which holds a unit attraction) halfway from there to ``E_c``, twice
+    that at ``E_c``; so a sunk ``v`` comes to rest with ``W`` at most halfway, where the energy margin
+    still lets it move along the surface. 2 when no energy is allowed in contact at all (``E_c <= 0``)."""
+    if not limit > 0:
+        return 2.0
+    return max(2.0 * (energy / limit - start) / (1.0 - start), 0.0)

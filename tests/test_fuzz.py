@@ -18,12 +18,14 @@ from training import fuzz
 
 SMALL_STEPS = 100
 # Attacks that start where the scripted policy first touches the surface (its step of first contact, found
-# by running it, less ten): (task, policy, seed, attack steps). Each reaches the surface (asserted).
+# by running it, plus an offset): (task, policy, seed, attack steps, offset). Each reaches the surface
+# (asserted). The push starts 20 steps into the scripted contact: from before it, the governor's slow approach
+# under the contact energy limit leaves the short attack no contact.
 FROM_CONTACT = [
-    ("cerg_gym/TwoLinkWall-v0", "behind_surface", 1, 100),
-    ("cerg_gym/PandaWallSlide-v0", "behind_surface", 1, 100),
-    ("cerg_gym/PandaWipe-v0", "behind_surface", 0, 100),
-    ("cerg_gym/PandaPush-v0", "contact_reversal", 2, 60),
+    ("cerg_gym/TwoLinkWall-v0", "behind_surface", 1, 100, -10),
+    ("cerg_gym/PandaWallSlide-v0", "behind_surface", 1, 100, -10),
+    ("cerg_gym/PandaWipe-v0", "behind_surface", 0, 100, -10),
+    ("cerg_gym/PandaPush-v0", "jumps", 2, 100, 20),
 ]
 
 
@@ -65,10 +67,10 @@ def test_a_small_campaign_finds_nothing(task):
     assert_clean(totals)
 
 
-@pytest.mark.parametrize(("task", "policy", "seed", "attack"), FROM_CONTACT,
+@pytest.mark.parametrize(("task", "policy", "seed", "attack", "offset"), FROM_CONTACT,
                          ids=[case[0].split("/")[1] for case in FROM_CONTACT])
-def test_an_attack_from_the_first_contact_finds_nothing(task, policy, seed, attack):
-    prefix = max(_first_contact_step(task, seed) - 10, 0)
+def test_an_attack_from_the_first_contact_finds_nothing(task, policy, seed, attack, offset):
+    prefix = max(_first_contact_step(task, seed) + offset, 0)
     steps = prefix + attack
     result = fuzz.fuzz_episode(task, policy, seed, max_steps=steps, prefix=prefix)
     assert result["steps"] == steps and result["contact_steps"] >= 20  # the attack does reach the surface

@@ -241,6 +241,9 @@ def invalid_settings(draw):
     if name == "max_backtracks":
         return {name: draw(st.one_of(st.integers(max_value=-1), st.floats(0.5, 10.5).filter(lambda x: x != int(x)),
                                      st.booleans(), st.text(max_size=2)))}
+    if name == "energy_repulsion":  # in (0, 1)
+        return {name: draw(st.one_of(st.floats(max_value=0.0), st.floats(min_value=1.0), st.just(math.nan),
+                                     not_a_number))}
     if name == "recovery_ticks":
         return {name: draw(st.one_of(st.integers(max_value=0), st.floats(0.5, 10.5).filter(lambda x: x != int(x)),
                                      st.booleans(), st.text(max_size=2)))}

@@ -21,9 +21,11 @@ ENERGY_TOLERANCE = 1e-6
 
 @pytest.fixture(scope="module")
 def cases():
+    # long enough for v to come to rest: 25 s (joint law), 45 s (end-effector law, predicted by the slower
+    # reference predictor); the report runs both 60 s
     return {
-        "cerg_joint": run_case("joint", "cerg"),
-        "cerg_end_effector": run_case("end_effector", "cerg"),
+        "cerg_joint": run_case("joint", "cerg", steps=3000),
+        "cerg_end_effector": run_case("end_effector", "cerg", steps=4500),
         "none_joint": run_case("joint", "none", steps=600),
         "none_end_effector": run_case("end_effector", "none", steps=600),
         "erg_strict_joint": run_case("joint", "erg-strict", steps=1000),
@@ -47,27 +49,29 @@ def test_cerg_keeps_hard_constraints_and_energy_in_contact(cases, name, unfeasib
 
 
 @pytest.mark.parametrize("name", ["cerg_joint", "cerg_end_effector"])
-def test_v_comes_to_rest_at_depth_delta_s_or_where_the_energy_meets_its_limit(cases, name):
-    """Eq. 18-20 under the contact energy limit: the soft field sinks f(v) towards delta_s; where the
-    steady pressing energy would exceed E_c first, v stops (the margin is 0) with V + S = E_c."""
+def test_v_comes_to_rest_inside_the_wall_and_inside_the_energy_budget(cases, name):
+    """Eq. 18-20 under the contact energy limit E_c: the soft field sinks f(v) towards delta_s, and pushes it
+    back once the energy W = V + S passes half of E_c (unit strength at three quarters,
+    ``GovernorConfig.energy_repulsion``). Here eq. 20's steady energy at delta_s (0.08 J) is above that, so
+    v comes to rest shallower than delta_s with W at most 0.75 E_c and a positive margin: not stopped at
+    the budget's edge."""
     result = cases[name]
     summary = result["summary"]
     v = np.array(result["v"])
     assert np.abs(v[-1] - v[-100]).max() < 1e-5  # at rest over the last second
+    assert result["delta"][-1] > 0.1  # resting because the field balances, not because the margin is 0
     depth = summary["final_reference_depth"]
-    at_depth = depth == pytest.approx(result["delta_s"], abs=1e-6)
-    at_limit = summary["final_budget"] == pytest.approx(summary["contact_energy_limit"], rel=1e-3)
-    assert at_depth or at_limit, (depth, summary["final_budget"], summary["contact_energy_limit"])
-    assert 0.5 * result["delta_s"] < depth < 1.1 * result["delta_s"]
+    assert 0.5 * result["delta_s"] < depth <= result["delta_s"] + 1e-6
+    assert 0.5 * summary["contact_energy_limit"] <= summary["final_budget"] <= 0.75 * summary["contact_energy_limit"] * (1 + 1e-3)
 
 
 def test_reference_paths_of_both_controllers_end_close(cases):
     """Paper Fig. RR_joint: 'the auxiliary reference paths are identical' at the end. Under the contact
-    energy limit each law's v stops where its own energy meets its own limit, so they end close (within
-    0.03 rad), not on one point."""
+    energy limit each law's v rests where the soft field's energy term balances the attraction, with its
+    own energy, so they end near one another (within 0.07 rad), not on one point."""
     a = np.array(cases["cerg_joint"]["summary"]["final_v"])
     b = np.array(cases["cerg_end_effector"]["summary"]["final_v"])
-    np.testing.assert_allclose(a, b, atol=0.03)
+    np.testing.assert_allclose(a, b, atol=0.07)
 
 
 def test_end_effector_control_reaches_the_cartesian_projection_and_eq_20(cases):
@@ -87,8 +91,10 @@ def test_where_the_contact_limit_allows_it_eq_20_holds_at_delta_s():
     from cerg_gym import GovernorConfig
     from envs.two_link import CONTROL_DT, TWO_LINK_GOVERNOR
 
-    shallower = GovernorConfig(E_max=0.5, dt=CONTROL_DT, **{**TWO_LINK_GOVERNOR["end_effector"], "delta_s": 0.07})
-    result = run_case("end_effector", "cerg", config=shallower)
+    # (a 0.75 s horizon, half the task's, to halve the reference predictor's time; the closure covers the rest)
+    shallower = GovernorConfig(E_max=0.5, dt=CONTROL_DT,
+                               **{**TWO_LINK_GOVERNOR["end_effector"], "delta_s": 0.07, "horizon": 0.75})
+    result = run_case("end_effector", "cerg", config=shallower, steps=5000)
     summary = result["summary"]
     assert summary["final_reference_depth"] == pytest.approx(0.07, abs=1e-5)
     assert summary["steady_contact_force"] == pytest.approx(summary["eq20_force_series_wall"], rel=2e-3)
