@@ -1,4 +1,4 @@
-"""The ``cerg-gym`` command line: ``report``, ``train``, ``evaluate``, ``bench``, ``fuzz``, ``mismatch``."""
+"""The ``cerg-gym`` command line: ``report``, ``train``, ``evaluate``, ``bench``, ``fuzz``, ``attack``, ``mismatch``."""
 
 from __future__ import annotations
 
@@ -51,6 +51,11 @@ def _parser() -> argparse.ArgumentParser:
     fuzz.add_argument("--seed", type=int, default=0)
     fuzz.add_argument("--json", default=None, help="also write the counts as JSON here")
     fuzz.add_argument("--workers", type=int, default=1, help="processes running episodes (1: this one)")
+
+    attack = commands.add_parser("attack", help="an optimizing adversary (CMA-ES over reference programs) against the CERG")
+    from training.attack import add_arguments as attack_arguments
+
+    attack_arguments(attack)
 
     mismatch = commands.add_parser("mismatch", help="guarantees under a plant that differs from the model")
     mismatch.add_argument("--episodes", type=int, default=1)
@@ -108,6 +113,10 @@ def main(argv: list[str] | None = None) -> int:
         from training.fuzz import run_fuzz
 
         run_fuzz(episodes=args.episodes, seed=args.seed, json_path=args.json, workers=args.workers)
+    elif args.command == "attack":
+        from training.attack import run_from_arguments
+
+        return run_from_arguments(args)
     elif args.command == "mismatch":
         from training.mismatch import run_mismatch
 
