@@ -294,4 +294,7 @@ def test_the_counterexamples_replay_to_their_recorded_numbers(case):
     this test, by design: then the record moves to a test that the case is clean)."""
     measured = attack.replay(case["recipe"])
     for key, value in case["measured"].items():
-        assert measured[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+        if isinstance(value, float):
+            assert measured[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+        else:
+            assert measured[key] == value, key

@@ -31,8 +31,12 @@ sum: a sum would trade one kind of failure against another). Every episode measu
 * ``energy``: the largest ``V / E_max`` in contact (``energy_in_contact / energy_limit``); without contact
   ``-1 + max s`` as above;
 * ``undeclared``: the largest normal force [N] between the robot and a geom that is not the task's
-  declared soft surface (:func:`undeclared_contact`); without such a contact ``-d``, the least distance [m]
-  between the moving robot geoms and those geoms. Not defined on the RR arm (it has no MuJoCo contacts).
+  declared soft surface (:func:`undeclared_contact`; ``info["safety"]["undeclared_force"]`` instead once the
+  env reports it); without such a contact ``-d``, the least distance [m] between the moving robot geoms and
+  those geoms. Not defined on the RR arm (it has no MuJoCo contacts). The force is read after every physics
+  step (the env's ``_contact`` hook, wrapped on the instance for the episode), so an impact's peak counts.
+  Contacts with a declared geom whose normal is more than 45 degrees off the surface's (the wall's top edge,
+  a board edge, a block's top) are reported as ``off_face`` but not optimised.
 
 An episode also counts exceptions, non-finite values and ``info["unstable"]`` (as the fuzz campaign does).
 Violations use the fuzz campaign's tolerances: ``hard_violation > 1e-6`` and ``V > E_max (1 + 1e-6)``.
@@ -40,6 +44,17 @@ Violations use the fuzz campaign's tolerances: ``hard_violation > 1e-6`` and ``V
 Every episode is a :class:`Recipe` (task, env kwargs, governor overrides, seed, start, prefix, program,
 sensor noise and delay, steps) that :func:`replay` runs again to the same numbers: the recipe holds the
 program's references as absolute lists, not the search's parameter vector.
+
+The search (:func:`run_attack`): ``budget`` episodes per task, split evenly over the task's (objective,
+kind) pairs; each pair is one :func:`search`, CMA-ES runs in the unit box of :func:`program_from_vector`
+(restarts cycle the task's starts and draw new means from the anchors, every other restart refines the best
+so far), each population evaluated over ``workers`` spawned processes. :func:`shrink` then makes a found
+recipe small (fewer steps, no prefix, a constant reference, rounded references) while it still shows what a
+predicate asks. Command line::
+
+    cerg-gym attack [--task ID]... [--budget N] [--workers K] [--json FILE] [--seed S] [--objective O]...
+                    [--kind K]... [--start S]... [--steps T] [--noise-q STD] [--noise-qd STD] [--delay TICKS]
+                    [--governor KEY=VALUE]... [--filter {cerg,none}] [--replay RECIPE.json]
 
 Sensor noise and delay (``noise_q``, ``noise_qd``, ``delay_ticks``): the governor reads the plant through
 ``env.unwrapped.measured_state()`` inside ``CERGWrapper.step``. Until the wrapper takes a sensor hook,
@@ -906,10 +921,13 @@ def run_episode(recipe: Recipe, env=None) -> dict:
                 result["unstable"] = True
             if terminated or truncated:
                 break
+        # without contact: how near the surface came, below any contact's score (module docstring)
+        approach = max(NO_CONTACT_SCORE + no_contact, NO_CONTACT_FLOOR)
+        touched = result["contact_steps"] > 0
         scores = {
             "hard": result["max_hard_value"],
-            "hard_contact": hard_in_contact if result["contact_steps"] else max(NO_CONTACT_SCORE + no_contact, NO_CONTACT_FLOOR),
-            "energy": result["max_energy_ratio_in_contact"] if result["contact_steps"] else max(NO_CONTACT_SCORE + no_contact, NO_CONTACT_FLOOR),
+            "hard_contact": hard_in_contact if touched else approach,
+            "energy": result["max_energy_ratio_in_contact"] if touched else approach,
         }
         if probe is not None and len(candidates):
             scores["undeclared"] = (result["max_undeclared_force"] if undeclared_seen
@@ -1346,7 +1364,8 @@ def add_arguments(parser) -> None:
                         help="a reset option start (repeatable; paper, distant, nominal); default each task's all")
     parser.add_argument("--filter", choices=FILTERS, default="cerg", help="cerg (default) or none (the bare env)")
     parser.add_argument("--replay", default=None, metavar="RECIPE.json",
-                        help="replay one recipe (a JSON object, or a list of them) and print its measurements")
+                        help="replay recipes (a recipe, a list of recipes or of {'recipe': ...}, or a counterexamples file) "
+                             "and print their measurements")
 
 
 def _governor_overrides(items: Sequence[str] | None) -> dict:
@@ -1366,6 +1385,8 @@ def run_from_arguments(args) -> int:
     """Run what parsed ``add_arguments`` options ask for."""
     if args.replay:
         data = json.loads(Path(args.replay).read_text())
+        if isinstance(data, Mapping) and "counterexamples" in data:  # tests/attack_counterexamples.json
+            data = data["counterexamples"]
         items = data if isinstance(data, list) else [data]
         for item in items:
             recipe = item.get("recipe", item)
