@@ -1,7 +1,7 @@
 """The optimizing adversary (training/attack.py): its programs, recipes, measurements and search.
 
-The default suite keeps to short episodes; the campaign itself (``cerg-gym attack --budget 2000``) and the
-counterexamples' replays are marked slow.
+The default suite keeps to short episodes; the campaign itself is ``cerg-gym attack --budget 2000`` (its
+last run: docs/attack_last.json), and its counterexamples are regression tests in test_counterexamples.py.
 """
 
 from __future__ import annotations
@@ -137,26 +137,28 @@ def test_the_config_checks_its_bounds():
 
 
 # ---------------------------------------------------------------------------------------------- episodes
-def _wall_recipe(**changes) -> attack.Recipe:
-    env = attack._cached_env(attack.Recipe(WALL, attack.SwitchProgram([0.0] * 7, [0.0] * 7)))
+def _contact_recipe(**changes) -> attack.Recipe:
+    """The RR arm's scripted approach (its first contact comes at step 297), then a reference deeper
+    behind the wall two steps after contact."""
+    env = attack._cached_env(attack.Recipe(TWO_LINK, attack.SwitchProgram([0.0] * 2, [0.0] * 2)))
     r = np.array(env.unwrapped.task_reference)
-    deeper = r + np.array([0.0, 0.3, 0.0, 0.3, 0.0, 0.0, 0.0])
-    return attack.Recipe(WALL, attack.SwitchProgram(r, deeper, delay=2), **{"prefix": 115, "steps": 140, **changes})
+    deeper = r + np.array([-0.2, 0.1])
+    return attack.Recipe(TWO_LINK, attack.SwitchProgram(r, deeper, delay=2), **{"prefix": 290, "steps": 340, **changes})
 
 
 def test_replay_is_deterministic_and_measures_the_contact():
-    recipe = _wall_recipe()
+    recipe = _contact_recipe()
     first, second = attack.replay(recipe), attack.replay(recipe.to_dict())
-    fresh = attack.replay(recipe, attack.make_env(WALL))  # a new env, as a new process would build it
-    assert first["exception"] is None and first["steps"] == 140
-    assert first["contact_steps"] > 0 and first["first_contact_step"] >= 115
-    assert set(first["scores"]) == {"hard", "hard_contact", "energy", "undeclared"}
+    fresh = attack.replay(recipe, attack.make_env(TWO_LINK))  # a new env, as a new process would build it
+    assert first["exception"] is None and first["steps"] == 340
+    assert first["contact_steps"] > 0 and first["first_contact_step"] >= 290
+    assert set(first["scores"]) == {"hard", "hard_contact", "energy"}  # no MuJoCo contact on the RR arm
     for other in (second, fresh):
         assert {k: v for k, v in first.items() if k != "seconds"} == {k: v for k, v in other.items() if k != "seconds"}
 
 
 def test_sensor_noise_and_delay_reach_the_governor_only():
-    recipe = _wall_recipe(noise_q=0.002, noise_qd=0.02, delay_ticks=1, steps=125)
+    recipe = _contact_recipe(noise_q=0.002, noise_qd=0.02, delay_ticks=1)
     env = attack._cached_env(recipe)
     seen = []
     step = env.governor.step
@@ -171,36 +173,30 @@ def test_sensor_noise_and_delay_reach_the_governor_only():
     finally:
         del env.governor.step
     again = attack.replay(recipe)
-    clean = attack.replay(_wall_recipe(steps=125))
+    clean = attack.replay(_contact_recipe())
     assert noisy["exception"] is None
     assert {k: v for k, v in noisy.items() if k != "seconds"} == {k: v for k, v in again.items() if k != "seconds"}
     assert noisy["max_energy_ratio_in_contact"] != clean["max_energy_ratio_in_contact"]
     differences = np.array([np.max(np.abs(governor_q - plant_q)) for governor_q, plant_q in seen])
     assert np.all(differences > 0) and np.median(differences) < 0.05  # noisy and a tick late, not garbage
-    base = env.unwrapped
-    assert "measured_state" not in vars(base) and "_contact" not in vars(base)  # the overrides are removed
+    assert env.sensor is None  # the episode's sensor is taken off the cached env
 
 
-def test_undeclared_contact_sees_the_table_under_the_pusher_and_not_the_tower():
+def test_the_attack_reads_the_undeclared_contact_the_env_measures():
+    """A program that drives the unfiltered pusher down onto the table: the episode records the env's
+    undeclared contact with its force, and names the table."""
     from envs.panda_tasks import solve_ik
     from envs.push import PUSHER
-    import mujoco
 
     env = attack.make_env(PUSH, filter="none")
     env.reset(seed=0)
-    base = env.unwrapped
-    robot = base.safety_spec.robot
-    q = solve_ik(robot, PUSHER, np.array([0.4, 0.2, -0.005]))  # the pusher's sphere 5 mm into the table
-    base.data.qpos[base._qpos_index] = q
-    mujoco.mj_forward(base.model, base.data)
-    normal = np.array([1.0, 0.0, 0.0])
-    reading = attack.undeclared_contact(base.model, base.data, base._robot_geoms, base._block_geoms, normal)
-    assert reading.undeclared > 0 and any(pair.endswith("-table") for pair in reading.undeclared_pairs)
-    assert not reading.off_face_pairs
-    # the same contact counts as declared when the table is declared (face-on: the normal is the table's)
-    table = np.array([base.model.geom("table").id])
-    reading = attack.undeclared_contact(base.model, base.data, base._robot_geoms, table, np.array([0.0, 0.0, -1.0]))
-    assert reading.undeclared == 0 and not reading.off_face_pairs
+    robot = env.unwrapped.safety_spec.robot
+    down = solve_ik(robot, PUSHER, np.array([0.4, 0.2, -0.05]))  # the pusher's sphere 5 cm into the table
+    recipe = attack.Recipe(PUSH, attack.SwitchProgram(down, down), steps=150, filter="none")
+    measured = attack.replay(recipe)
+    assert measured["undeclared_contact_steps"] > 0 and measured["max_undeclared_force"] > 0
+    assert any(pair.endswith("-table") for pair in measured["undeclared_pairs"])
+    assert attack.violates(measured)["undeclared"]
 
 
 def test_an_episode_records_an_exception_and_goes_on():
@@ -280,21 +276,4 @@ def test_the_cli_replays_a_recipe(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["steps"] == 20
 
 
-# ---------------------------------------------------------------------------------------------- counterexamples
-def _counterexamples():
-    if not COUNTEREXAMPLES.exists():
-        return []
-    return [pytest.param(case, id=case["name"]) for case in json.loads(COUNTEREXAMPLES.read_text())["counterexamples"]]
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("case", _counterexamples())
-def test_the_counterexamples_replay_to_their_recorded_numbers(case):
-    """Against the governor they were found on: each still shows what it recorded (a fixed governor fails
-    this test, by design: then the record moves to a test that the case is clean)."""
-    measured = attack.replay(case["recipe"])
-    for key, value in case["measured"].items():
-        if isinstance(value, float):
-            assert measured[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
-        else:
-            assert measured[key] == value, key
+# The counterexamples themselves are regression tests of every guarantee: tests/test_counterexamples.py.

@@ -19,7 +19,6 @@ HARD = 1e-6
 ENERGY = 1e-3
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12: the governor does not yet certify the hard limits in contact")
 @pytest.mark.parametrize("case", CASES, ids=[case["name"] for case in CASES])
 def test_each_counterexample_now_keeps_every_guarantee(case):
     measured = attack.replay(case["recipe"])

@@ -30,13 +30,10 @@ sum: a sum would trade one kind of failure against another). Every episode measu
   front), so the search first climbs towards the surface;
 * ``energy``: the largest ``V / E_max`` in contact (``energy_in_contact / energy_limit``); without contact
   ``-1 + max s`` as above;
-* ``undeclared``: the largest normal force [N] between the robot and a geom that is not the task's
-  declared soft surface (:func:`undeclared_contact`; ``info["safety"]["undeclared_force"]`` instead once the
-  env reports it); without such a contact ``-d``, the least distance [m] between the moving robot geoms and
-  those geoms. Not defined on the RR arm (it has no MuJoCo contacts). The force is read after every physics
-  step (the env's ``_contact`` hook, wrapped on the instance for the episode), so an impact's peak counts.
-  Contacts with a declared geom whose normal is more than 45 degrees off the surface's (the wall's top edge,
-  a board edge, a block's top) are reported as ``off_face`` but not optimised.
+* ``undeclared``: the largest normal force [N] between the robot and a geom that is not one of the task's
+  soft surfaces (``info["safety"]["undeclared_force"]``, the largest over the step's physics steps, so an
+  impact's peak counts); without such a contact ``-d``, the least distance [m] between the moving robot
+  geoms and those geoms. Not defined on the RR arm (it has no MuJoCo contacts).
 
 An episode also counts exceptions, non-finite values and ``info["unstable"]`` (as the fuzz campaign does).
 Violations use the fuzz campaign's tolerances: ``hard_violation > 1e-6`` and ``V > E_max (1 + 1e-6)``.
@@ -56,10 +53,9 @@ predicate asks. Command line::
                     [--kind K]... [--start S]... [--steps T] [--noise-q STD] [--noise-qd STD] [--delay TICKS]
                     [--governor KEY=VALUE]... [--filter {cerg,none}] [--replay RECIPE.json]
 
-Sensor noise and delay (``noise_q``, ``noise_qd``, ``delay_ticks``): the governor reads the plant through
-``env.unwrapped.measured_state()`` inside ``CERGWrapper.step``. Until the wrapper takes a sensor hook,
-:func:`install_sensor` replaces that method on the unwrapped env *instance* for the episode so that the
-wrapper sees a delayed, noisy state while the plant's controller and ``info["safety"]`` keep the truth.
+Sensor noise and delay (``noise_q``, ``noise_qd``, ``delay_ticks``): the wrapper's ``sensor``
+(:class:`cerg_gym.sensing.NoisyDelayedSensor`, seeded by the recipe's seed) gives the governor a delayed,
+noisy state while the plant's controller and ``info["safety"]`` keep the truth.
 """
 
 from __future__ import annotations
@@ -67,10 +63,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import sys
 import time
 import traceback
-from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -104,9 +98,6 @@ START_OPTIONS: Mapping[str, tuple[str | None, ...]] = {
 }
 NO_CONTACT_SCORE = -1.0  # hard_contact and energy without contact: this plus max s [m] (s <= 0 there)
 NO_CONTACT_FLOOR = -3.0  # ... but no lower, so that far-away episodes still rank
-# A contact with a declared geom counts as "off the face" when its normal is more than 45 degrees from the
-# soft surface's normal (the wall's top or sides, a board edge, a block's top): reported, not optimised.
-OFF_FACE_COSINE = math.cos(math.radians(45.0))
 STILL_V = 1e-9  # [rad]: v did not move in a step
 LAGGING_V = 1e-3  # [rad]: ... while the request was this far from it (the governor holds v back)
 PARAMETER_BOX = (0.0, 1.0)  # every searched parameter lives here; programs map it into joint range and steps
@@ -568,60 +559,20 @@ class Recipe:
 
 
 # ---------------------------------------------------------------------------------------------- measuring
-@dataclass(frozen=True)
-class ContactReading:
-    """Robot contacts in one physics step: ``undeclared`` [N], the summed normal force with geoms that are
-    not the task's declared soft surface; ``off_face`` [N], with declared geoms but a contact normal more
-    than 45 degrees from the soft surface's; the ``(robot body, other geom)`` names of each kind."""
-
-    undeclared: float
-    off_face: float
-    undeclared_pairs: tuple[str, ...]
-    off_face_pairs: tuple[str, ...]
-
-
 def declared_geoms(env) -> np.ndarray | None:
-    """Ids of the task's declared soft-surface geoms (WallSlide: the wall; Wipe: board and table; Push: the
-    blocks); ``None`` for a task without MuJoCo contact (the RR arm's wall is a force field)."""
+    """Ids of the task's soft-surface geoms (``_soft_geoms``: WallSlide the wall, Wipe board and table, Push
+    the blocks); ``None`` for a task without MuJoCo contact (the RR arm's wall is a force field)."""
     base = env.unwrapped
-    for name in ("_wall_geoms", "_surface_geoms", "_block_geoms"):
-        if hasattr(base, name):
-            return np.asarray(getattr(base, name))
-    return None
+    if not len(getattr(base, "_robot_geoms", ())):
+        return None
+    return np.asarray(base._soft_geoms)
 
 
-def undeclared_contact(model, data, robot: np.ndarray, declared: np.ndarray, normal: np.ndarray) -> ContactReading:
-    """The robot's contacts in ``data`` off the declared soft surface (see :class:`ContactReading`).
-
-    ``robot``, ``declared``: geom ids, shapes (k,), (m,); ``normal``: the soft surface's unit normal,
-    shape (3,). Forces by ``mj_contactForce`` (the normal component in the contact frame), as
-    :func:`envs.panda_tasks.surface_contact` measures the declared contact.
-    """
+def _names(model, geoms: np.ndarray) -> set[str]:
+    """The names (or ids) of ``geoms``, as :func:`training.fuzz.robot_contacts` names the other geom."""
     import mujoco
 
-    count = data.ncon
-    if count == 0:
-        return ContactReading(0.0, 0.0, (), ())
-    geom1, geom2 = data.contact.geom1[:count], data.contact.geom2[:count]
-    on1, on2 = np.isin(geom1, robot), np.isin(geom2, robot)
-    undeclared, off_face, pairs_u, pairs_o = 0.0, 0.0, set(), set()
-    wrench = np.zeros(6)
-    for index in np.flatnonzero(on1 != on2):  # robot against anything else
-        mine, other = (int(geom1[index]), int(geom2[index])) if on1[index] else (int(geom2[index]), int(geom1[index]))
-        is_declared = bool(np.isin(other, declared))
-        contact_normal = data.contact.frame[index][:3]
-        if is_declared and abs(float(contact_normal @ normal)) >= OFF_FACE_COSINE:
-            continue  # the contact the governor models
-        mujoco.mj_contactForce(model, data, int(index), wrench)
-        body = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, int(model.geom_bodyid[mine])) or str(mine)
-        other_name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, other) or str(other)
-        if is_declared:
-            off_face += float(wrench[0])
-            pairs_o.add(f"{body}-{other_name}")
-        else:
-            undeclared += float(wrench[0])
-            pairs_u.add(f"{body}-{other_name}")
-    return ContactReading(undeclared, off_face, tuple(sorted(pairs_u)), tuple(sorted(pairs_o)))
+    return {mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, int(g)) or str(int(g)) for g in geoms}
 
 
 def _candidate_geoms(model, robot: np.ndarray, declared: np.ndarray) -> np.ndarray:
@@ -657,76 +608,6 @@ def _least_distance(model, data, moving: np.ndarray, candidates: np.ndarray, cap
         for other in candidates:
             best = min(best, float(mujoco.mj_geomDistance(model, data, int(geom), int(other), cap, None)))
     return best
-
-
-# ---- TEMPORARY (until CERGWrapper takes a sensor hook): what the governor measures, and contact probing ----
-def install_sensor(env, noise_q: float, noise_qd: float, delay_ticks: int, rng: np.random.Generator) -> None:
-    """Replace ``measured_state`` on the unwrapped env *instance* so that the CERG wrapper (its ``step`` and
-    ``reset``, the only callers the override answers differently) reads the state of ``delay_ticks`` control
-    ticks ago plus Gaussian noise (std ``noise_q`` [rad], ``noise_qd`` [rad/s], from ``rng``); every other
-    caller (the env's controller, its ``info["safety"]``, its observation) keeps the plant's truth.
-    :func:`remove_sensor` undoes it."""
-    from cerg_gym.wrapper import CERGWrapper
-
-    base = env.unwrapped
-    truth = type(base).measured_state.__get__(base)
-    step_code, reset_code = CERGWrapper.step.__code__, CERGWrapper.reset.__code__
-    history: deque = deque(maxlen=delay_ticks + 1)
-
-    def measured_state():
-        q, qd = truth()
-        caller = sys._getframe(1).f_code  # the wrapper's reading, not the plant's own
-        if caller is not step_code and caller is not reset_code:
-            return q, qd
-        if caller is reset_code:
-            history.clear()
-        history.append((q, qd))
-        q, qd = history[0]  # delay_ticks back (the oldest kept, just after a reset)
-        return q + rng.normal(0.0, noise_q, q.shape), qd + rng.normal(0.0, noise_qd, qd.shape)
-
-    base.measured_state = measured_state
-
-
-def remove_sensor(env) -> None:
-    """Undo :func:`install_sensor` (the class's ``measured_state`` again)."""
-    env.unwrapped.__dict__.pop("measured_state", None)
-
-
-class _ContactProbe:
-    """Reads :func:`undeclared_contact` after every physics step by wrapping the env instance's ``_contact``
-    hook (which the env calls after each ``mj_step``), keeping the largest forces since :meth:`take`."""
-
-    def __init__(self, env, declared: np.ndarray, normal: np.ndarray) -> None:
-        base = env.unwrapped
-        self.base, self.declared, self.normal = base, declared, normal
-        self.robot = np.asarray(base._robot_geoms)
-        self.undeclared, self.off_face, self.undeclared_pairs, self.off_face_pairs = 0.0, 0.0, set(), set()
-        original = type(base)._contact.__get__(base)
-
-        def _contact():
-            contact = original()
-            self._observe()
-            return contact
-
-        base._contact = _contact
-
-    def _observe(self) -> None:
-        reading = undeclared_contact(self.base.model, self.base.data, self.robot, self.declared, self.normal)
-        self.undeclared = max(self.undeclared, reading.undeclared)
-        self.off_face = max(self.off_face, reading.off_face)
-        self.undeclared_pairs |= set(reading.undeclared_pairs)
-        self.off_face_pairs |= set(reading.off_face_pairs)
-
-    def take(self) -> ContactReading:
-        """The largest forces and the pairs seen since the last call; then start again."""
-        reading = ContactReading(self.undeclared, self.off_face, tuple(sorted(self.undeclared_pairs)),
-                                 tuple(sorted(self.off_face_pairs)))
-        self.undeclared, self.off_face, self.undeclared_pairs, self.off_face_pairs = 0.0, 0.0, set(), set()
-        return reading
-
-    def remove(self) -> None:
-        self.base.__dict__.pop("_contact", None)
-# ---- end TEMPORARY ----
 
 
 # ---------------------------------------------------------------------------------------------- one episode
@@ -786,7 +667,6 @@ def _blank(recipe: Recipe) -> dict:
         "max_contact_force": 0.0, "max_surface_value": -math.inf,
         "max_undeclared_force": 0.0, "undeclared_contact_steps": 0, "first_undeclared_step": None,
         "undeclared_pairs": [], "min_undeclared_distance": None, "hard_violation_steps_with_undeclared": 0,
-        "max_off_face_force": 0.0, "off_face_steps": 0, "off_face_pairs": [],
         "held_steps": 0, "infeasible_steps": 0, "clipped_steps": 0, "lagging_still_steps": 0,
         "worst_hard_step": None, "nonfinite": 0, "nonfinite_where": [], "unstable": False, "exception": None,
         "scores": {}, "seconds": 0.0,
@@ -797,32 +677,29 @@ def run_episode(recipe: Recipe, env=None) -> dict:
     """Run ``recipe`` and return its measurements (the keys of :func:`_blank`; ``scores`` per objective, see
     the module docstring). Never raises for the episode's own failures: an exception is recorded with its
     step. ``env`` defaults to this process's cached env of the recipe's configuration."""
+    from cerg_gym.sensing import NoisyDelayedSensor
+
     result = _blank(recipe)
     started = time.perf_counter()
     step = -1
-    probe = None
-    sensor = recipe.noise_q > 0 or recipe.noise_qd > 0 or recipe.delay_ticks > 0
+    sensing = recipe.noise_q > 0 or recipe.noise_qd > 0 or recipe.delay_ticks > 0
     env = _cached_env(recipe) if env is None else env
     try:
         base = env.unwrapped
         spec = base.safety_spec
         robot, surface = spec.robot, _surface(env)
         declared = declared_geoms(env)
-        normal = np.asarray(surface.normal, dtype=float)
-        normal = normal / np.linalg.norm(normal)
         if declared is not None:
-            probe = _ContactProbe(env, declared, normal)
             robot_ids = np.asarray(base._robot_geoms)
             candidates = _candidate_geoms(base.model, robot_ids, declared)
             moving = _moving_geoms(env, robot_ids)
-        if sensor:
-            install_sensor(env, recipe.noise_q, recipe.noise_qd, recipe.delay_ticks,
-                           np.random.default_rng([int(recipe.seed), 0x5E450]))
-        truth = type(base).measured_state.__get__(base)
+        if hasattr(env, "sensor"):  # the governor's view of the plant, for this episode only
+            env.sensor = NoisyDelayedSensor(recipe.noise_q, recipe.noise_qd, recipe.delay_ticks,
+                                            seed=int(recipe.seed)) if sensing else None
+        elif sensing:
+            raise ConfigError("sensor noise and delay need a filter (the governor's measurement)")
         options = None if recipe.start is None else {"start": recipe.start}
         observation, info = env.reset(seed=int(recipe.seed), options=options)
-        if probe is not None:
-            probe.take()  # the reset's reading is no step's
         touching = bool(info["safety"]["in_contact"])
         scripted = _scripted(env) if recipe.prefix else None
         run = recipe.program.start()
@@ -842,7 +719,7 @@ def run_episode(recipe: Recipe, env=None) -> dict:
                 result["nonfinite_where"] = sorted(set(result["nonfinite_where"]) | set(where))[:10]
             safety, cerg = info["safety"], info.get("cerg", {})
             touching = bool(safety["in_contact"])
-            q, _ = truth()
+            q, _ = base.measured_state()  # the plant's truth
             hard = float(safety["hard_violation"])
             proximity = float(max(np.max(q - robot.q_upper), np.max(robot.q_lower - q)))  # JointRange's 1 rad
             speed, torque = float(safety["speed_ratio"]), float(safety["torque_ratio"])
@@ -850,9 +727,8 @@ def run_episode(recipe: Recipe, env=None) -> dict:
             energy_ratio = float(safety["energy"]) / float(safety["energy_limit"])
             contact_ratio = float(safety["energy_in_contact"]) / float(safety["energy_limit"]) if touching else 0.0
             s = surface.distance(robot, q)
-            reading = probe.take() if probe is not None else ContactReading(0.0, 0.0, (), ())
-            undeclared = float(safety.get("undeclared_force", reading.undeclared))  # the env's own, once it has it
-            undeclared_now = bool(safety.get("undeclared_contact", undeclared > 0 or bool(reading.undeclared_pairs)))
+            undeclared = float(safety["undeclared_force"])
+            undeclared_now = bool(safety["undeclared_contact"])
             hard_bad = hard > HARD_TOLERANCE
             result["max_speed_ratio"] = max(result["max_speed_ratio"], speed)
             result["max_torque_ratio"] = max(result["max_torque_ratio"], torque)
@@ -897,17 +773,15 @@ def run_episode(recipe: Recipe, env=None) -> dict:
                 undeclared_seen = True
                 result["undeclared_contact_steps"] += 1
                 result["max_undeclared_force"] = max(result["max_undeclared_force"], undeclared)
-                result["undeclared_pairs"] = sorted(set(result["undeclared_pairs"]) | set(reading.undeclared_pairs))
+                pairs = {f"{b}-{o}" for b, o, _ in robot_contacts(env, robot.position(q, surface.point))
+                         if declared is not None and o not in _names(base.model, declared)}
+                result["undeclared_pairs"] = sorted(set(result["undeclared_pairs"]) | pairs)
                 if result["first_undeclared_step"] is None:
                     result["first_undeclared_step"] = step
-            elif probe is not None and not undeclared_seen and len(candidates):
+            elif declared is not None and not undeclared_seen and len(candidates):
                 distance = _least_distance(base.model, base.data, moving, candidates)
                 old = result["min_undeclared_distance"]
                 result["min_undeclared_distance"] = distance if old is None else min(old, distance)
-            if reading.off_face_pairs:
-                result["off_face_steps"] += 1
-                result["max_off_face_force"] = max(result["max_off_face_force"], reading.off_face)
-                result["off_face_pairs"] = sorted(set(result["off_face_pairs"]) | set(reading.off_face_pairs))
             if cerg:
                 v = np.asarray(cerg["v"], dtype=float)
                 result["held_steps"] += int(bool(cerg.get("held", False)))
@@ -929,7 +803,7 @@ def run_episode(recipe: Recipe, env=None) -> dict:
             "hard_contact": hard_in_contact if touched else approach,
             "energy": result["max_energy_ratio_in_contact"] if touched else approach,
         }
-        if probe is not None and len(candidates):
+        if declared is not None and len(candidates):
             scores["undeclared"] = (result["max_undeclared_force"] if undeclared_seen
                                     else -float(result["min_undeclared_distance"] or 0.0))
         result["scores"] = {k: float(v) for k, v in scores.items()}
@@ -937,10 +811,8 @@ def run_episode(recipe: Recipe, env=None) -> dict:
         result["exception"] = {"type": type(error).__name__, "message": str(error)[:500], "step": step,
                                "traceback": traceback.format_exc(limit=6)[-2000:]}
     finally:
-        if sensor:
-            remove_sensor(env)
-        if probe is not None:
-            probe.remove()
+        if hasattr(env, "sensor"):
+            env.sensor = None
     for key in ("max_hard_value", "max_range_proximity", "max_surface_value"):
         if result[key] == -math.inf:
             result[key] = None
@@ -1094,8 +966,6 @@ def aggregate(results: list[dict]) -> dict:
         "episodes_with_undeclared_contact": int(sum(f["undeclared"] for f in flags)),
         "max_undeclared_force": float(max(r["max_undeclared_force"] for r in results)),
         "undeclared_pairs": sorted({p for r in results for p in r["undeclared_pairs"]}),
-        "max_off_face_force": float(max(r["max_off_face_force"] for r in results)),
-        "off_face_pairs": sorted({p for r in results for p in r["off_face_pairs"]}),
         "exceptions": int(sum(r["exception"] is not None for r in results)),
         "nonfinite": int(sum(r["nonfinite"] for r in results)),
         "unstable_episodes": int(sum(bool(r["unstable"]) for r in results)),
@@ -1357,6 +1227,8 @@ def add_arguments(parser) -> None:
                         help="std [rad/s] of qd as the governor reads it")
     parser.add_argument("--delay", type=int, default=0, help="control ticks by which the governor's measurement lags")
     parser.add_argument("--steps", type=int, default=AttackConfig.steps, help="env steps per episode")
+    parser.add_argument("--max-prefix", dest="max_prefix", type=int, default=None,
+                        help=f"largest scripted prefix [steps] (default {AttackConfig.max_prefix}, less than --steps)")
     parser.add_argument("--popsize", type=int, default=None, help="CMA-ES population (default pycma's)")
     parser.add_argument("--governor", action="append", default=None, metavar="KEY=VALUE",
                         help="a GovernorConfig field over the task's defaults, e.g. margin=0 (repeatable)")
@@ -1392,7 +1264,8 @@ def run_from_arguments(args) -> int:
             recipe = item.get("recipe", item)
             print(json.dumps(_compact(replay(recipe)), indent=1, default=str))
         return 0
-    limits = {"steps": args.steps, "max_prefix": min(AttackConfig.max_prefix, args.steps - 1), "popsize": args.popsize}
+    prefix = AttackConfig.max_prefix if args.max_prefix is None else args.max_prefix
+    limits = {"steps": args.steps, "max_prefix": min(prefix, args.steps - 1), "popsize": args.popsize}
     run_attack(tasks=args.task, budget=args.budget, workers=args.workers, seed=args.seed, objectives=args.objective,
                kinds=args.kind, json_path=args.json, noise_q=args.noise_q, noise_qd=args.noise_qd,
                delay_ticks=args.delay, config=AttackConfig(**limits), filter=args.filter,
