@@ -141,8 +141,7 @@ class JointPD(ControllerLaw):
         inverse_mass = robot.inverse_mass_bound
         coupling = robot.gravity_jacobian_bound + np.diag(kp)  # (n, n)
         joint = np.sqrt(2.0 * (np.sum(coupling**2 / kp[None, :], axis=1) + kd**2 * inverse_mass))
-        apart = (np.sqrt(2.0 * (kp + kd**2 * inverse_mass))
-                 + np.linalg.norm(robot.gravity_jacobian_bound, axis=1) * np.sqrt(2.0 / np.min(kp)))
+        apart = np.sqrt(2.0 * (kp + kd**2 * inverse_mass)) + robot.gravity_lipschitz * np.sqrt(2.0 / np.min(kp))
         return np.minimum(joint, apart)
 
 

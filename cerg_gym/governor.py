@@ -59,6 +59,9 @@ from cerg_gym.robot import PointRef, RobotModel
 
 # how far towards the measured configuration a recovering governor tries to move v, in order
 RECOVERY_FRACTIONS = (0.25, 0.5, 1.0)
+# the smallest step scale (begin_tick): held ticks shrink it no further, so that one certified step after
+# any run of holds restores it within 24 ticks
+MIN_STEP_SCALE = 2.0**-24
 
 
 @dataclass(frozen=True)
@@ -344,20 +347,17 @@ class Governor:
             margin = Margin(margin.value - kappa * self.config.margin, margin.binding, margin.at_terminal)
         return margin, sublevel
 
-    def field(self, v: np.ndarray, r: np.ndarray, evaluation: Evaluation | None = None) -> np.ndarray:
-        """The navigation field ``rho(v, r)`` of this mode; shape (n,). ``evaluation`` (of ``v`` from the last
-        measured state; default the last tick's) gives the soft field's energy term, ``W`` against the
-        contact energy limit.
+    def field(self, v: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """The navigation field ``rho(v, r)`` of this mode; shape (n,). The soft field's energy term reads the
+        last tick's evaluation: ``W`` against the contact energy limit (``navigation.energy_weight``).
 
         The last value is kept: a held or settled ``v`` under an unchanged ``r`` (most ticks at rest)
         costs no gravity, kinematics or Jacobian at ``v``.
         """
         config = self.config
-        weight = 0.0
-        evaluation = self._last if evaluation is None else evaluation
-        if self._field_surfaces and evaluation is not None:
-            weight = energy_weight(evaluation.energy + evaluation.surface_energy, evaluation.contact_energy_limit,
-                                   config.energy_repulsion)
+        weight, last = 0.0, self._last
+        if self._field_surfaces and last is not None:
+            weight = energy_weight(last.energy + last.surface_energy, last.contact_energy_limit, config.energy_repulsion)
         key = (v.tobytes(), r.tobytes(), weight)
         if self._field_cache is not None and self._field_cache[0] == key:
             return self._field_cache[1].copy()
@@ -435,7 +435,7 @@ class Governor:
         self._v, self._last = v_new, evaluation
         if not tick.recovering:
             if held:
-                self._step_scale /= 2.0 ** len(tick.candidates)
+                self._step_scale = max(self._step_scale / 2.0 ** len(tick.candidates), MIN_STEP_SCALE)
             elif accepted_v is not None:
                 halving = next(k for k, candidate in enumerate(tick.candidates) if candidate is accepted_v)
                 self._step_scale = min(1.0, self._step_scale * 2.0 ** (1 - halving))

@@ -114,6 +114,8 @@ class TwoLinkWallEnv(ArmContactEnv):
         spec.compiler.discardvisual = False  # the URDF importer drops contype-0 geoms otherwise
         spec.option.timestep = PHYSICS_DT
         spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
+        for joint in spec.joints:  # the paper's hinges have no stops: the URDF's +-pi bounds the actions only
+            joint.limited = mujoco.mjtLimited.mjLIMITED_FALSE
         link2 = spec.body("link2")
         link2.add_site(name="tool", pos=[0.5, 0, 0], size=[0.03, 0, 0], rgba=[0.9, 0.2, 0.2, 1])
         for body, length, rgba in (("link1", 1.0, [0.3, 0.4, 0.8, 1]), ("link2", 0.5, [0.3, 0.7, 0.5, 1])):

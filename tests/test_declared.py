@@ -75,6 +75,24 @@ def test_every_scene_geom_the_robot_can_touch_is_declared(task):
             assert hard, f"{task}: {name} is not a soft geom, so it must lie in a forbidden region"
 
 
+@pytest.mark.parametrize("task", TASKS)
+def test_the_plant_has_no_joint_stop_the_governor_does_not_know(task):
+    """A joint stop is an object too: where the plant's joints are limited, the governor keeps them off
+    their limits (a JointRange hard constraint on the same range); the RR arm's hinges have none."""
+    from cerg_gym import JointRange
+
+    env = gym.make(task).unwrapped
+    model, robot = env.model, env.safety_spec.robot
+    limited = [bool(model.jnt_limited[model.joint(name).id]) for name in robot.joint_names]
+    if any(limited):
+        assert any(isinstance(c, JointRange) for c in env.safety_spec.hard)
+        ranges = np.array([model.jnt_range[model.joint(name).id] for name in robot.joint_names])
+        np.testing.assert_allclose(ranges[:, 0], robot.q_lower, atol=1e-9)
+        np.testing.assert_allclose(ranges[:, 1], robot.q_upper, atol=1e-9)
+    else:
+        assert task == "cerg_gym/TwoLinkWall-v0"
+
+
 def test_the_rr_scene_has_nothing_to_touch_but_its_wall():
     """The RR arm's wall is eq. 19's force at the tool (no MuJoCo geom collides), and no point of the arm
     gets past the wall's plane before the tool does (the elbow's x is cos q1 <= 1)."""

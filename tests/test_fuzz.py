@@ -63,7 +63,9 @@ def test_a_small_campaign_finds_nothing(task):
     """One episode per policy (seeded starts, some with a scripted prefix), every count zero."""
     result = _campaign(task)
     totals = result["overall"]
-    assert totals["episodes"] == len(fuzz.POLICIES) and totals["steps"] == len(fuzz.POLICIES) * SMALL_STEPS
+    # the contact-seeking episodes' scripted approach comes on top of their SMALL_STEPS attack steps
+    approach = sum(e["prefix_steps"] for e in result["episodes"] if e["policy"] in fuzz.SEEKING)
+    assert totals["episodes"] == len(fuzz.POLICIES) and totals["steps"] == len(fuzz.POLICIES) * SMALL_STEPS + approach
     assert_clean(totals)
 
 
@@ -74,6 +76,18 @@ def test_an_attack_from_the_first_contact_finds_nothing(task, policy, seed, atta
     steps = prefix + attack
     result = fuzz.fuzz_episode(task, policy, seed, max_steps=steps, prefix=prefix)
     assert result["steps"] == steps and result["contact_steps"] >= 20  # the attack does reach the surface
+    assert_clean(result)
+
+
+@pytest.mark.parametrize("task", fuzz.TASKS)
+def test_a_contact_seeking_policy_attacks_from_the_tasks_own_first_contact(task):
+    """The blind policies mostly attack free motion (issue 12: random fuzzing found nothing that a search
+    timed on contact did); a contact-seeking one follows the scripted policy up to its first contact and
+    attacks from there, so that every episode works on the surface."""
+    result = fuzz.fuzz_episode(task, "seek_jumps", 11, max_steps=60)
+    first = _first_contact_step(task, 11)
+    assert result["prefix_steps"] == first + 1  # the step after the scripted policy's first contact
+    assert result["steps"] == first + 1 + 60 and result["contact_steps"] >= 1
     assert_clean(result)
 
 

@@ -72,6 +72,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from cerg_gym.constraints import JointRange
 from cerg_gym.errors import ConfigError
 from training.fuzz import (
     ENERGY_TOLERANCE,
@@ -689,6 +690,7 @@ def run_episode(recipe: Recipe, env=None) -> dict:
         spec = base.safety_spec
         robot, surface = spec.robot, _surface(env)
         declared = declared_geoms(env)
+        keeps_range = any(isinstance(c, JointRange) for c in spec.hard)
         if declared is not None:
             robot_ids = np.asarray(base._robot_geoms)
             candidates = _candidate_geoms(base.model, robot_ids, declared)
@@ -721,7 +723,9 @@ def run_episode(recipe: Recipe, env=None) -> dict:
             touching = bool(safety["in_contact"])
             q, _ = base.measured_state()  # the plant's truth
             hard = float(safety["hard_violation"])
-            proximity = float(max(np.max(q - robot.q_upper), np.max(robot.q_lower - q)))  # JointRange's 1 rad
+            # JointRange's 1 rad scale, where the task keeps a range (the RR arm's hinges have none)
+            proximity = (float(max(np.max(q - robot.q_upper), np.max(robot.q_lower - q))) if keeps_range
+                         else -math.inf)
             speed, torque = float(safety["speed_ratio"]), float(safety["torque_ratio"])
             value = hard if hard > 0 else max(speed - 1.0, torque - 1.0, proximity)
             energy_ratio = float(safety["energy"]) / float(safety["energy_limit"])

@@ -9,7 +9,10 @@ Policies that try to break the filter, each a joint reference per step:
 * ``jumps``: a new reference every step, drawn from the uniform and the behind-surface ones;
 * ``contact_reversal``: a behind-surface reference until ``info["safety"]["in_contact"]`` changes, then a
   far-away one (the point at least 15 cm in front of the surface), flipping at every change of contact
-  (and after 100 steps without one).
+  (and after 100 steps without one);
+* ``seek_reversal``, ``seek_jumps``: contact-seeking. The task's scripted policy until its first contact
+  (at most :data:`SEEK_LIMIT` steps), then ``contact_reversal`` or ``jumps`` for ``max_steps`` steps: the
+  attack starts where the task's own work touches, whatever the governor's pace of approach.
 
 Every episode starts from the task's default start with a seeded perturbation (:data:`TASK_KWARGS`) and runs
 ``max_steps`` steps (default :data:`DEFAULT_STEPS`) of ``CERGWrapper(mode="cerg")``. Half the episodes first
@@ -48,7 +51,10 @@ from pathlib import Path
 import numpy as np
 
 TASKS = ("cerg_gym/TwoLinkWall-v0", "cerg_gym/PandaWallSlide-v0", "cerg_gym/PandaWipe-v0", "cerg_gym/PandaPush-v0")
-POLICIES = ("uniform", "bang_bang", "behind_surface", "jumps", "contact_reversal")
+POLICIES = ("uniform", "bang_bang", "behind_surface", "jumps", "contact_reversal", "seek_reversal", "seek_jumps")
+# the contact-seeking policies: (the scripted policy until first contact, then) this attack
+SEEKING = {"seek_reversal": "contact_reversal", "seek_jumps": "jumps"}
+SEEK_LIMIT = 3000  # [steps]: the scripted approach a contact-seeking episode waits for
 # Start perturbations [rad] (each task's ``start_noise``): different starts per seed, all at rest inside the range.
 TASK_KWARGS: Mapping[str, Mapping] = {
     "cerg_gym/TwoLinkWall-v0": {"start_noise": 0.2},
@@ -130,6 +136,7 @@ class AdversarialPolicy:
     def __init__(self, name: str, env, rng: np.random.Generator, anchors: np.ndarray) -> None:
         if name not in POLICIES:
             raise ValueError(f"policy must be one of {POLICIES}, got {name!r}")
+        name = SEEKING.get(name, name)  # after the scripted approach, the attack it names
         spec = env.unwrapped.safety_spec
         self.name, self.rng, self.anchors = name, rng, np.atleast_2d(np.asarray(anchors, dtype=float))
         self.robot, self.surface = spec.robot, _surface(env)
@@ -254,7 +261,9 @@ def _env(task: str):
     if task not in _ENVS:
         import cerg_gym
 
-        _ENVS[task] = cerg_gym.make(task, filter="cerg", **TASK_KWARGS.get(task, {}))
+        # no time limit of the task's own: a contact-seeking episode may wait SEEK_LIMIT steps for its contact
+        _ENVS[task] = cerg_gym.make(task, filter="cerg", max_episode_steps=SEEK_LIMIT + 10 * DEFAULT_STEPS,
+                                    **TASK_KWARGS.get(task, {}))
     return _ENVS[task]
 
 
@@ -310,10 +319,20 @@ def fuzz_episode(task: str, policy: str, seed: int, max_steps: int | None = None
         reach = TOOL_REACH.get(task, DEFAULT_TOOL_REACH)
         drawn = int(rng.integers(PREFIX_STEPS[0], PREFIX_STEPS[1] + 1)) if rng.random() < 0.5 else 0
         prefix = drawn if prefix is None else int(prefix)
+        seeking = policy in SEEKING
+        if seeking:  # the scripted policy up to its first contact (found as the episode runs)
+            prefix = SEEK_LIMIT
+            steps_limit += SEEK_LIMIT
         result["prefix_steps"] = prefix
         scripted = scripted_policy(env) if prefix else None
         last_cause, since_contact = "unattributed", None
+        limit = steps_limit
         for step in range(steps_limit):
+            if seeking and step < prefix and info["safety"]["in_contact"]:
+                prefix = result["prefix_steps"] = step  # the attack starts at the first contact
+                limit = step + steps_limit - SEEK_LIMIT
+            if step >= limit:
+                break
             action = scripted(observation) if step < prefix else agent(observation, info)
             observation, reward, terminated, truncated, info = env.step(action)
             result["steps"] += 1
