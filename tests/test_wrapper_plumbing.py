@@ -145,3 +145,50 @@ def test_merge_safety_keeps_the_worst():
     merged = merge_safety([_safety(energy=1.0, violated=("a",)), _safety(in_contact=True, contact_force=3.0, violated=("b",))])
     assert merged["energy"] == 1.0 and merged["in_contact"] and merged["contact_force"] == 3.0
     assert merged["violated"] == ("a", "b")
+
+
+# ---------------------------------------------------------------------------------------------- sensor
+def test_a_sensor_delays_and_perturbs_what_the_governor_measures_not_the_plant():
+    from cerg_gym.sensing import NoisyDelayedSensor
+
+    sensor = NoisyDelayedSensor(noise_q=0.0, noise_qd=0.0, delay_ticks=2)
+    states = [(np.array([float(k), 0.0]), np.zeros(2)) for k in range(5)]
+    seen = [sensor(q, qd)[0][0] for q, qd in states]
+    assert seen == [0.0, 0.0, 0.0, 1.0, 2.0]  # two ticks late, the first state until then
+    sensor.reset()
+    assert sensor(*states[4])[0][0] == 4.0  # a reset forgets the past
+
+    noisy = NoisyDelayedSensor(noise_q=0.01, noise_qd=0.1, seed=3)
+    q, qd = noisy(np.zeros(2), np.zeros(2))
+    again = NoisyDelayedSensor(noise_q=0.01, noise_qd=0.1, seed=3)(np.zeros(2), np.zeros(2))
+    np.testing.assert_array_equal(q, again[0])  # seeded
+    assert 0 < np.abs(q).max() < 0.1 and 0 < np.abs(qd).max() < 1.0
+
+    env = EchoEnv()
+    seen = []
+
+    def recording(q, qd):
+        seen.append(np.array(q))
+        return q + 0.01, qd
+
+    wrapped = CERGWrapper(env, sensor=recording)
+    _, info = wrapped.reset(seed=0)
+    np.testing.assert_allclose(info["cerg"]["v"], env.q + 0.01)  # the governor started from what it sensed
+    wrapped.step(env.q)
+    assert len(seen) == 2 and np.allclose(seen[-1], env.q)  # the sensor read the plant's own state
+
+
+@pytest.mark.parametrize(("kwargs", "match"), [
+    ({"noise_q": -0.1}, "noise_q"), ({"noise_qd": float("nan")}, "noise_qd"), ({"delay_ticks": 1.5}, "delay_ticks"),
+    ({"delay_ticks": -1}, "delay_ticks"), ({"noise_q": True}, "noise_q"),
+])
+def test_a_sensor_refuses_values_outside_its_bounds(kwargs, match):
+    from cerg_gym.sensing import NoisyDelayedSensor
+
+    with pytest.raises(ConfigError, match=match):
+        NoisyDelayedSensor(**kwargs)
+
+
+def test_a_sensor_must_be_callable():
+    with pytest.raises(ConfigError, match="sensor"):
+        CERGWrapper(EchoEnv(), sensor=0.01)
