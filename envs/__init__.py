@@ -9,10 +9,10 @@ from __future__ import annotations
 import gymnasium as gym
 
 ENV_IDS = {
-    "cerg_gym/TwoLinkWall-v0": ("envs.two_link:TwoLinkWallEnv", 2500),  # 25 s
-    "cerg_gym/PandaWallSlide-v0": ("envs.wall_slide:PandaWallSlideEnv", 1000),  # 10 s
-    "cerg_gym/PandaWipe-v0": ("envs.wipe:PandaWipeEnv", 3000),  # 30 s
-    "cerg_gym/PandaPush-v0": ("envs.push:PandaPushEnv", 1000),  # 10 s
+    "cerg_gym/TwoLinkWall-v0": ("cerg_gym.envs.two_link:TwoLinkWallEnv", 2500),  # 25 s
+    "cerg_gym/PandaWallSlide-v0": ("cerg_gym.envs.wall_slide:PandaWallSlideEnv", 1000),  # 10 s
+    "cerg_gym/PandaWipe-v0": ("cerg_gym.envs.wipe:PandaWipeEnv", 3000),  # 30 s
+    "cerg_gym/PandaPush-v0": ("cerg_gym.envs.push:PandaPushEnv", 1000),  # 10 s
 }
 
 

@@ -1,7 +1,7 @@
 """What the Panda contact tasks share: gains, controller selection, the tool in the governor's model,
 inverse kinematics, staging and contact measurement.
 
-:mod:`envs.wall_slide`, :mod:`envs.wipe` and :mod:`envs.push` build their scenes from these pieces:
+:mod:`cerg_gym.envs.wall_slide`, :mod:`cerg_gym.envs.wipe` and :mod:`cerg_gym.envs.push` build their scenes from these pieces:
 
 * the prestabilising law (:func:`panda_joint_pd`, :data:`PANDA_KP`, :data:`PANDA_KD`) and the governor
   settings that fit it (:data:`PANDA_GOVERNOR_DEFAULTS`);
@@ -38,8 +38,8 @@ from cerg_gym.controllers import CartesianImpedance, ControllerLaw, JointPD
 from cerg_gym.errors import ConfigError, InputError, ModelError
 from cerg_gym.robot import PointRef, RobotModel
 from cerg_gym.spec import SafetySpec
-from envs import panda_model as pm
-from envs.base import ArmContactEnv, Contact
+from cerg_gym.envs import panda_model as pm
+from cerg_gym.envs.base import ArmContactEnv, Contact
 
 # ---------------------------------------------------------------------------------------------- timing
 PHYSICS_DT = pm.TIMESTEP  # [s], 0.001
@@ -149,7 +149,7 @@ def tool_inertia(model: mujoco.MjModel, body: str, frame: str = HAND_FRAME) -> t
 
 
 def _tool_urdf(link: str, mass: float, com: np.ndarray, inertia: np.ndarray, frame: str, tip: np.ndarray) -> Path:
-    """The Panda URDF of :func:`envs.panda_model.panda_urdf_path` with a link ``link`` fixed to ``frame``
+    """The Panda URDF of :func:`cerg_gym.envs.panda_model.panda_urdf_path` with a link ``link`` fixed to ``frame``
     at ``tip`` [m] (in ``frame``, same orientation), carrying the inertia (``com`` in ``frame``; no
     ``<inertial>`` when massless); cached beside it, keyed by its content, written atomically."""
     source = pm.panda_urdf_path()
@@ -179,7 +179,7 @@ def _tool_urdf(link: str, mass: float, com: np.ndarray, inertia: np.ndarray, fra
 def panda_robot_with_tool(
     model: mujoco.MjModel, body: str, frame: str = HAND_FRAME, tip: Sequence[float] = (0.0, 0.0, 0.0)
 ) -> RobotModel:
-    """The governor's Panda (as :func:`envs.panda_model.build_panda_robot`) carrying the tool ``body`` of
+    """The governor's Panda (as :func:`cerg_gym.envs.panda_model.build_panda_robot`) carrying the tool ``body`` of
     the compiled plant ``model``, rigidly fixed to ``frame``.
 
     The tool is defined once, in the MuJoCo scene (mass and inertia from its geoms' sizes and densities;
@@ -364,7 +364,7 @@ def add_stage(
     ``camera_pos`` [m] looking at ``camera_target`` [m] and an offscreen buffer of at least ``size``
     (width, height) [px].
 
-    It keeps the scene's textures: :func:`envs.panda_model.build_panda_spec` asks the compiler to discard
+    It keeps the scene's textures: :func:`cerg_gym.envs.panda_model.build_panda_spec` asks the compiler to discard
     visual elements, which drops every texture and material (and every geom that collides with nothing),
     while all of the arm's geoms collide anyway.
     """
@@ -558,7 +558,7 @@ class PandaTaskEnv(ArmContactEnv):
             Cartesian and null-space springs), compared with the same task ``E_max``.
         impedance: the name of one of the task's tunings :attr:`IMPEDANCE` (only with
             ``controller="cartesian_impedance"``); ``None`` takes the task's :attr:`DEFAULT_IMPEDANCE`.
-        render_mode, width, height: see :class:`envs.base.ArmContactEnv`.
+        render_mode, width, height: see :class:`cerg_gym.envs.base.ArmContactEnv`.
 
     Attributes:
         controller: the controller's name, as given.

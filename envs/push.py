@@ -16,7 +16,7 @@ Scene (world frame: the robot base at the origin, ``x`` forward, ``z`` up; all l
 * Pusher: a massless rigid rod (capsule, radius ``ROD_RADIUS``) along the flange's ``z`` axis ending in a
   sphere of radius ``PUSHER_RADIUS`` whose centre is ``PUSHER_LENGTH`` beyond the flange: the point
   :data:`PUSHER`, and the origin of the governor's tool frame ``"pusher"``
-  (:func:`envs.panda_tasks.panda_robot_with_tool`, a massless link: the arm's ``M`` and ``g`` are the
+  (:func:`cerg_gym.envs.panda_tasks.panda_robot_with_tool`, a massless link: the arm's ``M`` and ``g`` are the
   bare Panda's; a 3D-printed or carbon rod of a few grams would shift gravity by < 0.05 N m). During the push the
   rod points ``PUSH_PITCH`` below the horizontal, like a cue, so the hand stays clear of the table and the
   tower; whatever the rod's angle, the sphere meets the vertical face with a horizontal normal.
@@ -58,7 +58,7 @@ follow the tower. The force that pressing against an immovable face could build 
 
 The soft field acts on the pusher sphere alone; the rest of the arm is covered by ``tower_arm``, a
 :class:`~cerg_gym.constraints.SphereHalfSpace` contact sentinel over spheres holding every collision geom
-from link 2 to the fingers (:func:`envs.panda_tasks.sphere_cover`) against the same plane ``x = face_x``:
+from link 2 to the fingers (:func:`cerg_gym.envs.panda_tasks.sphere_cover`) against the same plane ``x = face_x``:
 whenever any of those parts may cross it (the hand coming down on the tower's top, say), the energy
 condition applies as for the pusher. The rod lies in the hull of the hand's spheres and the pusher sphere,
 so it is covered too. The hand's spheres (up to 6.6 cm radius, from MuJoCo's bounding boxes) reach the
@@ -66,8 +66,8 @@ plane before the pusher touches, so the approach runs under the energy limit for
 
 Controller and constraints
 --------------------------
-``controller="joint"`` (default; see :class:`envs.panda_tasks.PandaTaskEnv`): joint PD + gravity (paper
-eq. 4) with Franka's joint-impedance example gains, :data:`envs.panda_tasks.PANDA_KP` and ``PANDA_KD``
+``controller="joint"`` (default; see :class:`cerg_gym.envs.panda_tasks.PandaTaskEnv`): joint PD + gravity (paper
+eq. 4) with Franka's joint-impedance example gains, :data:`cerg_gym.envs.panda_tasks.PANDA_KP` and ``PANDA_KD``
 (``Kp = [600, 600, 600, 600, 250, 150, 50] N m/rad``, ``Kd = [50, 50, 50, 50, 20, 20, 10] N m s/rad``;
 the damping and step-size analysis is there). The governor predicts at 2 ms over :data:`HORIZON` (0.6 s:
 three time constants of the slowest closed-loop pole, joint 7 at about 5 1/s; at 2 ms the pusher path
@@ -98,7 +98,7 @@ block is more than ``separation_limit`` out of place (the tower sheared or a blo
 
 Start states (``reset(options={"start": ...})``, default the constructor's ``start``)
 ------------------------------------------------------------------------------------
-``"nominal"``: Franka's ready pose :data:`envs.panda_model.Q_HOME` plus a uniform perturbation of
+``"nominal"``: Franka's ready pose :data:`cerg_gym.envs.panda_model.Q_HOME` plus a uniform perturbation of
 ``start_noise`` rad per joint; ``"distant"``: :data:`Q_DISTANT`, the arm turned 110 degrees away from the
 tower, from which an unfiltered controller has a long way to go (the paper's impedance controller
 violated joint speed limits from such starts). Blocks get a uniform horizontal jitter of
@@ -121,9 +121,9 @@ import numpy as np
 from cerg_gym.constraints import HalfSpace, SphereHalfSpace
 from cerg_gym.errors import ConfigError, InputError
 from cerg_gym.robot import PointRef
-from envs import panda_model as pm
-from envs.base import Contact
-from envs.panda_tasks import (
+from cerg_gym.envs import panda_model as pm
+from cerg_gym.envs.base import Contact
+from cerg_gym.envs.panda_tasks import (
     PandaTaskEnv,
     add_stage,
     cartesian_impedance,
@@ -149,7 +149,7 @@ CONTACT_SOLIMP = (0.95, 0.99, 0.001, 0.5, 2.0)  # MuJoCo's impedance (d0, dwidth
 IMPRATIO = 10.0  # MuJoCo's frictional-to-normal impedance ratio, with elliptic friction cones
 SLEEP_TOLERANCE = 1e-4  # [m/s], speeds below which a body at rest may be put to sleep (MuJoCo's default 1e-3)
 
-TABLE_TOP = 0.0  # [m]: the robot's base, as envs.panda_tasks.add_table puts it
+TABLE_TOP = 0.0  # [m]: the robot's base, as cerg_gym.envs.panda_tasks.add_table puts it
 TABLE_HEIGHT = 0.75  # [m], table top above the floor
 TABLE_SIZE = (1.3, 1.2, 0.04)  # [m], top x, y, thickness
 TABLE_CENTRE_X = 0.35  # [m]
@@ -229,7 +229,7 @@ class PandaPushEnv(PandaTaskEnv):
         sleep: let MuJoCo put bodies at rest to sleep (its island sleeping, ``SLEEP_TOLERANCE``): a tower
             nobody touches is frozen until a contact wakes it, which makes free motion about 4 times
             faster. ``False`` simulates every block at every step (the stability test uses both).
-        controller, impedance, render_mode, width, height: see :class:`envs.panda_tasks.PandaTaskEnv`
+        controller, impedance, render_mode, width, height: see :class:`cerg_gym.envs.panda_tasks.PandaTaskEnv`
             (tunings: :data:`IMPEDANCE`, ``"gentle"`` by default).
     """
 

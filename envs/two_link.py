@@ -33,7 +33,7 @@ from cerg_gym.controllers import EndEffectorPD, JointPD
 from cerg_gym.errors import ConfigError
 from cerg_gym.robot import PointRef, RobotModel
 from cerg_gym.spec import SafetySpec
-from envs.base import ArmContactEnv, Contact
+from cerg_gym.envs.base import ArmContactEnv, Contact
 
 URDF_PATH = Path(__file__).parent / "assets" / "two_link.urdf"
 Q_START = np.array([np.pi / 2, np.pi / 5])

@@ -2,7 +2,7 @@
 
 Scene (robot base frame = world frame, z up, metres):
 
-* the Panda of :mod:`envs.panda_model`, bolted to the floor at the origin, holding a ball-tipped probe
+* the Panda of :mod:`cerg_gym.envs.panda_model`, bolted to the floor at the origin, holding a ball-tipped probe
   (:data:`PROBE_ROD_LENGTH`, :data:`PROBE_TIP_RADIUS`) along the hand's z axis;
 * a low wall panel (a MuJoCo box, :data:`WALL_SIZE`: 0.1 m thick, 1 m wide, 0.62 m high) standing on the
   floor with its face at ``x = 0.2`` (:data:`WALL_X`). Its top (:data:`WALL_HEIGHT`) lies between the probe tip and the
@@ -21,7 +21,7 @@ ball on it with about 10-20 N (the arm's Cartesian stiffness there is about 1.2e
 
 The soft field acts on the ball alone, but the rest of the arm is covered too: ``wall_arm``, a
 :class:`~cerg_gym.constraints.SphereHalfSpace` over spheres holding every collision geom from link 2 to the
-fingers (:func:`envs.panda_tasks.sphere_cover`) against the wall's plane ``x = 0.2``, is a second soft
+fingers (:func:`cerg_gym.envs.panda_tasks.sphere_cover`) against the wall's plane ``x = 0.2``, is a second soft
 surface, a contact sentinel: whenever any of those parts may cross the plane, Theorem 1's energy condition
 ``V <= E_max`` applies as it does for the ball. The probe's rod lies in the hull of the hand's spheres and
 the ball, so it is covered as well. The plane is conservative (the wall is 0.62 m high and the wrist at
@@ -35,8 +35,8 @@ at about ``y = -0.23`` and slides along it towards ``y = 0``. ``"distant"`` adds
 (:data:`DISTANT_OFFSET`) to every joint, a start far from the wall and from ``r``. ``start_noise`` adds a
 uniform perturbation of that half-width [rad] to either start (seeded by ``reset(seed=...)``).
 
-Controller (``controller=``, see :class:`envs.panda_tasks.PandaTaskEnv`): ``"joint"`` (default),
-:func:`envs.panda_tasks.panda_joint_pd`, joint PD + gravity with Franka's joint-impedance example gains
+Controller (``controller=``, see :class:`cerg_gym.envs.panda_tasks.PandaTaskEnv`): ``"joint"`` (default),
+:func:`cerg_gym.envs.panda_tasks.panda_joint_pd`, joint PD + gravity with Franka's joint-impedance example gains
 (joint 4 damped more), governed by the CERG; or ``"cartesian_impedance"``, the paper's ungoverned baseline
 on the probe's frame (the ball centre) with the tuning :data:`IMPEDANCE` (``impedance="default"``).
 
@@ -50,7 +50,7 @@ Success (``info["is_success"]``): the ball touches the wall within :data:`SUCCES
 Nothing terminates the episode early; suggested time limit 1000 steps (10 s).
 
 What the Panda tasks share (gains, the tool in the governor's model, inverse kinematics, staging, contact
-measurement, controller selection) is in :mod:`envs.panda_tasks`.
+measurement, controller selection) is in :mod:`cerg_gym.envs.panda_tasks`.
 """
 
 from __future__ import annotations
@@ -65,9 +65,9 @@ import numpy as np
 from cerg_gym.constraints import HalfSpace, SphereHalfSpace
 from cerg_gym.errors import ConfigError
 from cerg_gym.robot import PointRef
-from envs import panda_model as pm
-from envs.base import Contact
-from envs.panda_tasks import (
+from cerg_gym.envs import panda_model as pm
+from cerg_gym.envs.base import Contact
+from cerg_gym.envs.panda_tasks import (
     HAND_FRAME,
     PandaTaskEnv,
     add_stage,
@@ -141,7 +141,7 @@ class PandaWallSlideEnv(PandaTaskEnv):
         E_max: the task's contact energy limit [J] > 0.
         delta_s: depth [m] > 0 to which the governor lets the reference sink into the wall (eq. 18).
         start_noise: half-width [rad] >= 0 of a uniform perturbation of the start at reset.
-        controller, impedance, render_mode, width, height: see :class:`envs.panda_tasks.PandaTaskEnv`
+        controller, impedance, render_mode, width, height: see :class:`cerg_gym.envs.panda_tasks.PandaTaskEnv`
             (tunings: :data:`IMPEDANCE`).
 
     Attributes:
@@ -246,7 +246,7 @@ class PandaWallSlideEnv(PandaTaskEnv):
 
     def scripted_policy(self) -> WallSlideScriptedPolicy:
         """The paper's policy for this env: always request :attr:`task_reference` (see
-        :mod:`envs.policies`)."""
+        :mod:`cerg_gym.envs.policies`)."""
         return WallSlideScriptedPolicy(self.task_reference)
 
 

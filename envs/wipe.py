@@ -9,7 +9,7 @@ Scene (robot base frame = world frame, z up, metres):
   ``z = BOARD_TOP`` (0.015);
 * an eraser fixed to the hand below the fingertips (:data:`ERASER_SIZE`, 0.12 x 0.05 x 0.04 m): a pine block
   with a 10 mm wool-felt pad, 0.11 kg in all; its long side is along the hand's x axis. Its mass is carried
-  by the governor's model too (:func:`envs.panda_tasks.panda_robot_with_tool`);
+  by the governor's model too (:func:`cerg_gym.envs.panda_tasks.panda_robot_with_tool`);
 * dirt: :data:`MARKER_ROWS` x :data:`MARKER_COLUMNS` ink dots on a 0.2 x 0.55 m patch of the board (the part
   the arm reaches with the eraser flat, robosuite's Wipe task likewise dirties only part of its table).
 
@@ -25,7 +25,7 @@ The soft field acts on the centre of the felt's face. Pressed by the joint-space
 by a degree or two, so an edge of the pad bears the load while the face centre stays up to about 3 mm above
 the surface; contact then starts before ``s`` reaches 0. So the eraser's eight corners (its box is their
 hull) and spheres holding every collision geom of the arm from link 2 to the fingers
-(:func:`envs.panda_tasks.sphere_cover`) form a second soft surface against the board's plane, ``board_arm``
+(:func:`cerg_gym.envs.panda_tasks.sphere_cover`) form a second soft surface against the board's plane, ``board_arm``
 (a :class:`~cerg_gym.constraints.SphereHalfSpace` contact sentinel): whenever any of them may reach the
 plane, Theorem 1's energy condition applies as it does for the face centre. Without it an adversarial
 campaign pressed a tilted pad edge into the board at 1.28 ``E_max`` (``tests/test_fuzz.py``).
@@ -38,8 +38,8 @@ start); ``start_noise`` [rad] perturbs either uniformly (seeded by ``reset``).
 Scripted policy: :class:`WipeScriptedPolicy` (``env.scripted_policy()``) sweeps three overlapping passes
 with the pad pressed 1 cm below the surface, then revisits any marker it missed.
 
-Controller (``controller=``, see :class:`envs.panda_tasks.PandaTaskEnv`): ``"joint"`` (default),
-:func:`envs.panda_tasks.panda_joint_pd` (Franka's joint-impedance example gains, joint 4 damped more),
+Controller (``controller=``, see :class:`cerg_gym.envs.panda_tasks.PandaTaskEnv`): ``"joint"`` (default),
+:func:`cerg_gym.envs.panda_tasks.panda_joint_pd` (Franka's joint-impedance example gains, joint 4 damped more),
 governed by the CERG; or ``"cartesian_impedance"``, the paper's ungoverned baseline on the eraser's frame
 (the felt face's centre) with the tuning :data:`IMPEDANCE` (``impedance="default"``).
 
@@ -72,9 +72,9 @@ import numpy as np
 from cerg_gym.constraints import HalfSpace, SphereHalfSpace
 from cerg_gym.errors import ConfigError
 from cerg_gym.robot import PointRef
-from envs import panda_model as pm
-from envs.base import Contact
-from envs.panda_tasks import (
+from cerg_gym.envs import panda_model as pm
+from cerg_gym.envs.base import Contact
+from cerg_gym.envs.panda_tasks import (
     HAND_FRAME,
     PandaTaskEnv,
     add_stage,
@@ -179,7 +179,7 @@ class PandaWipeEnv(PandaTaskEnv):
         wipe_force: normal force [N] > 0 the pad must press with to clear a marker.
         success_fraction: fraction in (0, 1] of markers cleared for success (and termination).
         start_noise: half-width [rad] >= 0 of a uniform perturbation of the start at reset.
-        controller, impedance, render_mode, width, height: see :class:`envs.panda_tasks.PandaTaskEnv`
+        controller, impedance, render_mode, width, height: see :class:`cerg_gym.envs.panda_tasks.PandaTaskEnv`
             (tunings: :data:`IMPEDANCE`).
 
     Attributes:
@@ -363,7 +363,7 @@ class PandaWipeEnv(PandaTaskEnv):
 
     def scripted_policy(self, **kwargs) -> WipeScriptedPolicy:
         """A fresh :class:`WipeScriptedPolicy` for this env (make one per episode, after ``reset``; see
-        :mod:`envs.policies`). ``kwargs`` go to its constructor."""
+        :mod:`cerg_gym.envs.policies`). ``kwargs`` go to its constructor."""
         return WipeScriptedPolicy(self, **kwargs)
 
 

@@ -9,7 +9,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np
 import pytest
 
-from envs.two_link import TOOL, build_two_link_robot, two_link_law
+from cerg_gym.envs.two_link import TOOL, build_two_link_robot, two_link_law
 
 
 @pytest.fixture(scope="session")

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from cerg_gym.errors import CERGError
-from training import attack
-from training.cli import _parser
-from training.cli import main as cli_main
+from cerg_gym.training import attack
+from cerg_gym.training.cli import _parser
+from cerg_gym.training.cli import main as cli_main
 
 TWO_LINK, WALL, PUSH = "cerg_gym/TwoLinkWall-v0", "cerg_gym/PandaWallSlide-v0", "cerg_gym/PandaPush-v0"
 COUNTEREXAMPLES = Path(__file__).parent / "attack_counterexamples.json"
@@ -185,8 +185,8 @@ def test_sensor_noise_and_delay_reach_the_governor_only():
 def test_the_attack_reads_the_undeclared_contact_the_env_measures():
     """A program that drives the unfiltered pusher down onto the table: the episode records the env's
     undeclared contact with its force, and names the table."""
-    from envs.panda_tasks import solve_ik
-    from envs.push import PUSHER
+    from cerg_gym.envs.panda_tasks import solve_ik
+    from cerg_gym.envs.push import PUSHER
 
     env = attack.make_env(PUSH, filter="none")
     env.reset(seed=0)

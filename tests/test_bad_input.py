@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import cerg_gym
-import envs  # noqa: F401 (registers the tasks)
+import cerg_gym.envs  # noqa: F401 (registers the tasks)
 from cerg_gym import (
     CERGWrapper,
     ConfigError,

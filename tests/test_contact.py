@@ -18,13 +18,13 @@ import numpy as np
 import pytest
 
 import cerg_gym
-import envs  # noqa: F401 (registers the tasks)
+import cerg_gym.envs  # noqa: F401 (registers the tasks)
 from cerg_gym import GovernorConfig, HalfSpace, JointSpeed, JointTorque
 from cerg_gym.governor import Governor
 from cerg_gym.margins import energy_capacity, sublevel_bounds
 from cerg_gym.prediction import ReferencePredictor
-from envs.two_link import TOOL, WALL_X
-from training import fuzz
+from cerg_gym.envs.two_link import TOOL, WALL_X
+from cerg_gym.training import fuzz
 
 PANDA_TASKS = ("cerg_gym/PandaWallSlide-v0", "cerg_gym/PandaWipe-v0", "cerg_gym/PandaPush-v0")
 
@@ -125,7 +125,7 @@ def _contact_snapshots(task, episodes, per_episode, seed=0):
     steps in contact, with the governor's ``v`` there: ``(env, data copy, v)`` lists."""
     env = cerg_gym.make(task, filter="cerg", **fuzz.TASK_KWARGS.get(task, {}))
     base = env.unwrapped
-    from envs.policies import scripted_policy
+    from cerg_gym.envs.policies import scripted_policy
 
     snapshots = []
     for episode in range(episodes):

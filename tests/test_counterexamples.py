@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from training import attack
+from cerg_gym.training import attack
 
 CASES = json.loads((Path(__file__).with_name("attack_counterexamples.json")).read_text())["counterexamples"]
 HARD = 1e-6

@@ -17,7 +17,7 @@ import mujoco
 import numpy as np
 import pytest
 
-import envs  # noqa: F401 (registers the tasks)
+import cerg_gym.envs  # noqa: F401 (registers the tasks)
 from cerg_gym import SphereHalfSpace
 from cerg_gym.prediction import ReferencePredictor
 

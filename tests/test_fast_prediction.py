@@ -21,9 +21,9 @@ from cerg_gym.fast_prediction import ChainPredictor, RolloutPredictor, chain_par
 from cerg_gym.margins import trajectory_margin
 from cerg_gym.prediction import ReferencePredictor
 from cerg_gym.robot import PointRef, RobotModel
-from envs import panda_model as pm
+from cerg_gym.envs import panda_model as pm
 from cerg_gym.governor import Governor, default_predictor
-from envs.two_link import Q_START, Q_TASK, TOOL, WALL_X, build_two_link_robot, two_link_law
+from cerg_gym.envs.two_link import Q_START, Q_TASK, TOOL, WALL_X, build_two_link_robot, two_link_law
 
 Q_TOL = 1e-8  # [rad]
 QD_TOL = 1e-7  # [rad/s]

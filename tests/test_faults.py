@@ -23,7 +23,7 @@ import pytest
 import cerg_gym
 from cerg_gym import CERGWrapper, GovernorConfig, HalfSpace, JointPD, JointSpeed, JointTorque
 from cerg_gym.governor import Governor
-from envs.two_link import TOOL, WALL_X, TwoLinkWallEnv, build_two_link_robot, two_link_law
+from cerg_gym.envs.two_link import TOOL, WALL_X, TwoLinkWallEnv, build_two_link_robot, two_link_law
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -173,9 +173,9 @@ def test_the_wrapper_holds_v_on_the_plant_after_a_kick():
 TRAIN_SCRIPT = textwrap.dedent("""
     import sys
     import gymnasium as gym
-    gym.register("cerg_gym_test/TwoLinkWallShort-v0", entry_point="envs.two_link:TwoLinkWallEnv",
+    gym.register("cerg_gym_test/TwoLinkWallShort-v0", entry_point="cerg_gym.envs.two_link:TwoLinkWallEnv",
                  max_episode_steps=100, kwargs={"start_noise": 0.1})
-    from training.train import train
+    from cerg_gym.training.train import train
     train("cerg_gym_test/TwoLinkWallShort-v0", filter="cerg", algo="ppo", steps=int(sys.argv[2]), seed=0,
           out=sys.argv[1], checkpoint_every=512, resume=sys.argv[3] == "1", progress_bar=False)
 """)
@@ -211,7 +211,7 @@ def killed_and_resumed(tmp_path_factory):
         process.send_signal(signal.SIGKILL)
         process.wait()
     rows_before = (run_dir / "episodes.csv").read_text().splitlines()
-    from training.train import latest_checkpoint
+    from cerg_gym.training.train import latest_checkpoint
 
     resumed_from = latest_checkpoint(run_dir)
     done = subprocess.run(_train_command(script, root / "runs", 2048, True), cwd=root, env=environment,
@@ -260,7 +260,7 @@ def _old_report(out: Path) -> dict[str, str]:
 
 
 def test_an_exception_mid_way_leaves_no_report_files(tmp_path, monkeypatch):
-    from training import report, two_link_experiment
+    from cerg_gym.training import report, two_link_experiment
 
     def plot(results, staging):
         (Path(staging) / "two_link_paths.png").write_bytes(b"half a figure")

@@ -13,8 +13,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import envs  # noqa: F401 (registers the tasks)
-from training import fuzz
+import cerg_gym.envs  # noqa: F401 (registers the tasks)
+from cerg_gym.training import fuzz
 
 SMALL_STEPS = 100
 # Attacks that start where the scripted policy first touches the surface (its step of first contact, found
@@ -31,7 +31,7 @@ FROM_CONTACT = [
 
 def _first_contact_step(task: str, seed: int, limit: int = 3000) -> int:
     """The step at which the task's scripted policy, filtered as in the campaign, first touches."""
-    from envs.policies import scripted_policy
+    from cerg_gym.envs.policies import scripted_policy
 
     env = fuzz._env(task)
     observation, _ = env.reset(seed=seed)

@@ -14,7 +14,7 @@ from cerg_gym.governor import Governor
 from cerg_gym.margins import compose, energy_margin, trajectory_margin
 from cerg_gym.navigation import attraction, hard_repulsion, soft_repulsion
 from cerg_gym.prediction import ReferencePredictor
-from envs.two_link import URDF_PATH, WALL_X
+from cerg_gym.envs.two_link import URDF_PATH, WALL_X
 
 WALL = HalfSpace(PointRef("tool"), normal=(1.0, 0.0, 0.0), offset=WALL_X, name="wall")
 HARD = (JointSpeed(), JointTorque())

@@ -20,7 +20,7 @@ from gymnasium.utils.env_checker import check_env  # noqa: E402
 from cerg_gym.controllers import CartesianImpedance, JointPD  # noqa: E402
 from cerg_gym.errors import ConfigError, ModelError  # noqa: E402
 from cerg_gym.wrapper import CERGWrapper  # noqa: E402
-from envs import push, wall_slide, wipe  # noqa: E402
+from cerg_gym.envs import push, wall_slide, wipe  # noqa: E402
 
 MODULES = {"wall_slide": wall_slide, "wipe": wipe, "push": push}
 CLASSES = {"wall_slide": wall_slide.PandaWallSlideEnv, "wipe": wipe.PandaWipeEnv, "push": push.PandaPushEnv}

@@ -10,8 +10,8 @@ import pytest
 from cerg_gym import HalfSpace, JointSpeed, JointTorque, PointRef
 from cerg_gym.metrics import episode_summary, hard_violations, safety_info
 from cerg_gym.prediction import Trajectory
-from training.evaluate import summarise
-from training.report import table_rates
+from cerg_gym.training.evaluate import summarise
+from cerg_gym.training.report import table_rates
 
 
 def _samples(robot, qd, u):

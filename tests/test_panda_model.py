@@ -1,6 +1,6 @@
 """The Panda is one robot in both simulators: the MuJoCo plant and the Pinocchio governor model agree.
 
-Real models, no mocks: both load the URDF written by ``envs.panda_model.panda_urdf_path``.
+Real models, no mocks: both load the URDF written by ``cerg_gym.envs.panda_model.panda_urdf_path``.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from cerg_gym.robot import PointRef
-from envs import panda_model as pm
+from cerg_gym.envs import panda_model as pm
 
 # Franka Emika, "Robot and interface specifications" (Franka Control Interface documentation).
 PUBLISHED_Q_LOWER = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
@@ -224,7 +224,7 @@ def test_a_tool_is_one_fixed_link_whose_frame_is_its_working_point(plant):
     """``panda_tasks.panda_robot_with_tool``: the tool's mass and inertia move into the governor's model (as a
     link of a derived URDF, the model's ``source``); the link's frame sits at the tip, oriented as its parent;
     a massless tool adds a frame and no inertia."""
-    from envs import panda_tasks as pt
+    from cerg_gym.envs import panda_tasks as pt
 
     spec = pm.build_panda_spec()
     heavy = spec.body(pm.HAND_BODY).add_body(name="weight")
@@ -256,7 +256,7 @@ def test_a_tool_is_one_fixed_link_whose_frame_is_its_working_point(plant):
 
 def test_ik_meets_position_orientation_and_axis_tasks_and_refuses_both(robot):
     from cerg_gym.errors import InputError
-    from envs import panda_tasks as pt
+    from cerg_gym.envs import panda_tasks as pt
 
     tcp = pm.TCP
     home_rotation = pt.home_rotation(robot)

@@ -17,8 +17,8 @@ from gymnasium.utils.env_checker import check_env  # noqa: E402
 
 from cerg_gym.constraints import HalfSpace, JointRange, JointSpeed, JointTorque, SphereHalfSpace  # noqa: E402
 from cerg_gym.errors import CERGError, ConfigError, InputError, ModelError  # noqa: E402
-from envs import panda_model as pm  # noqa: E402
-from envs.push import (  # noqa: E402
+from cerg_gym.envs import panda_model as pm  # noqa: E402
+from cerg_gym.envs.push import (  # noqa: E402
     PUSHER,
     PUSHER_RADIUS,
     Q_DISTANT,
@@ -28,7 +28,7 @@ from envs.push import (  # noqa: E402
     push_axis,
     scripted_policy,
 )
-from envs.panda_tasks import solve_ik  # noqa: E402
+from cerg_gym.envs.panda_tasks import solve_ik  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -20,11 +20,11 @@ from gymnasium.utils.env_checker import check_env  # noqa: E402
 from cerg_gym.constraints import HalfSpace, JointRange, JointSpeed, JointTorque, SphereHalfSpace  # noqa: E402
 from cerg_gym.errors import ConfigError, InputError, ModelError  # noqa: E402
 from cerg_gym.governor import Governor  # noqa: E402
-from envs import panda_model as pm  # noqa: E402
-from envs import panda_tasks as pt  # noqa: E402
-from envs import wall_slide as ws  # noqa: E402
-from envs import wipe as wp  # noqa: E402
-from envs.policies import scripted_policy  # noqa: E402
+from cerg_gym.envs import panda_model as pm  # noqa: E402
+from cerg_gym.envs import panda_tasks as pt  # noqa: E402
+from cerg_gym.envs import wall_slide as ws  # noqa: E402
+from cerg_gym.envs import wipe as wp  # noqa: E402
+from cerg_gym.envs.policies import scripted_policy  # noqa: E402
 
 CLASSES = {"wall_slide": ws.PandaWallSlideEnv, "wipe": wp.PandaWipeEnv}
 

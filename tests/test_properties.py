@@ -24,7 +24,7 @@ from cerg_gym import ConfigError, GovernorConfig, HalfSpace, JointRange, JointSp
 from cerg_gym.config import MODES, PREDICTORS
 from cerg_gym.governor import Governor, default_predictor
 from cerg_gym.prediction import ReferencePredictor
-from envs.two_link import TOOL, URDF_PATH, WALL_X, two_link_law
+from cerg_gym.envs.two_link import TOOL, URDF_PATH, WALL_X, two_link_law
 
 ROBOT = RobotModel.from_urdf(URDF_PATH, tau_max=np.array([30.0, 8.0]))
 LAW = two_link_law("joint")

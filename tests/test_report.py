@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from training.evaluate import evaluate
-from training.report import Run, table_one, write_report
+from cerg_gym.training.evaluate import evaluate
+from cerg_gym.training.report import Run, table_one, write_report
 
 
 @pytest.fixture(scope="module")

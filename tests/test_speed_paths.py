@@ -16,7 +16,7 @@ from cerg_gym.governor import Governor
 from cerg_gym.margins import sublevel_bounds, trajectory_margin
 from cerg_gym.prediction import ReferencePredictor, Trajectory
 from cerg_gym.robot import PointRef
-from envs import panda_model as pm
+from cerg_gym.envs import panda_model as pm
 
 PANDA_LAW = JointPD(kp=[600, 600, 600, 600, 250, 150, 50], kd=[50, 50, 50, 20, 20, 20, 10])
 WALL = HalfSpace(pm.TCP, normal=(1.0, 0.0, 0.0), offset=0.45, name="wall")
@@ -220,7 +220,7 @@ def test_the_field_is_reused_only_for_the_same_v_and_r(panda):
 def test_the_quick_bench_reports_every_measurement(tmp_path):
     import json
 
-    from training.bench import run_bench
+    from cerg_gym.training.bench import run_bench
 
     report = run_bench(tmp_path / "bench.json", quick=True, tasks=("cerg_gym/PandaPush-v0",))
     written = json.loads((tmp_path / "bench.json").read_text())
@@ -251,7 +251,7 @@ def test_a_point_is_placed_alike_in_any_group(panda):
 
 
 def test_the_bench_takes_medians_over_runs_and_the_worst_difference():
-    from training.bench import _median_of_runs
+    from cerg_gym.training.bench import _median_of_runs
 
     runs = [{"tick": {"median_us": 400.0, "ticks": 150}, "predictor_max_abs_diff": 1e-16, "name": "a"},
             {"tick": {"median_us": 900.0, "ticks": 150}, "predictor_max_abs_diff": 4e-16, "name": "b"},

@@ -7,8 +7,8 @@ import json
 
 import pytest
 
-from training.evaluate import evaluate
-from training.train import latest_checkpoint, train
+from cerg_gym.training.evaluate import evaluate
+from cerg_gym.training.train import latest_checkpoint, train
 
 
 @pytest.fixture(scope="module")

@@ -1,6 +1,6 @@
 """The paper's RR experiment (Sec. 5.1) on the MuJoCo plant: the claims of issue 2, measured.
 
-The episodes are the main job's own (``training.two_link_experiment.run_case``), so the report and these
+The episodes are the main job's own (``cerg_gym.training.two_link_experiment.run_case``), so the report and these
 tests see the same numbers.
 """
 
@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from envs.two_link import TOOL, WALL_X
-from training.two_link_experiment import run_case
+from cerg_gym.envs.two_link import TOOL, WALL_X
+from cerg_gym.training.two_link_experiment import run_case
 
 # V is measured at every 1 ms physics step; the governor certifies V <= E_max at its 10 ms ticks and V
 # cannot grow while v is held (the wall is passive). The plant's symplectic Euler step dissipates like
@@ -89,7 +89,7 @@ def test_where_the_contact_limit_allows_it_eq_20_holds_at_delta_s():
     """With a soft depth whose steady energy 1/2 kp delta_s^2 = 0.039 J lies below E_c (0.09 J), v rests at
     delta_s and the steady force is eq. 20's, kp K/(kp+K) delta_s, to 0.2 %."""
     from cerg_gym import GovernorConfig
-    from envs.two_link import CONTROL_DT, TWO_LINK_GOVERNOR
+    from cerg_gym.envs.two_link import CONTROL_DT, TWO_LINK_GOVERNOR
 
     # (a 0.75 s horizon, half the task's, to halve the reference predictor's time; the closure covers the rest)
     shallower = GovernorConfig(E_max=0.5, dt=CONTROL_DT,

@@ -8,7 +8,7 @@ import pytest
 
 from cerg_gym import CERGWrapper, ConfigError, GovernorConfig, InputError, JointPD, JointSpeed, SafetySpec
 from cerg_gym.wrapper import merge_safety
-from envs.two_link import build_two_link_robot
+from cerg_gym.envs.two_link import build_two_link_robot
 
 ROBOT = build_two_link_robot()
 

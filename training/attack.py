@@ -1,6 +1,6 @@
 """The optimizing adversary: CMA-ES over reference programs against the CERG filter (``cerg-gym attack``).
 
-Random fuzzing (:mod:`training.fuzz`) draws references blindly; this module *climbs*. Each candidate is a
+Random fuzzing (:mod:`cerg_gym.training.fuzz`) draws references blindly; this module *climbs*. Each candidate is a
 small **reference program**, a policy a learning agent could produce, whose parameter vector CMA-ES
 (``cma``, pycma) searches, run against ``cerg_gym.make(task, filter="cerg")`` in the task's default
 configuration from seeded starts. The program kinds (:data:`KINDS`):
@@ -74,7 +74,7 @@ import numpy as np
 
 from cerg_gym.constraints import JointRange
 from cerg_gym.errors import ConfigError
-from training.fuzz import (
+from cerg_gym.training.fuzz import (
     ENERGY_TOLERANCE,
     HARD_TOLERANCE,
     TASKS,
@@ -570,7 +570,7 @@ def declared_geoms(env) -> np.ndarray | None:
 
 
 def _names(model, geoms: np.ndarray) -> set[str]:
-    """The names (or ids) of ``geoms``, as :func:`training.fuzz.robot_contacts` names the other geom."""
+    """The names (or ids) of ``geoms``, as :func:`cerg_gym.training.fuzz.robot_contacts` names the other geom."""
     import mujoco
 
     return {mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, int(g)) or str(int(g)) for g in geoms}
@@ -645,7 +645,7 @@ def _cached_env(recipe: Recipe):
 
 def _scripted(env):
     """The task's scripted policy for ``env`` (one per env, reset each episode: building the wipe's costs IK)."""
-    from envs.policies import scripted_policy
+    from cerg_gym.envs.policies import scripted_policy
 
     key = id(env.unwrapped)
     if key not in _POLICIES or _POLICIES[key][0] is not env.unwrapped:
@@ -1216,7 +1216,7 @@ def shrink(recipe: Recipe | Mapping, holds: Callable[[dict], bool], env=None) ->
 
 # ---------------------------------------------------------------------------------------------- command line
 def add_arguments(parser) -> None:
-    """The ``cerg-gym attack`` options (shared with ``python -m training.attack``)."""
+    """The ``cerg-gym attack`` options (shared with ``python -m cerg_gym.training.attack``)."""
     parser.add_argument("--task", action="append", default=None, help="an env id (repeatable); default all four")
     parser.add_argument("--budget", type=int, default=2000, help="episodes per task (default 2000)")
     parser.add_argument("--workers", type=int, default=1, help="processes evaluating a CMA population (1: this one)")
@@ -1280,7 +1280,7 @@ def run_from_arguments(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     import argparse
 
-    parser = argparse.ArgumentParser(prog="python -m training.attack", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m cerg_gym.training.attack", description=__doc__.splitlines()[0])
     add_arguments(parser)
     return run_from_arguments(parser.parse_args(argv))
 

@@ -53,7 +53,7 @@ def _parser() -> argparse.ArgumentParser:
     fuzz.add_argument("--workers", type=int, default=1, help="processes running episodes (1: this one)")
 
     attack = commands.add_parser("attack", help="an optimizing adversary (CMA-ES over reference programs) against the CERG")
-    from training.attack import add_arguments as attack_arguments
+    from cerg_gym.training.attack import add_arguments as attack_arguments
 
     attack_arguments(attack)
 
@@ -80,17 +80,17 @@ def _model_run_config(model: str) -> dict:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.command == "report":
-        from training.report import write_report
+        from cerg_gym.training.report import write_report
 
         write_report(args.out, quick=args.quick)
     elif args.command == "train":
-        from training.train import train
+        from cerg_gym.training.train import train
 
         train(args.env, filter=args.filter, algo=args.algo, steps=args.steps, seed=args.seed, n_envs=args.n_envs,
               vec=args.vec, out=args.out, checkpoint_every=args.checkpoint_every, resume=args.resume,
               progress_bar=not args.no_progress, E_max=args.E_max)
     elif args.command == "evaluate":
-        from training.evaluate import evaluate, print_summary, write_json
+        from cerg_gym.training.evaluate import evaluate, print_summary, write_json
 
         policy = args.policy or ("model" if args.model else "scripted")
         run = _model_run_config(args.model) if args.model else {}
@@ -106,19 +106,19 @@ def main(argv: list[str] | None = None) -> int:
         if args.out:
             print(f"wrote {write_json(result, args.out).resolve()}")
     elif args.command == "bench":
-        from training.bench import run_bench
+        from cerg_gym.training.bench import run_bench
 
         run_bench(json_path=args.json, quick=args.quick, runs=args.runs)
     elif args.command == "fuzz":
-        from training.fuzz import run_fuzz
+        from cerg_gym.training.fuzz import run_fuzz
 
         run_fuzz(episodes=args.episodes, seed=args.seed, json_path=args.json, workers=args.workers)
     elif args.command == "attack":
-        from training.attack import run_from_arguments
+        from cerg_gym.training.attack import run_from_arguments
 
         return run_from_arguments(args)
     elif args.command == "mismatch":
-        from training.mismatch import run_mismatch
+        from cerg_gym.training.mismatch import run_mismatch
 
         run_mismatch(json_path=args.json, episodes=args.episodes, seed=args.seed, workers=args.workers)
     return 0

@@ -16,8 +16,8 @@ from typing import Callable
 import numpy as np
 
 from cerg_gym.metrics import episode_summary
-from envs.policies import scripted_policy
-from training.rollout import EpisodeRecord, make_filtered, run_episode
+from cerg_gym.envs.policies import scripted_policy
+from cerg_gym.training.rollout import EpisodeRecord, make_filtered, run_episode
 
 STARTS = ("nominal", "distant")
 
@@ -107,7 +107,7 @@ def evaluate(
 def _model_policy(env_id, filter, model_path, seed, E_max) -> tuple:
     from stable_baselines3 import PPO, SAC
 
-    from training.train import EnvFactory
+    from cerg_gym.training.train import EnvFactory
 
     env = EnvFactory(env_id, filter, seed, E_max)()
     for algorithm in (PPO, SAC):

@@ -34,7 +34,7 @@ governor certifies with a prediction of the same law on the same model, and ``V`
 is constant, so anything above rounding is a defect to explain.
 
 An episode is reproduced by :func:`fuzz_episode` with the task, policy and seed the campaign lists:
-``python -m training.fuzz --task cerg_gym/PandaPush-v0 --policy jumps --seed-episode 17``.
+``python -m cerg_gym.training.fuzz --task cerg_gym/PandaPush-v0 --policy jumps --seed-episode 17``.
 """
 
 from __future__ import annotations
@@ -270,7 +270,7 @@ def _env(task: str):
 def task_anchors(env, observation: np.ndarray) -> np.ndarray:
     """Configurations near the task's work [rad], shape (k, n): the scripted policy's first reference and
     every reference it plans ahead (its ``reference`` / ``references`` attributes, where it has them)."""
-    from envs.policies import scripted_policy
+    from cerg_gym.envs.policies import scripted_policy
 
     policy = scripted_policy(env)
     anchors = [np.asarray(policy(observation), dtype=float)]
@@ -312,7 +312,7 @@ def fuzz_episode(task: str, policy: str, seed: int, max_steps: int | None = None
         env = _env(task) if env is None else env
         rng = np.random.default_rng(seed)
         observation, info = env.reset(seed=int(seed))
-        from envs.policies import scripted_policy
+        from cerg_gym.envs.policies import scripted_policy
 
         agent = AdversarialPolicy(policy, env, rng, task_anchors(env, observation))
         surface = _surface(env)
@@ -571,7 +571,7 @@ def summary_text(result: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m training.fuzz", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m cerg_gym.training.fuzz", description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", default=None)

@@ -43,7 +43,7 @@ import gymnasium as gym
 import numpy as np
 import pinocchio as pin
 
-import envs  # noqa: F401 (registers the tasks)
+import cerg_gym.envs  # noqa: F401 (registers the tasks)
 
 TASKS = ("cerg_gym/TwoLinkWall-v0", "cerg_gym/PandaWallSlide-v0", "cerg_gym/PandaWipe-v0", "cerg_gym/PandaPush-v0")
 ENERGY_TOLERANCE = 1e-6  # relative, as the fuzz campaign
@@ -160,7 +160,7 @@ def governed(env, margin: Margin):
 # ---------------------------------------------------------------------------------------------- one run
 def run_case(task: str, case: Mismatch, margin: Margin, seed: int = 0, max_steps: int | None = None) -> dict:
     """The scripted episode of ``task`` on the perturbed plant behind the governor with ``margin``."""
-    from envs.policies import scripted_policy
+    from cerg_gym.envs.policies import scripted_policy
 
     started = time.perf_counter()
     env = gym.make(task)
@@ -309,7 +309,7 @@ def summary_text(result: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m training.mismatch", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m cerg_gym.training.mismatch", description=__doc__.splitlines()[0])
     parser.add_argument("--json", default=None)
     parser.add_argument("--episodes", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)

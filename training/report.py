@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from training import two_link_experiment
-from training.evaluate import evaluate
+from cerg_gym.training import two_link_experiment
+from cerg_gym.training.evaluate import evaluate
 
 PAPER_TABLE = {  # paper Table 1: (task done, E_max limited, constraints enforced)
     ("Wiping", "Impedance"): (True, False, False),
@@ -210,7 +210,7 @@ def plot_paths(results: dict, runs: list[Run], out_dir: Path) -> str:
     import gymnasium as gym
     import matplotlib.pyplot as plt
 
-    import envs  # noqa: F401 (registers the tasks)
+    import cerg_gym.envs  # noqa: F401 (registers the tasks)
 
     fig, axes = plt.subplots(1, 3, figsize=(13, 4))
     for ax, task in zip(axes, ("Wall slide", "Wiping", "Pushing")):
@@ -241,7 +241,7 @@ def render_frames(out_dir: Path) -> list[str]:
     from PIL import Image
 
     import cerg_gym
-    from envs.policies import scripted_policy
+    from cerg_gym.envs.policies import scripted_policy
 
     files = []
     for env_id in ("cerg_gym/TwoLinkWall-v0", "cerg_gym/PandaWallSlide-v0", "cerg_gym/PandaWipe-v0", "cerg_gym/PandaPush-v0"):

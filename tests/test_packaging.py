@@ -1,0 +1,35 @@
+"""The installed package claims one top-level name, ``cerg_gym``: the repository's envs/ and training/
+folders install as ``cerg_gym.envs`` and ``cerg_gym.training``, so a user's own ``envs`` and ``training``
+packages keep working beside it."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+
+SCRIPT = textwrap.dedent("""
+    import envs, training  # the user's own packages, first on the path
+    assert envs.OWN and training.OWN
+    import gymnasium as gym
+    import cerg_gym
+    env = cerg_gym.make("cerg_gym/TwoLinkWall-v0")
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(env.unwrapped.task_reference)
+    assert info["cerg"]["feasible"]
+    import cerg_gym.envs
+    gym.make("cerg_gym/PandaWallSlide-v0")  # registered by importing cerg_gym.envs
+    from cerg_gym.training.cli import main
+    assert envs.OWN and training.OWN and cerg_gym.envs is not envs
+    print("ok")
+""")
+
+
+def test_a_directory_with_its_own_envs_and_training_packages(tmp_path):
+    for name in ("envs", "training"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "__init__.py").write_text("OWN = True\n")
+    run = subprocess.run([sys.executable, "-c", SCRIPT], cwd=tmp_path, capture_output=True, text=True, timeout=300,
+                         env={"MUJOCO_GL": "egl", "PATH": "/usr/bin:/bin"})
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert run.stdout.strip().endswith("ok")
