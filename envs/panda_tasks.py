@@ -57,11 +57,15 @@ CONTROL_DT = 0.01  # [s], frame skip 10
 # steps below 2 / 432 s = 4.6 ms.
 PANDA_KP = (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)  # [N m/rad]
 PANDA_KD = (50.0, 50.0, 50.0, 50.0, 20.0, 20.0, 10.0)  # [N m s/rad]
-# Governor settings shared by the Panda tasks. Symplectic Euler on that loop is stable for steps up to
-# 4 ms at every sampled configuration (spectral radius 0.990 at 2 ms, 0.979 at 4 ms, 1.23 at 5 ms for
-# some), so the prediction runs at 2 ms; a 1 s horizon covers five time constants of the slowest pole,
-# the terminal closure bounds the rest. A task may shorten the horizon (PandaPush: 0.6 s).
-PANDA_GOVERNOR_DEFAULTS = {"horizon": 1.0, "prediction_dt": 0.002}
+# Governor settings shared by the Panda tasks. The prediction runs at the plant's own step, 1 ms: with the
+# same symplectic Euler at the same step it reproduces the plant's free motion sample for sample (and MuJoCo
+# detects contact at those very states), which the certification of free motion rests on (docs/contact.md,
+# A5). At 2 ms (stable up to 4 ms: spectral radius 0.990 at 2 ms) the predicted tool path strayed up to
+# about a millimetre from the plant's, enough for the adversary to graze the board with twice the contact
+# energy limit while the prediction had shown no contact. A 0.6 s horizon covers three time constants of
+# the slowest pole (joint 7, 0.19 s); the terminal closure bounds the rest (on the scripted wall slide a
+# 1 s horizon changed nothing: first contact and success on the same steps).
+PANDA_GOVERNOR_DEFAULTS = {"horizon": 0.6, "prediction_dt": PHYSICS_DT}
 
 HAND_FRAME = pm.HAND_BODY  # "panda_hand": the wall's probe and the wipe's eraser are fixed to it
 START_MARGIN = 0.05  # [rad] kept from the joint limits by the starts and by IK solutions

@@ -69,9 +69,10 @@ Controller and constraints
 ``controller="joint"`` (default; see :class:`envs.panda_tasks.PandaTaskEnv`): joint PD + gravity (paper
 eq. 4) with Franka's joint-impedance example gains, :data:`envs.panda_tasks.PANDA_KP` and ``PANDA_KD``
 (``Kp = [600, 600, 600, 600, 250, 150, 50] N m/rad``, ``Kd = [50, 50, 50, 50, 20, 20, 10] N m s/rad``;
-the damping and step-size analysis is there). The governor predicts at 2 ms over :data:`HORIZON` (0.6 s:
-three time constants of the slowest closed-loop pole, joint 7 at about 5 1/s; at 2 ms the pusher path
-differs from a 1 ms prediction by 1.4 mm after a hard 0.6 s transient).
+the damping and step-size analysis is there). The governor predicts at the plant's 1 ms step over the Panda
+tasks' 0.6 s horizon (:data:`envs.panda_tasks.PANDA_GOVERNOR_DEFAULTS`: three time constants of the slowest
+closed-loop pole, joint 7 at about 5 1/s; at 2 ms the pusher path differed from the plant's by 1.4 mm
+after a hard 0.6 s transient).
 ``controller="cartesian_impedance"``: the paper's ungoverned baseline on the pusher frame, with one of the
 two tunings of :data:`IMPEDANCE` selected by ``impedance=``: ``"gentle"`` (default), tuned for gentle
 pushing, or ``"slow"``, a slower tuning (the paper: the gentle one violates joint speed limits from distant
@@ -162,7 +163,6 @@ PUSHER = PointRef(pm.FLANGE_FRAME, (0.0, 0.0, PUSHER_LENGTH))
 TOOL_BODY = "pusher"  # the MuJoCo body of the pusher and the governor's tool frame (at PUSHER)
 PUSH_PITCH = np.radians(70.0)  # [rad], the rod's angle below the horizontal while pushing
 
-HORIZON = 0.6  # [s], the governor's prediction horizon (the module docstring)
 
 # The arm turned away from the tower, elbow up: far from every push pose in joint space.
 Q_DISTANT = np.array([-1.9, -0.3, 0.0, -1.6, 0.0, 1.4, 0.785])
@@ -366,7 +366,6 @@ class PandaPushEnv(PandaTaskEnv):
         self.table = keep_above(cover + ((PUSHER, PUSHER_RADIUS),), TABLE_TOP, "table")
         self._safety_spec = self._panda_safety_spec(
             robot, (self.face, self.face_arm), self._E_max, regions=(self.table,), delta_s=self.push_distance + 0.02,
-            horizon=HORIZON,
         )
 
     # ------------------------------------------------------------------ state

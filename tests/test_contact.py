@@ -262,3 +262,27 @@ def test_a_recovering_wrapper_says_so_on_the_plant():
     assert any(recovering for _, recovering in flags)
     assert flags[-1][0]  # certified again
 
+
+
+# The adversary's worst wipe episode (cerg-gym attack, energy objective) when the Panda's prediction ran at
+# 2 ms: the eraser lifts off, the free-motion certificate sees no contact ahead, and the plant, whose 1 ms
+# path strays from the 2 ms prediction by a fraction of a millimetre, grazes the board with twice the
+# contact energy limit.
+GRAZE = {"task": "cerg_gym/PandaWipe-v0", "seed": 0, "start": "paper", "steps": 600, "prefix": 214,
+         "program": {"kind": "limit_push", "delay": 41,
+                     "r1": [-0.33992932816208166, 1.8628, 2.9973, 0.0302, -2.9973, -0.1175, 2.9973],
+                     "r2": [-2.9973, 1.5701582600248654, 2.9973, -3.1718, 2.9973, 3.8525, 0.9653848841255614]}}
+
+
+def test_predicting_at_the_plants_step_keeps_a_graze_within_the_contact_limit():
+    """Assumption A5 on the plant: with the prediction at the physics step (the task's default) the
+    graze stays within the contact energy limit (at most 11.3 mJ here); at 2 ms (over the 1 s horizon it
+    was found with) it does not."""
+    from training import attack
+
+    limit = 0.0113 / 0.5  # the largest E_c of the episode over the task's E_max
+    at_plant_step = attack.replay(GRAZE)
+    at_2ms = attack.replay({**GRAZE, "governor": {"prediction_dt": 0.002, "horizon": 1.0}})  # as it was found
+    assert at_plant_step["contact_steps"] > 100 and at_2ms["contact_steps"] > 100
+    assert at_plant_step["max_energy_ratio_in_contact"] <= limit
+    assert at_2ms["max_energy_ratio_in_contact"] > 1.5 * limit

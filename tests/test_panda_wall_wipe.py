@@ -138,7 +138,7 @@ def test_spec_is_the_papers_setup(env):
     assert spec.law.kp == pt.PANDA_KP and spec.law.kd == pt.PANDA_KD
     config = spec.governor_config()
     assert config.E_max == spec.E_max and config.dt == 0.01
-    assert config.prediction_dt == 0.002 and config.horizon == 1.0
+    assert config.prediction_dt == spec.physics_dt == 0.001 and config.horizon == 0.6
 
 
 def test_plant_and_governor_model_of_the_arm_with_its_tool_agree(env):
