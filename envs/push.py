@@ -70,7 +70,7 @@ Controller and constraints
 eq. 4) with Franka's joint-impedance example gains, :data:`cerg_gym.envs.panda_tasks.PANDA_KP` and ``PANDA_KD``
 (``Kp = [600, 600, 600, 600, 250, 150, 50] N m/rad``, ``Kd = [50, 50, 50, 50, 20, 20, 10] N m s/rad``;
 the damping and step-size analysis is there). The governor predicts at the plant's 1 ms step over the Panda
-tasks' 0.6 s horizon (:data:`envs.panda_tasks.PANDA_GOVERNOR_DEFAULTS`: three time constants of the slowest
+tasks' 0.6 s horizon (:data:`cerg_gym.envs.panda_tasks.PANDA_GOVERNOR_DEFAULTS`: three time constants of the slowest
 closed-loop pole, joint 7 at about 5 1/s; at 2 ms the pusher path differed from the plant's by 1.4 mm
 after a hard 0.6 s transient).
 ``controller="cartesian_impedance"``: the paper's ungoverned baseline on the pusher frame, with one of the

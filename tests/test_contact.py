@@ -278,7 +278,7 @@ def test_predicting_at_the_plants_step_keeps_a_graze_within_the_contact_limit():
     """Assumption A5 on the plant: with the prediction at the physics step (the task's default) the
     graze stays within the contact energy limit (at most 11.3 mJ here); at 2 ms (over the 1 s horizon it
     was found with) it does not."""
-    from training import attack
+    from cerg_gym.training import attack
 
     limit = 0.0113 / 0.5  # the largest E_c of the episode over the task's E_max
     at_plant_step = attack.replay(GRAZE)
