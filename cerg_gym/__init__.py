@@ -2,7 +2,8 @@
 
 from cerg_gym.config import MODES, GovernorConfig
 from cerg_gym.constraints import Constraint, HalfSpace, JointRange, JointSpeed, JointTorque, SphereHalfSpace
-from cerg_gym.controllers import ControllerLaw, EndEffectorPD, JointPD
+from cerg_gym.backends import Backends
+from cerg_gym.controllers import ControllerLaw, EndEffectorPD, GovernedLaw, JointPD
 from cerg_gym.errors import CERGError, ConfigError, InputError, ModelError, UnsafeStateError
 from cerg_gym.governor import Evaluation, Governor, GovernorResult
 from cerg_gym.prediction import Predictor, ReferencePredictor, Trajectory
@@ -12,7 +13,7 @@ from cerg_gym.wrapper import CERGWrapper, make
 
 __all__ = [
     "MODES", "GovernorConfig", "Constraint", "HalfSpace", "JointRange", "JointSpeed", "JointTorque", "SphereHalfSpace",
-    "ControllerLaw", "EndEffectorPD", "JointPD", "CERGError", "ConfigError", "InputError", "ModelError",
+    "Backends", "ControllerLaw", "EndEffectorPD", "GovernedLaw", "JointPD", "CERGError", "ConfigError", "InputError", "ModelError",
     "UnsafeStateError", "Evaluation", "Governor", "GovernorResult", "Predictor", "ReferencePredictor",
     "Trajectory", "PointRef", "RobotModel", "SafetySpec", "CERGWrapper", "make",
 ]

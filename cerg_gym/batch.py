@@ -32,7 +32,8 @@ from cerg_gym.config import GovernorConfig
 from cerg_gym.constraints import Constraint, HalfSpace, SphereHalfSpace
 from cerg_gym.controllers import ControllerLaw
 from cerg_gym.errors import ConfigError, InputError
-from cerg_gym.governor import Evaluation, Governor, GovernorResult, Tick, default_predictor, governed_points
+from cerg_gym.backends import make_predictor
+from cerg_gym.governor import Evaluation, Governor, GovernorResult, Tick, governed_points
 from cerg_gym.prediction import Predictor
 from cerg_gym.robot import RobotModel
 
@@ -46,7 +47,7 @@ class BatchGovernor:
         nthread: threads of the shared default predictor's ``predict_batch`` (``None``: one per CPU;
             0 or 1: the calling thread). Ignored when ``predictor`` is given.
         predictor: a predictor to share (it must record the constrained points); defaults to
-            ``default_predictor`` with ``nthread``.
+            :func:`cerg_gym.backends.make_predictor` with ``nthread``.
 
     Attributes:
         governors: the members, in env order (each usable alone, e.g. to read ``v``).
@@ -70,7 +71,7 @@ class BatchGovernor:
         config = GovernorConfig() if config is None else config
         if predictor is None:
             constrained = tuple(hard) + tuple(soft) if config.mode != "erg" else tuple(hard)
-            predictor = default_predictor(robot, law, config, governed_points(constrained), nthread=nthread)
+            predictor = make_predictor(robot, law, config, governed_points(constrained), nthread=nthread)
         self.predictor = predictor
         self.governors = tuple(Governor(robot, law, hard, soft, config, predictor=predictor) for _ in range(count))
         self.robot, self.config = robot, config

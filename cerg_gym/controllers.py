@@ -1,4 +1,5 @@
-"""Prestabilising controller laws and their Lyapunov (energy) functions.
+"""Prestabilising controller laws and their Lyapunov (energy) functions: the interface a plant needs
+(:class:`ControllerLaw`), the one the governor needs on top (:class:`GovernedLaw`), and the paper's two laws.
 
 A law object is the single definition of the arm's low-level controller: the simulated plant applies
 ``torque`` at every physics step and the governor's predictor integrates the same ``torque``, so gains
@@ -14,7 +15,6 @@ from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
-import pinocchio as pin
 
 from cerg_gym.errors import ConfigError, ModelError
 from cerg_gym.robot import PointRef, RobotModel
@@ -34,7 +34,8 @@ def _positive_vector(name: str, value) -> tuple[float, ...]:
 
 
 class ControllerLaw(ABC):
-    """A law ``u = torque(robot, q, qd, v)`` that makes ``[v; 0]`` an equilibrium, with energy ``V``."""
+    """What a plant needs of a controller: a law ``u = torque(robot, q, qd, v)`` that makes ``[v; 0]`` an
+    equilibrium, and its energy ``V``."""
 
     @abstractmethod
     def torque(self, robot: RobotModel, q: np.ndarray, qd: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -48,11 +49,15 @@ class ControllerLaw(ABC):
     def check_robot(self, robot: RobotModel) -> None:
         """Raise ``ModelError`` when the gains do not fit the robot."""
 
-    # ---------------------------------------------------------------- what the governor needs
-    # Bounds over a sublevel set {x : V(x, v) <= E}, each affine in sqrt(E): |quantity| <= offset + slope
-    # sqrt(E). The terminal closure of a finite horizon (at E = V(x_N, v)) and the certification in contact
-    # (at E = V(x, v) plus the energy a surface stores, docs/contact.md) read them; being affine in sqrt(E),
-    # the largest E a limit allows follows in closed form (Constraint.sublevel).
+
+class GovernedLaw(ControllerLaw):
+    """What the governor needs on top: bounds over a sublevel set ``{x : V(x, v) <= E}``, each affine in
+    ``sqrt(E)``: ``|quantity| <= offset + slope sqrt(E)``. The terminal closure of a finite horizon (at
+    ``E = V(x_N, v)``) and the certification in contact (at ``V(x, v)`` plus the energy a surface stores,
+    ``docs/contact.md``) read them; being affine in ``sqrt(E)``, the largest ``E`` a limit allows follows in
+    closed form (``Constraint.sublevel``). A law without them (the impedance baseline,
+    :class:`cerg_gym.impedance.CartesianImpedance`) runs on a plant but cannot be governed."""
+
     def speed_slope(self, robot: RobotModel) -> np.ndarray:
         """``|qd_i| <= slope_i sqrt(E)`` [rad/s/sqrt(J)] in the set, shape (n,): ``qd_i^2 / (2 (M^-1)_ii)
         <= 1/2 qd' M qd <= E``."""
@@ -69,13 +74,13 @@ class ControllerLaw(ABC):
         (len(points),), NaN where the law does not bound it."""
 
     @abstractmethod
-    def torque_bound(self, robot: RobotModel, v: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    def torque_bound(self, robot: RobotModel, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``|u_i| <= offset_i + slope_i sqrt(E)`` in the set: ``(offset [N m], slope [N m/sqrt(J)])``,
-        shapes (n,); ``None`` when the law bounds no torque."""
+        shapes (n,)."""
 
 
 @dataclass(frozen=True)
-class JointPD(ControllerLaw):
+class JointPD(GovernedLaw):
     """Joint-space PD with gravity compensation (paper eq. 4), energy eq. 5.
 
     ``u = -Kp (q - v) - Kd qd + g(q)``, ``V = 1/2 qd' M(q) qd + 1/2 (q - v)' Kp (q - v)``.
@@ -146,7 +151,7 @@ class JointPD(ControllerLaw):
 
 
 @dataclass(frozen=True)
-class EndEffectorPD(ControllerLaw):
+class EndEffectorPD(GovernedLaw):
     """End-effector PD with gravity compensation (paper Sec. 5.1).
 
     ``u = -kp J(q)' (f(q) - f(v)) - Kd qd + g(q)``, ``V = 1/2 qd' M qd + 1/2 kp |f(q) - f(v)|^2``,
@@ -197,88 +202,3 @@ class EndEffectorPD(ControllerLaw):
         kd = np.broadcast_to(self._kd, (robot.n,))
         reach = robot.point_reach(self.point)
         return robot.gravity_bound.copy(), np.sqrt(2.0 * (self.kp * reach**2 + kd**2 * robot.inverse_mass_bound))
-
-
-@dataclass(frozen=True)
-class CartesianImpedance(ControllerLaw):
-    """Cartesian impedance control with null-space posture (Albu-Schaeffer, Ott and Hirzinger 2003).
-
-    The paper's hardware baseline, a torque-level law *not* governed by the CERG. Its reference is the
-    same joint reference ``v`` as the governed controller's: the pose target is the pose of ``frame`` at
-    ``v`` and the null-space posture is ``v`` itself.
-
-    ``u = J' (K e - D J qd) + N (Kn (v - q) - Dn qd) + C(q, qd) qd + g(q)``, with ``e`` the pose error
-    (position; orientation as the rotation vector of ``R_d R'``), ``J`` the frame's (6, n) Jacobian and
-    ``N = I - J' J#'`` the dynamically consistent null-space projector, ``J# = M^-1 J' (J M^-1 J')^-1``.
-    Energy: ``1/2 qd' M qd + 1/2 e' K e + 1/2 (q - v)' Kn (q - v)``, the kinetic energy plus the law's
-    virtual springs.
-
-    Args:
-        frame: the controlled frame.
-        translational_stiffness [N/m], rotational_stiffness [N m/rad] > 0.
-        translational_damping [N s/m], rotational_damping [N m s/rad] > 0.
-        nullspace_stiffness [N m/rad], nullspace_damping [N m s/rad] > 0.
-    """
-
-    frame: str
-    translational_stiffness: float
-    rotational_stiffness: float
-    translational_damping: float
-    rotational_damping: float
-    nullspace_stiffness: float = 10.0
-    nullspace_damping: float = 3.0
-    _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
-
-    def __post_init__(self) -> None:
-        for name in ("translational_stiffness", "rotational_stiffness", "translational_damping",
-                     "rotational_damping", "nullspace_stiffness", "nullspace_damping"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise ConfigError(f"{name} must be a positive finite gain, got {value!r}")
-
-    def check_robot(self, robot: RobotModel) -> None:
-        robot.frame_id(self.frame)
-
-    def _stiffness(self) -> np.ndarray:
-        return np.repeat([self.translational_stiffness, self.rotational_stiffness], 3)
-
-    def _target(self, robot, v) -> tuple[np.ndarray, np.ndarray]:
-        # v is held over many physics steps: keep the pose of the last one
-        key = (id(robot), v.tobytes())
-        if self._cache.get("key") != key:
-            self._cache.update(key=key, pose=robot.frame_pose(v, self.frame))
-        return self._cache["pose"]
-
-    def _pose_error(self, robot, q, v) -> np.ndarray:
-        rotation, position = robot.frame_pose(q, self.frame)
-        target_rotation, target_position = self._target(robot, np.asarray(v, dtype=float))
-        return np.concatenate([target_position - position, pin.log3(target_rotation @ rotation.T)])
-
-    def torque(self, robot, q, qd, v):
-        jacobian = robot.frame_jacobian(q, self.frame)  # (6, n)
-        error = self._pose_error(robot, q, v)
-        damping = np.repeat([self.translational_damping, self.rotational_damping], 3)
-        wrench = self._stiffness() * error - damping * (jacobian @ qd)
-        mass = robot.mass(q)
-        inverse_mass = np.linalg.inv(mass)
-        task_inertia_inverse = jacobian @ inverse_mass @ jacobian.T
-        consistent_inverse = inverse_mass @ jacobian.T @ np.linalg.pinv(task_inertia_inverse, rcond=1e-6)
-        nullspace = np.eye(robot.n) - jacobian.T @ consistent_inverse.T
-        posture = self.nullspace_stiffness * (v - q) - self.nullspace_damping * qd
-        return jacobian.T @ wrench + nullspace @ posture + robot.bias(q, qd)
-
-    def energy(self, robot, q, qd, v):
-        error = self._pose_error(robot, q, v)
-        offset = q - v
-        return float(0.5 * qd @ robot.mass(q) @ qd + 0.5 * error @ (self._stiffness() * error)
-                     + 0.5 * self.nullspace_stiffness * offset @ offset)
-
-    # the impedance baseline is never governed: it bounds nothing, so no constraint can be closed with it
-    def joint_offset_slope(self, robot):
-        return None
-
-    def point_offset_slopes(self, robot, points):
-        return np.full(len(points), np.nan)
-
-    def torque_bound(self, robot, v):
-        return None

@@ -13,11 +13,11 @@ certifying a candidate on a prediction made elsewhere: :class:`cerg_gym.batch.Ba
 many governors' candidates in one batch between the halves. The certification is the same either way:
 every applied ``v`` has ``Delta >= 0`` on a prediction from the measured state under that ``v``.
 
-Speed (DESIGN §5) without changing what is certified: the default predictor is the compiled chain kernel
-where the law allows it (``default_predictor``); ``V(x, v)`` and ``V(x_N, v)`` come with the prediction
-when the predictor records them; the margins reduce the trajectory once per constraint
-(``Constraint.maxima``), all in one compiled call for a JointPD law (``cerg_gym.fast_margins``, the same
-``Margin`` bit for bit); the navigation field is kept while ``v`` and ``r`` do not change.
+Speed without changing what is certified (``docs/design.md``): the governor is given its predictor and
+its margin reductions by :class:`cerg_gym.backends.Backends` (by default the compiled chain kernel and the
+fused margins where the law and constraints allow, the same numbers as the readable path); ``V(x, v)`` and
+``V(x_N, v)`` come with the prediction when the predictor records them; the navigation field is kept while
+``v`` and ``r`` do not change.
 
 Contact (``docs/contact.md``): the prediction knows no contact, so it certifies the hard constraints only
 while nothing can be touched. In ``cerg`` mode the margin is ``max(min(Delta_h, Delta_s), Delta_E)``:
@@ -44,16 +44,14 @@ from typing import Sequence
 
 import numpy as np
 
+from cerg_gym.backends import DEFAULT, Backends, MarginBackend
 from cerg_gym.config import GovernorConfig
 from cerg_gym.constraints import Constraint, HalfSpace, SphereHalfSpace, SublevelBound
-from cerg_gym.controllers import ControllerLaw, JointPD
-from cerg_gym import chain_kernel
+from cerg_gym.controllers import ControllerLaw, GovernedLaw
 from cerg_gym.errors import ConfigError, ModelError
-from cerg_gym.fast_margins import FusedMargin
-from cerg_gym.fast_prediction import ChainPredictor, RolloutPredictor
-from cerg_gym.margins import Margin, compose, energy_capacity, energy_margin, sublevel_bounds, trajectory_margin
+from cerg_gym.margins import Margin, compose, energy_capacity, energy_margin
 from cerg_gym.navigation import attraction, energy_weight, hard_repulsion, soft_repulsion
-from cerg_gym.prediction import Predictor, ReferencePredictor, Trajectory
+from cerg_gym.prediction import Predictor, Trajectory
 from cerg_gym.robot import PointRef, RobotModel
 
 
@@ -166,35 +164,6 @@ class Tick:
     recovering: bool = False
 
 
-def default_predictor(
-    robot: RobotModel, law: ControllerLaw, config: GovernorConfig, points, nthread: int | None = 1
-) -> Predictor:
-    """The predictor ``config.predictor`` asks for, at ``config.prediction_dt`` over ``config.horizon``.
-
-    ``"auto"`` takes the fastest one that supports the law: the compiled :class:`ChainPredictor` (JointPD
-    on a revolute chain, with numba), else the native :class:`RolloutPredictor` (JointPD on a robot built
-    from a file), else the :class:`ReferencePredictor`. ``"rollout"`` insists on the MuJoCo rollout.
-    ``"chain"`` insists on the compiled kernel. ``nthread`` is the native predictors' thread count for
-    ``predict_batch``.
-    """
-    dt, steps = config.prediction_dt, config.prediction_steps
-    native = isinstance(law, JointPD) and robot.source is not None
-    if config.predictor == "rollout" and not native:
-        raise ConfigError(f"the rollout predictor needs a JointPD law on a robot built from a file, got {law!r}")
-    if config.predictor == "chain":
-        if not chain_kernel.AVAILABLE:
-            raise ConfigError("the chain predictor needs numba, which is not importable here")
-        return ChainPredictor(robot, law, dt, steps, points, nthread=nthread)
-    if config.predictor == "auto" and isinstance(law, JointPD) and chain_kernel.AVAILABLE:
-        try:
-            return ChainPredictor(robot, law, dt, steps, points, nthread=nthread)
-        except ModelError:  # not a revolute chain: the next predictor down
-            pass
-    if config.predictor == "rollout" or (config.predictor == "auto" and native):
-        return RolloutPredictor(robot, law, dt, steps, points, nthread=nthread)
-    return ReferencePredictor(robot, law, dt, steps, points)
-
-
 def governed_points(constraints: Sequence[Constraint]) -> list[PointRef]:
     """The points a predictor must record for ``constraints`` (``Constraint.points``), in order."""
     return list(dict.fromkeys(point for c in constraints for point in c.points))
@@ -212,8 +181,10 @@ class Governor:
             the other parts that may touch it (the energy condition covers them; no field). Those with a
             ``stiffness`` add the energy they store to ``V``.
         config: parameters; ``config.mode`` selects cerg / erg / erg-strict.
-        predictor: a ``Predictor`` for ``law`` recording the points of every surface; defaults to
-            ``default_predictor`` (``config.predictor``) at ``config.prediction_dt`` over ``config.horizon``.
+        predictor: a ``Predictor`` for ``law`` recording the points of every surface (shared by a
+            :class:`~cerg_gym.batch.BatchGovernor`'s members); ``None`` builds one with ``backends``.
+        backends: the factories of the predictor and of the margin reductions
+            (:data:`cerg_gym.backends.DEFAULT`: the fastest that compute ``law`` and the constraints exactly).
     """
 
     def __init__(
@@ -224,8 +195,14 @@ class Governor:
         soft: Sequence[HalfSpace | SphereHalfSpace] = (),
         config: GovernorConfig | None = None,
         predictor: Predictor | None = None,
+        backends: Backends = DEFAULT,
     ) -> None:
         self.config = config = GovernorConfig() if config is None else config
+        if not isinstance(law, GovernedLaw):
+            raise ModelError(
+                f"{type(law).__name__} runs on a plant but cannot be governed: it bounds nothing over its energy's "
+                f"sublevel sets (a GovernedLaw does), so no constraint can be certified with it"
+            )
         if not hard:
             raise ConfigError("a governor needs at least one hard constraint (joint speed, say)")
         for surface in soft:
@@ -243,14 +220,13 @@ class Governor:
             constraint.check(robot, law)
         points = governed_points(self.hard_constraints + self.active_soft)
         if predictor is None:
-            predictor = default_predictor(robot, law, config, points)
+            predictor = backends.predictor(robot, law, config, points)
         missing = set(points) - set(predictor.points)
         if missing:
             raise ConfigError(f"the predictor does not record the constrained points {sorted(map(str, missing))}")
         self.predictor = predictor
-        # trajectory_margin of each list in one compiled call where it applies (same Margin, bit for bit)
-        self._fused_hard = FusedMargin.build(robot, law, self.hard_constraints)
-        self._fused_soft = FusedMargin.build(robot, law, self.active_soft)
+        self._hard_margin: MarginBackend = backends.margin(robot, law, self.hard_constraints)
+        self._soft_margin: MarginBackend = backends.margin(robot, law, self.active_soft)
         self._hard_labels = tuple(label for c in self.hard_constraints for label in c.labels(robot))
         self._compliant = tuple(s for s in self.active_soft if s.stiffness is not None)
         self._stored_cache: tuple[bytes, float] | None = None
@@ -300,12 +276,11 @@ class Governor:
             terminal_energy = (float(recorded[-1]) if recorded is not None
                                else law.energy(robot, trajectory.q[-1], trajectory.qd[-1], v))
         contact = bool(self.active_soft)
-        hard, bound = self._margin(self._fused_hard, self.hard_constraints, trajectory, v, terminal_energy,
-                                   config.kappa_h, bound=contact)
+        hard, bound = self._margin(self._hard_margin, trajectory, v, terminal_energy, config.kappa_h, bound=contact)
         if not contact:  # no surface to respect (erg, erg-strict, or none in the scene): free motion only
             return Evaluation(hard.value, hard.value, np.inf, np.inf, f"hard:{hard.binding}", energy, 0.0, np.inf, "",
                               trajectory)
-        soft, _ = self._margin(self._fused_soft, self.active_soft, trajectory, v, terminal_energy, config.kappa_s)
+        soft, _ = self._margin(self._soft_margin, trajectory, v, terminal_energy, config.kappa_s)
         stored = self.stored_energy(q)
         budget = energy + stored  # W = V + S: no passive contact makes it grow while v is constant
         limit, limit_binding = config.E_max * (1.0 - config.margin), "E_max"
@@ -331,18 +306,11 @@ class Governor:
             self._stored_cache = (key, float(sum(s.stored_energy(self.robot, q) for s in self._compliant)))
         return self._stored_cache[1]
 
-    def _margin(self, fused, constraints, trajectory, v, terminal_energy, kappa,
+    def _margin(self, backend: MarginBackend, trajectory, v, terminal_energy, kappa,
                 bound: bool = False) -> tuple[Margin, SublevelBound | None]:
-        """``trajectory_margin`` of ``constraints`` and, with ``bound``, their ``sublevel_bounds`` at ``v``:
-        by ``fused`` (their :class:`FusedMargin`, or ``None``) when it applies to this trajectory, else the
-        readable path; the same numbers either way. The robustness margin ``config.margin`` is then taken
-        off: ``kappa (min(-c) - margin)``."""
-        fused_result = fused(trajectory, v, terminal_energy, kappa, bound) if fused is not None else None
-        if fused_result is None:
-            margin = trajectory_margin(self.robot, self.law, constraints, trajectory, v, terminal_energy, kappa)
-            sublevel = sublevel_bounds(self.robot, self.law, constraints, v) if bound else None
-        else:
-            margin, sublevel = fused_result
+        """The margin of one constraint list by its ``backend`` (and, with ``bound``, its sublevel bound at
+        ``v``), less the robustness margin ``config.margin``: ``kappa (min(-c) - margin)``."""
+        margin, sublevel = backend(trajectory, v, terminal_energy, kappa, bound)
         if self.config.margin:
             margin = Margin(margin.value - kappa * self.config.margin, margin.binding, margin.at_terminal)
         return margin, sublevel

@@ -11,7 +11,7 @@ inverse kinematics, staging and contact measurement.
   :class:`~cerg_gym.spec.SafetySpec` and picks the start configuration;
 * :func:`panda_robot_with_tool`: the governor's Panda carrying a rigid tool defined once in the MuJoCo
   scene, written as an extra fixed link into a derived copy of the Panda URDF (so ``robot.source``
-  describes the model exactly and the native :class:`~cerg_gym.fast_prediction.RolloutPredictor`, which
+  describes the model exactly and the native :class:`~cerg_gym.prediction.rollout.RolloutPredictor`, which
   compiles its own model from that file, still matches); the link's frame is the tool's working point,
   the frame the Cartesian impedance controls;
 * :func:`solve_ik`: damped least squares for a point's position, optionally with a tool-axis direction or
@@ -34,7 +34,8 @@ import numpy as np
 import pinocchio as pin
 
 from cerg_gym.constraints import Constraint, HalfSpace, JointRange, JointSpeed, JointTorque, SphereHalfSpace
-from cerg_gym.controllers import CartesianImpedance, ControllerLaw, JointPD
+from cerg_gym.controllers import ControllerLaw, JointPD
+from cerg_gym.impedance import CartesianImpedance
 from cerg_gym.errors import ConfigError, InputError, ModelError
 from cerg_gym.robot import PointRef, RobotModel
 from cerg_gym.spec import SafetySpec

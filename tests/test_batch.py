@@ -151,7 +151,7 @@ def test_a_stream_yields_every_row_once_as_predict_does(wall_spec, nthread, rows
 
 
 def test_a_stream_raises_a_thread_s_error_instead_of_waiting(wall_spec, monkeypatch):
-    from cerg_gym import chain_kernel
+    from cerg_gym.prediction import chain_kernel
 
     spec, (q0, _) = wall_spec
     batch = BatchGovernor.from_spec(spec, 1, nthread=2)

@@ -13,16 +13,18 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from cerg_gym import GovernorConfig, HalfSpace, JointSpeed, JointTorque
+from cerg_gym import ConfigError, GovernorConfig, HalfSpace, JointSpeed, JointTorque
 from cerg_gym.controllers import EndEffectorPD, JointPD
 from cerg_gym.errors import InputError, ModelError
-from cerg_gym import chain_kernel
-from cerg_gym.fast_prediction import ChainPredictor, RolloutPredictor, chain_parameters
+from cerg_gym.backends import SlowPathWarning, make_predictor
+from cerg_gym.prediction import chain_kernel
+from cerg_gym.prediction.chain import ChainPredictor, chain_parameters
+from cerg_gym.prediction.rollout import RolloutPredictor
 from cerg_gym.margins import trajectory_margin
 from cerg_gym.prediction import ReferencePredictor
 from cerg_gym.robot import PointRef, RobotModel
 from cerg_gym.envs import panda_model as pm
-from cerg_gym.governor import Governor, default_predictor
+from cerg_gym.governor import Governor
 from cerg_gym.envs.two_link import Q_START, Q_TASK, TOOL, WALL_X, build_two_link_robot, two_link_law
 
 Q_TOL = 1e-8  # [rad]
@@ -378,8 +380,23 @@ def test_chain_kernel_refuses_what_it_cannot_integrate(rr, tmp_path):
         ChainPredictor(slider, JointPD(kp=10.0, kd=2.0), 0.001, 10)
     # the default falls back to a predictor that can (here the MuJoCo rollout, the robot has its file)
     config = GovernorConfig(prediction_dt=0.001, horizon=0.01)
-    assert isinstance(default_predictor(slider, JointPD(kp=10.0, kd=2.0), config, ()), RolloutPredictor)
-    assert isinstance(default_predictor(rr, two_link_law("joint"), config, (TOOL,)), ChainPredictor)
+    assert isinstance(make_predictor(slider, JointPD(kp=10.0, kd=2.0), config, ()), RolloutPredictor)
+    assert isinstance(make_predictor(rr, two_link_law("joint"), config, (TOOL,)), ChainPredictor)
+
+
+def test_a_subclass_of_the_pd_law_is_predicted_by_the_reference_and_told_so(rr):
+    """The native predictors compute JointPD's own torque: a subclass that changes it must not reach them."""
+
+    class Softer(JointPD):
+        def torque(self, robot, q, qd, v):
+            return 0.5 * super().torque(robot, q, qd, v)
+
+    config = GovernorConfig(prediction_dt=0.001, horizon=0.01)
+    with pytest.warns(SlowPathWarning, match="Softer"):
+        predictor = make_predictor(rr, Softer(kp=16.0, kd=10.0), config, (TOOL,))
+    assert isinstance(predictor, ReferencePredictor)
+    with pytest.raises(ConfigError, match="JointPD"):
+        make_predictor(rr, Softer(kp=16.0, kd=10.0), GovernorConfig(prediction_dt=0.001, horizon=0.01, predictor="chain"), ())
 
 
 @needs_numba
@@ -395,16 +412,16 @@ def test_chain_kernel_works_without_a_robot_file(rr):
 @needs_numba
 def test_chain_kernel_refuses_a_model_it_would_predict_wrongly(rr, monkeypatch):
     """The construction check compares one kernel step with Pinocchio: a corrupted parameter is caught."""
-    from cerg_gym import fast_prediction
+    from cerg_gym.prediction import chain as chain_module
 
-    real = fast_prediction.chain_parameters
+    real = chain_module.chain_parameters
 
     def corrupted(robot, law, points):
         params = [np.array(p) for p in real(robot, law, points)]
         params[3] = params[3] * 1.01  # the link masses
         return tuple(params)
 
-    monkeypatch.setattr(fast_prediction, "chain_parameters", corrupted)
+    monkeypatch.setattr(chain_module, "chain_parameters", corrupted)
     with pytest.raises(ModelError, match="disagree"):
         ChainPredictor(rr, two_link_law("joint"), 0.001, 10)
 

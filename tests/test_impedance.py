@@ -17,7 +17,8 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
-from cerg_gym.controllers import CartesianImpedance, JointPD  # noqa: E402
+from cerg_gym.controllers import JointPD  # noqa: E402
+from cerg_gym.impedance import CartesianImpedance  # noqa: E402
 from cerg_gym.errors import ConfigError, ModelError  # noqa: E402
 from cerg_gym.wrapper import CERGWrapper  # noqa: E402
 from cerg_gym.envs import push, wall_slide, wipe  # noqa: E402
@@ -92,8 +93,9 @@ def test_the_plant_runs_the_impedance_law_and_reports_its_energy(envs, name):
 
 @pytest.mark.parametrize("name", sorted(CLASSES))
 def test_a_governor_refuses_an_impedance_controlled_env(envs, name):
-    """The CERG closes the joint range with the law's joint-offset bound, which the impedance lacks."""
-    with pytest.raises(ModelError, match="CartesianImpedance bounds no joint offset"):
+    """The CERG certifies with the law's bounds over its energy's sublevel sets, which the impedance lacks
+    (it is a ControllerLaw, not a GovernedLaw)."""
+    with pytest.raises(ModelError, match="CartesianImpedance runs on a plant but cannot be governed"):
         CERGWrapper(envs[name])
 
 

@@ -22,7 +22,8 @@ from hypothesis import strategies as st
 
 from cerg_gym import ConfigError, GovernorConfig, HalfSpace, JointRange, JointSpeed, JointTorque, RobotModel
 from cerg_gym.config import MODES, PREDICTORS
-from cerg_gym.governor import Governor, default_predictor
+from cerg_gym.backends import make_predictor
+from cerg_gym.governor import Governor
 from cerg_gym.prediction import ReferencePredictor
 from cerg_gym.envs.two_link import TOOL, URDF_PATH, WALL_X, two_link_law
 
@@ -42,7 +43,7 @@ PROPERTY = settings(max_examples=25, deadline=None, derandomize=True,
 @lru_cache(maxsize=None)
 def native(kind: str, dt: float, horizon: float):
     """The fast predictor ``kind`` (``"auto"``: what a governor picks by default; ``"rollout"``: MuJoCo's)."""
-    return default_predictor(ROBOT, LAW, GovernorConfig(prediction_dt=dt, horizon=horizon, predictor=kind), [TOOL])
+    return make_predictor(ROBOT, LAW, GovernorConfig(prediction_dt=dt, horizon=horizon, predictor=kind), [TOOL])
 
 
 @lru_cache(maxsize=None)

@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 
 from cerg_gym import GovernorConfig, HalfSpace, JointRange, JointSpeed, JointTorque, SphereHalfSpace
-from cerg_gym import chain_kernel
+from cerg_gym.backends import CompiledMargin, ReadableMargin, SlowPathWarning, make_margin
+from cerg_gym.prediction import chain_kernel
 from cerg_gym.controllers import JointPD
-from cerg_gym.fast_margins import FusedMargin
-from cerg_gym.fast_prediction import ChainPredictor
+from cerg_gym.margins.fused import FusedMargin
+from cerg_gym.prediction.chain import ChainPredictor
 from cerg_gym.governor import Governor
 from cerg_gym.margins import sublevel_bounds, trajectory_margin
 from cerg_gym.prediction import ReferencePredictor, Trajectory
@@ -61,14 +62,6 @@ def _reference_trajectories(panda, count, rng, steps=150):
         v = np.clip(q + rng.uniform(-0.5, 0.5, panda.n), panda.q_lower, panda.q_upper)
         qd = rng.uniform(-0.8, 0.8, panda.n) * panda.qd_max
         yield predictor.predict(q, qd, v), v
-
-
-def test_maxima_are_the_maxima_of_the_values_bit_for_bit(panda):
-    for trajectory, _ in _reference_trajectories(panda, 5, np.random.default_rng(0)):
-        for constraint in (*HARD, WALL):
-            np.testing.assert_array_equal(
-                constraint.maxima(panda, trajectory), np.max(constraint.values(panda, trajectory), axis=0)
-            )
 
 
 def test_the_vectorised_margin_is_the_per_sample_margin(panda):
@@ -128,12 +121,12 @@ def test_the_fused_margin_is_trajectory_margin_bit_for_bit(panda):
         if trial % 3 == 0:  # the same samples without the kernel's packed extremes and point block
             trajectory = Trajectory(trajectory.q, trajectory.qd, trajectory.u, trajectory.points, trajectory.dt)
         for constraints in lists:
-            fused = FusedMargin.build(panda, PANDA_LAW, constraints)
+            fused = FusedMargin(panda, PANDA_LAW, constraints)
             for energy in (None, 0.0, -1.0, float(rng.uniform(0.01, 50.0)), float(trajectory.energy[-1])
                            if trajectory.energy is not None else 3.0):
                 blocks = []
                 for constraint in constraints:
-                    blocks.append(-constraint.maxima(panda, trajectory))
+                    blocks.append(-np.max(constraint.values(panda, trajectory), axis=0))
                     if energy is not None:
                         blocks.append(-constraint.terminal(panda, PANDA_LAW, v, energy))
                 every = np.concatenate(blocks)
@@ -159,21 +152,30 @@ def test_the_fused_margin_leaves_a_non_finite_prediction_to_the_per_sample_path(
     v = np.zeros(7)
     diverging = chain.predict(v, np.full(7, 1e150), v)  # overflows within a few steps
     assert not diverging.extremes.finite
-    assert FusedMargin.build(panda, PANDA_LAW, (*HARD, WALL))(diverging, v, 0.1, 2.0) is None
+    assert FusedMargin(panda, PANDA_LAW, (*HARD, WALL))(diverging, v, 0.1, 2.0) is None
+    margin, _ = make_margin(panda, PANDA_LAW, (*HARD, WALL))(diverging, v, 0.1, 2.0)  # the readable path's
+    assert margin.value == -np.inf
     governor = Governor(panda, PANDA_LAW, HARD, (WALL,), GovernorConfig(horizon=0.8), predictor=chain)
     evaluation = governor.evaluate_trajectory(v, np.full(7, 1e150), v, diverging)
     assert evaluation.delta_hard == -np.inf and evaluation.delta < 0.0
 
 
-def test_the_fused_margin_applies_only_to_what_it_reproduces(panda):
+def test_the_fused_margin_applies_only_to_what_it_reproduces_and_says_when_not(panda):
     from cerg_gym.controllers import EndEffectorPD
 
     class Tightened(JointSpeed):  # a subclass may change any method: not fused
         pass
 
-    assert FusedMargin.build(panda, PANDA_LAW, ()) is None
-    assert FusedMargin.build(panda, PANDA_LAW, (JointSpeed(), Tightened())) is None
-    assert FusedMargin.build(panda, EndEffectorPD(pm.TCP, kp=100.0, kd=10.0), HARD) is None
+    class MyPD(JointPD):
+        pass
+
+    assert isinstance(make_margin(panda, PANDA_LAW, HARD), CompiledMargin)
+    assert isinstance(make_margin(panda, PANDA_LAW, ()), ReadableMargin)
+    assert isinstance(make_margin(panda, EndEffectorPD(pm.TCP, kp=100.0, kd=10.0), HARD), ReadableMargin)
+    with pytest.warns(SlowPathWarning, match="Tightened"):
+        assert isinstance(make_margin(panda, PANDA_LAW, (JointSpeed(), Tightened())), ReadableMargin)
+    with pytest.warns(SlowPathWarning, match="MyPD"):
+        assert isinstance(make_margin(panda, MyPD(kp=PANDA_LAW.kp, kd=PANDA_LAW.kd), HARD), ReadableMargin)
 
 
 @needs_numba

@@ -106,7 +106,6 @@ def test_sphere_half_space_values_follow_the_spheres(wall_env, rng):
     for k in (0, 25, 50):
         expected = [(robot.position(trajectory.q[k], p)[0] + r - 0.2) / 0.05 for p, r in spheres]
         np.testing.assert_allclose(values[k], expected, atol=1e-12)
-    np.testing.assert_allclose(constraint.maxima(robot, trajectory), values.max(axis=0))
     np.testing.assert_allclose(constraint.steady_state(robot, q), constraint.depths(robot, q) / 0.05)
     # the terminal closure bounds the values over sampled states of the sublevel set {V <= E}
     energy = 0.2

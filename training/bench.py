@@ -54,7 +54,7 @@ def _versions() -> dict:
     import mujoco
     import pinocchio
 
-    from cerg_gym import chain_kernel
+    from cerg_gym.prediction import chain_kernel
 
     versions = {"python": platform.python_version(), "numpy": np.__version__, "mujoco": mujoco.__version__,
                 "pinocchio": pinocchio.__version__}

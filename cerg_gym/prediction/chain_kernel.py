@@ -12,7 +12,7 @@ taken about the world origin, so nothing is transformed between a body and its p
 
 * kinematics, base out: ``R_i = R_parent P_i Rz(q_i)``, joint origin ``o_i``, motion subspace
   ``s_i = (z_i, o_i x z_i)`` (``z_i`` the third column of ``R_i``: each joint frame is first turned so
-  that its axis is its local ``z``, ``fast_prediction.chain_parameters``), body velocity
+  that its axis is its local ``z``, ``cerg_gym.prediction.chain.chain_parameters``), body velocity
   ``V_i = V_parent + s_i qd_i`` and the velocity-product acceleration ``c_i = V_parent x s_i qd_i``;
 * per body: spatial inertia about the origin (``R_i Ib_i R_i'`` moved from the centre of mass), its
   momentum ``I_i V_i``, the velocity-product force ``V_i x* I_i V_i``, and the kinetic energy
@@ -417,5 +417,5 @@ def _rollout_batch(parent, placement_rotation, placement_translation, mass, leve
 def rollout_batch(params: tuple, qs: np.ndarray, qds: np.ndarray, vs: np.ndarray, dt: float,
                   out: np.ndarray, extremes: np.ndarray) -> None:
     """Run the kernel for a batch (B, n) of initial states and references: ``params`` from
-    ``fast_prediction.chain_parameters``; fills ``out`` (B, N + 1, columns) and ``extremes`` (B, 2, 3n)."""
+    ``cerg_gym.prediction.chain.chain_parameters``; fills ``out`` (B, N + 1, columns) and ``extremes`` (B, 2, 3n)."""
     _rollout_batch(*params, qs, qds, vs, dt, out, extremes)

@@ -17,7 +17,7 @@ from typing import Sequence
 import numpy as np
 
 from cerg_gym.constraints import Constraint, SublevelBound, concatenate_bounds
-from cerg_gym.controllers import ControllerLaw
+from cerg_gym.controllers import GovernedLaw
 from cerg_gym.prediction import Trajectory
 from cerg_gym.robot import RobotModel
 
@@ -39,7 +39,7 @@ class Margin:
 
 def trajectory_margin(
     robot: RobotModel,
-    law: ControllerLaw,
+    law: GovernedLaw,
     constraints: Sequence[Constraint],
     trajectory: Trajectory,
     v: np.ndarray,
@@ -49,21 +49,17 @@ def trajectory_margin(
     """``kappa * inf_tau(-c(x_hat(tau)))`` (eqs. 10 and 15) over every component of ``constraints``.
 
     ``terminal_energy`` is ``V(x_N, v)``; ``None`` skips the terminal closure (not the paper's guarantee).
-    Vectorised over the whole trajectory: each constraint gives its per-component maxima (or, when the
-    prediction holds a non-finite value, its full (N + 1, m) values, of which any non-finite column
-    counts as the worst violation); one ``argmin`` over all candidates picks the binding component,
-    the first in the order constraint by constraint, predicted samples before the terminal closure.
+    Vectorised over the whole trajectory: each constraint's (N + 1, m) values, of which a column holding
+    a non-finite value counts as the worst violation (a diverged prediction certifies nothing); one
+    ``argmin`` over all candidates picks the binding component, the first in the order constraint by
+    constraint, predicted samples before the terminal closure.
     """
     if not constraints:
         return Margin(np.inf, "", False)
-    finite = trajectory.extremes.finite
     blocks: list[tuple[np.ndarray, Constraint, bool]] = []
     for constraint in constraints:
-        if finite:
-            along = -constraint.maxima(robot, trajectory)  # (m,)
-        else:  # a diverged prediction certifies nothing: NaN or inf counts as the worst violation
-            values = constraint.values(robot, trajectory)
-            along = np.where(np.all(np.isfinite(values), axis=0), -np.max(values, axis=0), -np.inf)
+        values = constraint.values(robot, trajectory)  # (N + 1, m)
+        along = np.where(np.all(np.isfinite(values), axis=0), -np.max(values, axis=0), -np.inf)
         blocks.append((along, constraint, False))
         if terminal_energy is not None:
             blocks.append((-constraint.terminal(robot, law, v, terminal_energy), constraint, True))
@@ -78,7 +74,7 @@ def trajectory_margin(
 
 
 def sublevel_bounds(
-    robot: RobotModel, law: ControllerLaw, constraints: Sequence[Constraint], v: np.ndarray
+    robot: RobotModel, law: GovernedLaw, constraints: Sequence[Constraint], v: np.ndarray
 ) -> SublevelBound:
     """Every component's :class:`SublevelBound` at ``v``, constraint by constraint (labels in the order of
     ``Constraint.labels``)."""

@@ -1,12 +1,5 @@
-"""Closed-loop trajectory prediction from ``(x, v)`` with constant ``v`` (paper eq. 11).
-
-The predictor integrates the prestabilised arm ``M qdd + C qd + g = u(q, qd, v)`` with symplectic
-(semi-implicit) Euler, ``qd+ = qd + dt qdd(q, qd)``, ``q+ = q + dt qd+`` — the scheme MuJoCo's ``Euler``
-integrator uses, so with the plant's step the prediction reproduces the simulated free motion.
-
-``ReferencePredictor`` is the readable oracle on Pinocchio: a Python loop with one ``aba`` per step.
-Faster predictors implement the same ``Predictor`` interface and are tested against it.
-"""
+"""What every predictor shares: the ``Predictor`` interface, the ``Trajectory`` it returns, batches and
+streams of predictions (paper eq. 11: the closed loop from ``(x, v)`` under a constant ``v``)."""
 
 from __future__ import annotations
 
@@ -14,13 +7,19 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
-from types import MappingProxyType
 
 import numpy as np
 
 from cerg_gym.controllers import ControllerLaw
 from cerg_gym.errors import ConfigError, InputError
 from cerg_gym.robot import PointRef, RobotModel
+
+
+# The native predictors' construction check against Pinocchio: seeded states, relative tolerance on torques
+# and accelerations, absolute tolerance [m] on point positions.
+CHECK_STATES = 3
+CHECK_RTOL = 1e-7
+CHECK_POSITION_TOL = 1e-9
 
 
 @dataclass(frozen=True, eq=False)
@@ -186,19 +185,25 @@ class PredictionStream:
         self.close()
 
 
-class ReferencePredictor(Predictor):
-    """Symplectic Euler on Pinocchio, one Python iteration per step (the oracle)."""
+class RebuiltWhenUnpickled:
+    """Native predictors hold MuJoCo objects, compiled kernels and threads: a pickle keeps only the
+    constructor's arguments and an unpickled copy is built anew (in a SubprocVecEnv worker, say)."""
 
-    def predict(self, q, qd, v):
-        robot, law, dt, steps = self.robot, self.law, self.dt, self.steps
-        qs = np.empty((steps + 1, robot.n))
-        qds = np.empty_like(qs)
-        us = np.empty_like(qs)
-        qs[0], qds[0] = q, qd
-        for k in range(steps):
-            us[k] = law.torque(robot, qs[k], qds[k], v)
-            qds[k + 1] = qds[k] + dt * robot.forward_dynamics(qs[k], qds[k], us[k])
-            qs[k + 1] = qs[k] + dt * qds[k + 1]
-        us[steps] = law.torque(robot, qs[steps], qds[steps], v)
-        points = {p: np.array([robot.position(x, p) for x in qs]) for p in self.points}
-        return Trajectory(qs, qds, us, MappingProxyType(points), dt)
+    def __getstate__(self) -> dict:
+        return {
+            "robot": self.robot, "law": self.law, "dt": self.dt, "steps": self.steps,
+            "points": self.points, "nthread": self.nthread,
+        }
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(**state)
+
+
+def checked_rows(robot: RobotModel, x: np.ndarray, name: str) -> np.ndarray:
+    """``x`` as a contiguous float array of shape (B, n), B >= 1, or ``InputError`` naming ``name``."""
+    array = np.ascontiguousarray(x, dtype=float)
+    if array.ndim != 2 or array.shape[0] < 1 or array.shape[1] != robot.n:
+        raise InputError(f"{name} must have shape (B, {robot.n}) with B >= 1, got shape {array.shape}")
+    if not np.isfinite(array).all():
+        raise InputError(f"{name} must be finite, got {array}")
+    return array

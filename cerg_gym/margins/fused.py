@@ -20,7 +20,8 @@ path, where a non-finite value counts as the worst violation.
 
 Supported: the law exactly :class:`~cerg_gym.controllers.JointPD`; constraints exactly
 :class:`JointRange`, :class:`JointSpeed`, :class:`JointTorque`, :class:`HalfSpace`,
-:class:`SphereHalfSpace`. Anything else gives ``FusedMargin.build(...) is None`` and the readable path.
+:class:`SphereHalfSpace` (:data:`FUSED_KINDS`); :func:`cerg_gym.backends.make_margin` takes the readable
+path for anything else.
 """
 
 from __future__ import annotations
@@ -29,18 +30,19 @@ from typing import Sequence
 
 import numpy as np
 
-from cerg_gym import chain_kernel
+from cerg_gym.prediction import chain_kernel
 from cerg_gym.constraints import (
     Constraint, HalfSpace, JointRange, JointSpeed, JointTorque, SphereHalfSpace, SublevelBound,
 )
-from cerg_gym.controllers import ControllerLaw, JointPD
-from cerg_gym.margins import Margin
+from cerg_gym.controllers import JointPD
+from cerg_gym.margins.dsm import Margin
 from cerg_gym.prediction import Trajectory
 from cerg_gym.robot import RobotModel
 
 _RANGE, _SPEED, _TORQUE, _HALF_SPACE, _SPHERES = 0, 1, 2, 3, 4
 _KINDS = {JointRange: _RANGE, JointSpeed: _SPEED, JointTorque: _TORQUE, HalfSpace: _HALF_SPACE,
           SphereHalfSpace: _SPHERES}
+FUSED_KINDS = tuple(_KINDS)  # the constraint classes fused (exactly these: a subclass may change them)
 # rows of the constant table, each (n,): limits and the law's sublevel slopes (JointPD.joint_offset_slope,
 # speed_slope, the slope of torque_bound)
 _UPPER, _LOWER, _QD_MAX, _TAU_MAX, _RANGE_SLOPE, _SPEED_SLOPE, _TORQUE_SLOPE = range(7)
@@ -173,8 +175,8 @@ def _candidates(kinds, scales, extremes, v, gravity_v, table, block, point_index
 class FusedMargin:
     """``trajectory_margin(robot, law, constraints, ...)`` for one fixed ``constraints`` list, fused.
 
-    Build with :meth:`build` (``None`` when the law or a constraint is not supported, see the module).
-    Calling it returns the :class:`Margin`, or ``None`` for a non-finite prediction (take
+    Build it for a supported list (module docstring; :func:`cerg_gym.backends.make_margin` checks). Calling it
+    returns the :class:`Margin`, or ``None`` for a non-finite prediction (take
     ``trajectory_margin``'s per-sample path then).
     """
 
@@ -230,16 +232,6 @@ class FusedMargin:
         self._no_positions = np.zeros((len(self._surface_points), 3))  # read only with the sublevel bound
         self._no_block = np.zeros((1, 0, 3))
         self._no_bound = np.zeros(0)
-
-    @classmethod
-    def build(cls, robot: RobotModel, law: ControllerLaw, constraints: Sequence[Constraint]) -> FusedMargin | None:
-        """The fused margin of ``constraints``, or ``None`` when it does not apply (empty list, another law
-        or constraint type, or no numba)."""
-        if not chain_kernel.AVAILABLE or type(law) is not JointPD or not constraints:
-            return None
-        if any(type(c) not in _KINDS for c in constraints):
-            return None
-        return cls(robot, law, constraints)
 
     def __call__(self, trajectory: Trajectory, v: np.ndarray, terminal_energy: float | None, kappa: float,
                  bound: bool = False) -> tuple[Margin, SublevelBound | None] | None:

@@ -1,0 +1,147 @@
+"""The seam between the governor and its accelerators: which predictor and which margin reduction it runs.
+
+A :class:`~cerg_gym.governor.Governor` never chooses these itself; it is given :class:`Backends`, two
+factories (the defaults here, :data:`DEFAULT`):
+
+* :func:`make_predictor`: the predictor ``GovernorConfig.predictor`` asks for. ``"auto"`` takes the
+  fastest that computes the law exactly: the compiled :class:`~cerg_gym.prediction.chain.ChainPredictor`
+  (JointPD on a revolute chain), else the native :class:`~cerg_gym.prediction.rollout.RolloutPredictor`
+  (JointPD on a robot built from a file: trees, prismatic joints), else the readable
+  :class:`~cerg_gym.prediction.reference.ReferencePredictor`, which computes any law.
+* :func:`make_margin`: the reduction of a constraint list to its margin and sublevel bound, the compiled
+  :class:`~cerg_gym.margins.fused.FusedMargin` where it applies (JointPD and this package's five
+  constraints), else :class:`ReadableMargin`, the same numbers constraint by constraint.
+
+The native paths compute JointPD's law and these constraints' own formulas; a subclass may change them, so
+a subclass is never handed to them. It runs on the readable path instead, and a
+:class:`SlowPathWarning` says so.
+
+Both native predictors are kept: the chain kernel is the fast one (about 3x MuJoCo's step), the rollout
+covers the JointPD robots the kernel refuses (a tree, a prismatic joint) without a Python loop per step.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from typing import Callable, Protocol, Sequence
+
+import numpy as np
+
+from cerg_gym.config import GovernorConfig
+from cerg_gym.constraints import Constraint, SublevelBound
+from cerg_gym.controllers import ControllerLaw, JointPD
+from cerg_gym.errors import ConfigError, ModelError
+from cerg_gym.margins.dsm import Margin, sublevel_bounds, trajectory_margin
+from cerg_gym.margins.fused import FUSED_KINDS, FusedMargin
+from cerg_gym.prediction import Predictor, ReferencePredictor, Trajectory, chain_kernel
+from cerg_gym.prediction.chain import ChainPredictor
+from cerg_gym.prediction.rollout import RolloutPredictor
+from cerg_gym.robot import PointRef, RobotModel
+
+
+class SlowPathWarning(UserWarning):
+    """A law or constraint runs on the readable path where its base class would run natively (a subclass may
+    change what the native code computes)."""
+
+
+class MarginBackend(Protocol):
+    """Reduces a fixed constraint list: ``(trajectory, v, terminal_energy, kappa, bound)`` to the margin
+    ``kappa * inf(-c)`` over the trajectory and the terminal closure at ``terminal_energy`` (``None``: no
+    closure) and, with ``bound``, the components' :class:`SublevelBound` at ``v``."""
+
+    def __call__(self, trajectory: Trajectory, v: np.ndarray, terminal_energy: float | None, kappa: float,
+                 bound: bool = False) -> tuple[Margin, SublevelBound | None]: ...
+
+
+class ReadableMargin:
+    """:class:`MarginBackend` constraint by constraint (:func:`~cerg_gym.margins.dsm.trajectory_margin`,
+    :func:`~cerg_gym.margins.dsm.sublevel_bounds`): any law, any constraint."""
+
+    def __init__(self, robot: RobotModel, law: ControllerLaw, constraints: Sequence[Constraint]) -> None:
+        self.robot, self.law, self.constraints = robot, law, tuple(constraints)
+
+    def __call__(self, trajectory, v, terminal_energy, kappa, bound=False):
+        margin = trajectory_margin(self.robot, self.law, self.constraints, trajectory, v, terminal_energy, kappa)
+        return margin, (sublevel_bounds(self.robot, self.law, self.constraints, v) if bound else None)
+
+
+class CompiledMargin:
+    """:class:`MarginBackend` by :class:`FusedMargin`, with :class:`ReadableMargin` for a prediction that is
+    not finite (where a non-finite value must count as the worst violation, sample by sample)."""
+
+    def __init__(self, robot: RobotModel, law: JointPD, constraints: Sequence[Constraint]) -> None:
+        self.fused = FusedMargin(robot, law, constraints)
+        self.readable = ReadableMargin(robot, law, constraints)
+
+    def __call__(self, trajectory, v, terminal_energy, kappa, bound=False):
+        result = self.fused(trajectory, v, terminal_energy, kappa, bound)
+        return self.readable(trajectory, v, terminal_energy, kappa, bound) if result is None else result
+
+
+def _warn_subclass(thing: object, base: type, path: str) -> None:
+    if isinstance(thing, base) and type(thing) is not base:
+        warnings.warn(f"{type(thing).__name__} is a subclass of {base.__name__}, which the {path} computes as "
+                      f"{base.__name__}'s own; it runs on the readable path instead (slower)", SlowPathWarning,
+                      stacklevel=4)
+
+
+def make_margin(robot: RobotModel, law: ControllerLaw, constraints: Sequence[Constraint]) -> MarginBackend:
+    """The margin backend of ``constraints`` under ``law``: :class:`CompiledMargin` where it applies (the law
+    exactly :class:`JointPD`, each constraint exactly one of the fused kinds, numba importable), else
+    :class:`ReadableMargin`, with a :class:`SlowPathWarning` when a subclass is the reason."""
+    exact = (chain_kernel.AVAILABLE and type(law) is JointPD and constraints
+             and all(type(c) in FUSED_KINDS for c in constraints))
+    if exact:
+        return CompiledMargin(robot, law, constraints)
+    if chain_kernel.AVAILABLE:
+        _warn_subclass(law, JointPD, "compiled margin")
+        for constraint in constraints:
+            for kind in FUSED_KINDS:
+                _warn_subclass(constraint, kind, "compiled margin")
+    return ReadableMargin(robot, law, constraints)
+
+
+def make_predictor(robot: RobotModel, law: ControllerLaw, config: GovernorConfig, points: Sequence[PointRef],
+                   nthread: int | None = 1) -> Predictor:
+    """The predictor ``config.predictor`` asks for, at ``config.prediction_dt`` over ``config.horizon``,
+    recording ``points``. ``"chain"`` and ``"rollout"`` insist on that native predictor (and need the law
+    to be exactly :class:`JointPD`), ``"reference"`` takes the readable one, ``"auto"`` the fastest that
+    applies (module docstring). ``nthread`` is the native predictors' thread count for ``predict_batch``."""
+    dt, steps = config.prediction_dt, config.prediction_steps
+    pd = type(law) is JointPD
+    if config.predictor in ("chain", "rollout") and not pd:
+        raise ConfigError(f"the {config.predictor} predictor computes a JointPD law exactly, got {law!r}")
+    if config.predictor == "rollout" and robot.source is None:
+        raise ConfigError("the rollout predictor compiles the robot's file, and this robot has none (robot.source)")
+    if config.predictor == "chain":
+        if not chain_kernel.AVAILABLE:
+            raise ConfigError("the chain predictor needs numba, which is not importable here")
+        return ChainPredictor(robot, law, dt, steps, points, nthread=nthread)
+    if config.predictor == "auto" and pd and chain_kernel.AVAILABLE:
+        try:
+            return ChainPredictor(robot, law, dt, steps, points, nthread=nthread)
+        except ModelError:  # not a revolute chain: the next predictor down
+            pass
+    if config.predictor == "rollout" or (config.predictor == "auto" and pd and robot.source is not None):
+        return RolloutPredictor(robot, law, dt, steps, points, nthread=nthread)
+    if config.predictor == "auto":
+        _warn_subclass(law, JointPD, "native predictors")
+    return ReferencePredictor(robot, law, dt, steps, points)
+
+
+@dataclass(frozen=True)
+class Backends:
+    """The factories a governor builds its accelerators with.
+
+    Attributes:
+        predictor: ``(robot, law, config, points) -> Predictor`` (default :func:`make_predictor`).
+        margin: ``(robot, law, constraints) -> MarginBackend`` (default :func:`make_margin`;
+            :class:`ReadableMargin` forces the readable path).
+    """
+
+    predictor: Callable[..., Predictor] = make_predictor
+    margin: Callable[[RobotModel, ControllerLaw, Sequence[Constraint]], MarginBackend] = make_margin
+
+
+DEFAULT = Backends()

@@ -1,0 +1,31 @@
+"""Hard and soft constraints as small classes on one tiny base (:mod:`cerg_gym.constraints.base`), one per
+module.
+
+Each constraint has ``m`` scalar components, each written as a *dimensionless* value ``c <= 0`` (the
+physical value divided by the constraint's scale). Every constraint gives
+
+* ``values(robot, trajectory)``: ``c`` at every predicted step, shape (N + 1, m), vectorised;
+* ``steady_state(robot, v)``: ``h_ss(v) = h(v, 0, g(v))`` (the equilibrium at ``v``), shape (m,);
+* ``repulsion(robot, v)``: unit vectors in joint space pointing into the admissible set, shape (m, n),
+  the directions of the repulsion fields (eqs. 9 and 18);
+* ``sublevel(robot, law, v)``: an upper bound ``c <= offset + slope sqrt(E)`` over the sublevel set
+  ``{x : V(x, v) <= E}`` (:class:`SublevelBound`), and ``terminal(robot, law, v, energy)`` its value at
+  one energy: the terminal closure of a finite horizon at ``E = V(x_N, v)``, and the certification in
+  contact at the current energy (``docs/contact.md``).
+
+``HalfSpace`` (one point) and ``SphereHalfSpace`` (spheres covering robot parts, the whole-arm form)
+keep the robot on one side of a plane; they are the constraints usable as soft, and may declare the
+surface's ``stiffness``, from which the energy it stores (and can give back) is counted. ``points`` names
+the robot points a constraint reads from the prediction.
+"""
+
+from cerg_gym.constraints.base import Constraint, SublevelBound, concatenate_bounds
+from cerg_gym.constraints.half_space import HalfSpace
+from cerg_gym.constraints.joint_range import JointRange
+from cerg_gym.constraints.joint_speed import JointSpeed
+from cerg_gym.constraints.joint_torque import JointTorque
+from cerg_gym.constraints.plane import project
+from cerg_gym.constraints.sphere_half_space import SphereHalfSpace
+
+__all__ = ["Constraint", "SublevelBound", "concatenate_bounds", "HalfSpace", "JointRange", "JointSpeed",
+           "JointTorque", "SphereHalfSpace", "project"]

@@ -1,0 +1,46 @@
+"""What the plane constraints share: the plane's checks, its projection, and a surface's spring energy."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cerg_gym.errors import ConfigError
+
+
+def project(points: np.ndarray, unit: np.ndarray) -> np.ndarray:
+    """``points . unit`` over the last axis, shape (..., 3) -> (...), as ``(x u0 + y u1) + z u2``.
+
+    Written out rather than ``points @ unit`` so the rounding is fixed and no BLAS kernel chooses an
+    order: the compiled margins (``cerg_gym.margins.fused``) form the same expression bit for bit.
+    """
+    return points[..., 0] * unit[0] + points[..., 1] * unit[1] + points[..., 2] * unit[2]
+
+
+def set_plane(surface) -> None:
+    """Check a plane constraint's ``normal``, ``offset`` [m] and ``scale`` [m] (errors name the class) and
+    store the normalised normal in ``normal`` (a tuple) and ``_unit`` (a read-only array)."""
+    kind = type(surface).__name__
+    normal = np.asarray(surface.normal, dtype=float)
+    if normal.shape != (3,) or not np.all(np.isfinite(normal)) or np.linalg.norm(normal) < 1e-9:
+        raise ConfigError(f"{kind} normal must be a non-zero finite 3-vector, got {surface.normal!r}")
+    if not np.isfinite(surface.offset):
+        raise ConfigError(f"{kind} offset must be finite [m], got {surface.offset!r}")
+    if not surface.scale > 0:
+        raise ConfigError(f"{kind} scale must be > 0 [m], got {surface.scale!r}")
+    stiffness = surface.stiffness
+    if stiffness is not None and (isinstance(stiffness, bool) or not (np.isfinite(stiffness) and stiffness > 0)):
+        raise ConfigError(f"{kind} stiffness must be None or a positive finite stiffness [N/m], got {stiffness!r}")
+    unit = normal / np.linalg.norm(normal)
+    unit.setflags(write=False)
+    object.__setattr__(surface, "normal", tuple(float(x) for x in unit))
+    object.__setattr__(surface, "offset", float(surface.offset))
+    object.__setattr__(surface, "stiffness", None if stiffness is None else float(stiffness))
+    object.__setattr__(surface, "_unit", unit)
+
+
+def spring_energy(stiffness: float | None, depth: float) -> float:
+    """``1/2 k max(depth, 0)^2`` [J]: what a surface of stiffness ``k`` [N/m] (``None``: none counted)
+    stores when pressed ``depth`` [m] in."""
+    if stiffness is None or not depth > 0:
+        return 0.0
+    return 0.5 * stiffness * depth * depth
