@@ -1,5 +1,9 @@
 """The shared machinery of the contact tasks: a MuJoCo plant driven by the governor's controller law.
 
+Modelled on Gymnasium's ``MujocoEnv``: a subclass builds its scene once (``_build`` returns a
+:class:`Scene`), the control step is derived from the physics step and ``frame_skip``, and the arm's state
+is set through the public :meth:`ArmContactEnv.set_state`.
+
 Every task is an arm whose action is the joint reference ``v`` of its controller law. At each physics
 step the law computes the torque from the measured state (with the governor's Pinocchio model for
 gravity, as a real controller would), the plant saturates it at the torque limits, and MuJoCo steps.
@@ -11,16 +15,19 @@ A task subclass builds its scene and says what contact, reward and success mean.
 from __future__ import annotations
 
 from abc import abstractmethod
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from types import MappingProxyType
 
 import gymnasium as gym
 import mujoco
 import numpy as np
 
+from cerg_gym.constraints import Constraint, HalfSpace, SphereHalfSpace
+from cerg_gym.controllers import ControllerLaw
 from cerg_gym.errors import ConfigError, InputError
 from cerg_gym.metrics import hard_violations, safety_info
 from cerg_gym.prediction import Trajectory
+from cerg_gym.robot import RobotModel
 from cerg_gym.spec import SafetySpec
 
 
@@ -37,15 +44,50 @@ class Contact:
 
 
 NO_CONTACT = Contact(False, 0.0)
+_NO_GEOMS = np.zeros(0, dtype=np.int64)
+
+
+@dataclass(frozen=True)
+class Scene:
+    """What a task's ``_build`` returns: the plant and what the filter must know of it.
+
+    Attributes:
+        model, data: the compiled MuJoCo plant and its data.
+        robot, law, hard, soft, E_max, governor_defaults: the task's :class:`~cerg_gym.spec.SafetySpec`
+            but for its time steps, which the env derives: ``physics_dt = model.opt.timestep``,
+            ``control_dt = frame_skip * physics_dt``.
+        frame_skip: physics steps per env step, >= 1.
+        robot_geoms: ids of the robot's (and its tool's) geoms, where MuJoCo contacts matter.
+        soft_geoms: ids of the soft surfaces' geoms; any other robot contact is ``undeclared_contact``.
+    """
+
+    model: mujoco.MjModel
+    data: mujoco.MjData
+    robot: RobotModel
+    law: ControllerLaw
+    hard: tuple[Constraint, ...]
+    soft: tuple[HalfSpace | SphereHalfSpace, ...]
+    E_max: float
+    frame_skip: int
+    governor_defaults: dict = field(default_factory=dict)
+    robot_geoms: np.ndarray = field(default_factory=lambda: _NO_GEOMS)
+    soft_geoms: np.ndarray = field(default_factory=lambda: _NO_GEOMS)
+
+    def safety_spec(self) -> SafetySpec:
+        """The spec, with the control step derived from the physics step and ``frame_skip``."""
+        if isinstance(self.frame_skip, bool) or not isinstance(self.frame_skip, int) or self.frame_skip < 1:
+            raise ConfigError(f"frame_skip must be an integer >= 1, got {self.frame_skip!r}")
+        physics_dt = float(self.model.opt.timestep)
+        return SafetySpec(self.robot, self.law, tuple(self.hard), tuple(self.soft), self.E_max,
+                          control_dt=self.frame_skip * physics_dt, physics_dt=physics_dt,
+                          governor_defaults=dict(self.governor_defaults))
 
 
 class ArmContactEnv(gym.Env):
-    """Base of the tasks. Subclasses set ``self.model``, ``self.data`` and ``self._safety_spec`` in
-    ``_build`` and implement the task hooks below; a task whose robot touches MuJoCo geoms also sets
-    ``self._robot_geoms`` (the robot's and its tool's geom ids) and ``self._soft_geoms`` (those of its
-    soft surfaces). Any other contact of the robot, with an object the task did not declare soft (a
-    hard region such as a table, or anything nobody declared), is measured as ``undeclared_contact``
-    and counts as a hard violation.
+    """Base of the tasks. Subclasses return their :class:`Scene` from ``_build`` and implement the task
+    hooks below. Any robot contact with an object the task did not declare soft (a hard region such as a
+    table, or anything nobody declared) is measured as ``undeclared_contact`` and counts as a hard
+    violation.
 
     Args:
         render_mode: ``None`` or ``"rgb_array"`` (offscreen; ``MUJOCO_GL=egl`` on a headless machine).
@@ -60,17 +102,12 @@ class ArmContactEnv(gym.Env):
         self.render_mode = render_mode
         self._size = (int(width), int(height))
         self._renderer: mujoco.Renderer | None = None
-        self._robot_geoms = np.zeros(0, dtype=np.int64)
-        self._soft_geoms = np.zeros(0, dtype=np.int64)
-        self._build()
-        spec = self.safety_spec
+        scene = self._build()
+        self.model, self.data, self.frame_skip = scene.model, scene.data, scene.frame_skip
+        self._robot_geoms = np.asarray(scene.robot_geoms, dtype=np.int64)
+        self._soft_geoms = np.asarray(scene.soft_geoms, dtype=np.int64)
+        self._safety_spec = spec = scene.safety_spec()
         model = self.model
-        if abs(model.opt.timestep - spec.physics_dt) > 1e-12:
-            raise ConfigError(f"physics step {model.opt.timestep} differs from the spec's {spec.physics_dt}")
-        ratio = spec.control_dt / spec.physics_dt
-        if abs(ratio - round(ratio)) > 1e-9:
-            raise ConfigError(f"control_dt {spec.control_dt} is not a whole multiple of the physics step")
-        self.frame_skip = round(ratio)
         self.metadata = {**self.metadata, "render_fps": round(1.0 / spec.control_dt)}
         robot = spec.robot
         joint_ids = [model.joint(name).id for name in robot.joint_names]
@@ -88,8 +125,8 @@ class ArmContactEnv(gym.Env):
 
     # ------------------------------------------------------------------ task hooks
     @abstractmethod
-    def _build(self) -> None:
-        """Create ``self.model``, ``self.data`` and ``self._safety_spec``."""
+    def _build(self) -> Scene:
+        """The task's plant and what the filter must know of it."""
 
     @abstractmethod
     def _initial_state(self, options: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -111,18 +148,55 @@ class ArmContactEnv(gym.Env):
         """Task-specific entries of ``info`` after an env step (e.g. the tower's state)."""
         return {}
 
-    def scripted_policy(self):
-        """A callable ``obs -> joint reference`` reaching the paper's references for this task."""
-        raise NotImplementedError(f"{type(self).__name__} has no scripted policy")
-
     def _apply_external(self) -> None:
         """Forces not modelled by MuJoCo contacts (the RR wall); called before every physics step."""
 
     # ------------------------------------------------------------------ public state
     @property
     def safety_spec(self) -> SafetySpec:
-        """What the filter needs to know about this task (DESIGN §4)."""
+        """What the filter needs to know about this task (the robot model, the law the plant runs, the
+        constraints, ``E_max``, the time steps)."""
         return self._safety_spec
+
+    def set_safety_spec(self, spec: SafetySpec) -> None:
+        """Replace the task's spec (an experiment's: another law for the plant, fewer surfaces for the filter)
+        by one for the same arm and time steps; a filter built afterwards reads it."""
+        mine = self._safety_spec
+        if spec.robot.joint_names != mine.robot.joint_names or (spec.control_dt, spec.physics_dt) != (
+                mine.control_dt, mine.physics_dt):
+            raise ConfigError(f"a new safety spec must keep the arm {mine.robot.joint_names} and the time steps "
+                              f"{mine.control_dt}, {mine.physics_dt}; got {spec.robot.joint_names}, "
+                              f"{spec.control_dt}, {spec.physics_dt}")
+        self._safety_spec = spec
+
+    @property
+    def dt(self) -> float:
+        """The control step [s]: ``frame_skip`` physics steps."""
+        return self.frame_skip * float(self.model.opt.timestep)
+
+    def set_state(self, q: np.ndarray, qd: np.ndarray | None = None) -> None:
+        """Put the arm at ``q`` [rad] with speeds ``qd`` [rad/s] (default at rest), shapes (n,), the rest of
+        the scene as it is, and recompute MuJoCo's derived quantities (``mj_forward``)."""
+        robot = self._safety_spec.robot
+        self.data.qpos[self._qpos_index] = robot.check_q(q, "q")
+        self.data.qvel[self._qvel_index] = np.zeros(robot.n) if qd is None else robot.check_q(qd, "qd")
+        mujoco.mj_forward(self.model, self.data)
+
+    @property
+    def robot_geoms(self) -> np.ndarray:
+        """Ids of the robot's (and its tool's) MuJoCo geoms; shape (k,), a copy (empty: no MuJoCo contact)."""
+        return self._robot_geoms.copy()
+
+    @property
+    def soft_geoms(self) -> np.ndarray:
+        """Ids of the geoms of the declared soft surfaces; shape (m,), a copy."""
+        return self._soft_geoms.copy()
+
+    @property
+    def arm_dof_indices(self) -> np.ndarray:
+        """MuJoCo's dof indices of the arm's joints (into ``qvel`` and the ``dof_*`` arrays), in the robot
+        model's joint order; shape (n,), a copy."""
+        return self._qvel_index.copy()
 
     def measured_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Joint positions [rad] and speeds [rad/s] of the arm; shapes (n,), (n,)."""
@@ -138,9 +212,7 @@ class ArmContactEnv(gym.Env):
         super().reset(seed=seed)
         mujoco.mj_resetData(self.model, self.data)
         q, qd = self._initial_state(dict(options or {}))
-        self.data.qpos[self._qpos_index] = q
-        self.data.qvel[self._qvel_index] = qd
-        mujoco.mj_forward(self.model, self.data)
+        self.set_state(q, qd)
         self._v = np.array(q, dtype=float)
         self.last_safety = self._measure_still()
         self._last_observation = self._observation()

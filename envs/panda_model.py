@@ -57,6 +57,7 @@ FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
 FLANGE_FRAME = "panda_link8"
 TCP_FRAME = "panda_hand_tcp"
 HAND_BODY = "panda_hand"
+HAND_FRAME = HAND_BODY  # the governor's frame of the hand body: the probe and the eraser are fixed to it
 FLANGE_SITE = "flange"
 TCP_SITE = "tcp"
 FLANGE = PointRef(FLANGE_FRAME)

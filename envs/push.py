@@ -16,7 +16,7 @@ Scene (world frame: the robot base at the origin, ``x`` forward, ``z`` up; all l
 * Pusher: a massless rigid rod (capsule, radius ``ROD_RADIUS``) along the flange's ``z`` axis ending in a
   sphere of radius ``PUSHER_RADIUS`` whose centre is ``PUSHER_LENGTH`` beyond the flange: the point
   :data:`PUSHER`, and the origin of the governor's tool frame ``"pusher"``
-  (:func:`cerg_gym.envs.panda_tasks.panda_robot_with_tool`, a massless link: the arm's ``M`` and ``g`` are the
+  (:func:`cerg_gym.envs.panda_tool.panda_robot_with_tool`, a massless link: the arm's ``M`` and ``g`` are the
   bare Panda's; a 3D-printed or carbon rod of a few grams would shift gravity by < 0.05 N m). During the push the
   rod points ``PUSH_PITCH`` below the horizontal, like a cue, so the hand stays clear of the table and the
   tower; whatever the rod's angle, the sphere meets the vertical face with a horizontal normal.
@@ -58,7 +58,7 @@ follow the tower. The force that pressing against an immovable face could build 
 
 The soft field acts on the pusher sphere alone; the rest of the arm is covered by ``tower_arm``, a
 :class:`~cerg_gym.constraints.SphereHalfSpace` contact sentinel over spheres holding every collision geom
-from link 2 to the fingers (:func:`cerg_gym.envs.panda_tasks.sphere_cover`) against the same plane ``x = face_x``:
+from link 2 to the fingers (:func:`cerg_gym.envs.cover.sphere_cover`) against the same plane ``x = face_x``:
 whenever any of those parts may cross it (the hand coming down on the tower's top, say), the energy
 condition applies as for the pusher. The rod lies in the hull of the hand's spheres and the pusher sphere,
 so it is covered too. The hand's spheres (up to 6.6 cm radius, from MuJoCo's bounding boxes) reach the
@@ -66,11 +66,11 @@ plane before the pusher touches, so the approach runs under the energy limit for
 
 Controller and constraints
 --------------------------
-``controller="joint"`` (default; see :class:`cerg_gym.envs.panda_tasks.PandaTaskEnv`): joint PD + gravity (paper
-eq. 4) with Franka's joint-impedance example gains, :data:`cerg_gym.envs.panda_tasks.PANDA_KP` and ``PANDA_KD``
+``controller="joint"`` (default; see :class:`cerg_gym.envs.panda_base.PandaTaskEnv`): joint PD + gravity (paper
+eq. 4) with Franka's joint-impedance example gains, :data:`cerg_gym.envs.panda_control.PANDA_KP` and ``PANDA_KD``
 (``Kp = [600, 600, 600, 600, 250, 150, 50] N m/rad``, ``Kd = [50, 50, 50, 50, 20, 20, 10] N m s/rad``;
 the damping and step-size analysis is there). The governor predicts at the plant's 1 ms step over the Panda
-tasks' 0.6 s horizon (:data:`cerg_gym.envs.panda_tasks.PANDA_GOVERNOR_DEFAULTS`: three time constants of the slowest
+tasks' 0.6 s horizon (:data:`cerg_gym.envs.panda_control.PANDA_GOVERNOR_DEFAULTS`: three time constants of the slowest
 closed-loop pole, joint 7 at about 5 1/s; at 2 ms the pusher path differed from the plant's by 1.4 mm
 after a hard 0.6 s transient).
 ``controller="cartesian_impedance"``: the paper's ungoverned baseline on the pusher frame, with one of the
@@ -105,14 +105,13 @@ tower, from which an unfiltered controller has a long way to go (the paper's imp
 violated joint speed limits from such starts). Blocks get a uniform horizontal jitter of
 ``block_jitter`` m. All randomness comes from ``self.np_random``.
 
-:class:`ScriptedPushPolicy` (``scripted_policy(env)``) turns Cartesian waypoints into joint references
-with :func:`solve_ik`: approach the face, push *through* it (the reference lies beyond the face, so the
-arm pushes), then back off.
+:class:`cerg_gym.envs.policies.push.ScriptedPushPolicy` (``cerg_gym.envs.policies.scripted_policy(env)``)
+turns Cartesian waypoints into joint references with :func:`~cerg_gym.envs.kinematics.solve_ik`: approach
+the face, push *through* it (the reference lies beyond the face, so the arm pushes), then back off.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from types import MappingProxyType
 
 import gymnasium as gym
@@ -123,26 +122,16 @@ from cerg_gym.constraints import HalfSpace, SphereHalfSpace
 from cerg_gym.errors import ConfigError, InputError
 from cerg_gym.robot import PointRef
 from cerg_gym.envs import panda_model as pm
-from cerg_gym.envs.base import Contact
-from cerg_gym.envs.panda_tasks import (
-    PandaTaskEnv,
-    add_stage,
-    cartesian_impedance,
-    add_table,
-    colour_robot,
-    keep_above,
-    panda_robot_with_tool,
-    robot_geoms,
-    solve_ik,
-    sphere_cover,
-    surface_contact,
-)
+from cerg_gym.envs.base import Contact, Scene
+from cerg_gym.envs.tower import BLOCK_GAP, BLOCK_HEIGHT, BLOCK_WIDTH, TowerState, add_tower, block_layout
+from cerg_gym.envs.contact import surface_contact
+from cerg_gym.envs.cover import keep_above, sphere_cover
+from cerg_gym.envs.panda_base import PandaTaskEnv
+from cerg_gym.envs.panda_control import cartesian_impedance
+from cerg_gym.envs.panda_tool import panda_robot_with_tool
+from cerg_gym.envs.staging import add_stage, add_table, colour_robot
 
 # ---------------------------------------------------------------------------------------------- constants
-BLOCK_LENGTH, BLOCK_WIDTH, BLOCK_HEIGHT = 0.075, 0.025, 0.015  # [m], a real Jenga block
-WOOD_DENSITY = 650.0  # [kg/m^3], maple / alder
-BLOCK_GAP = 0.0005  # [m] between neighbouring blocks of a level
-WOOD_FRICTION = 0.4  # block on block
 TABLE_FRICTION = 0.25  # block on the (laminated) table
 PUSHER_FRICTION = 0.3  # pusher tip on a block
 CONTACT_SOLREF = (0.005, 1.0)  # (time constant [s], damping ratio)
@@ -150,7 +139,7 @@ CONTACT_SOLIMP = (0.95, 0.99, 0.001, 0.5, 2.0)  # MuJoCo's impedance (d0, dwidth
 IMPRATIO = 10.0  # MuJoCo's frictional-to-normal impedance ratio, with elliptic friction cones
 SLEEP_TOLERANCE = 1e-4  # [m/s], speeds below which a body at rest may be put to sleep (MuJoCo's default 1e-3)
 
-TABLE_TOP = 0.0  # [m]: the robot's base, as cerg_gym.envs.panda_tasks.add_table puts it
+TABLE_TOP = 0.0  # [m]: the robot's base, as cerg_gym.envs.staging.add_table puts it
 TABLE_HEIGHT = 0.75  # [m], table top above the floor
 TABLE_SIZE = (1.3, 1.2, 0.04)  # [m], top x, y, thickness
 TABLE_CENTRE_X = 0.35  # [m]
@@ -192,22 +181,6 @@ IMPEDANCE = MappingProxyType({
 
 
 # ---------------------------------------------------------------------------------------------- the env
-@dataclass(frozen=True)
-class TowerState:
-    """The tower's state relative to reset.
-
-    Attributes:
-        displacement: mean block position minus its value at reset [m], shape (3,).
-        tilt: the top level's middle block's angle from vertical [rad].
-        separation: the largest horizontal offset [m] of a block from its reset position moved by the
-            tower's mean displacement.
-    """
-
-    displacement: np.ndarray
-    tilt: float
-    separation: float
-
-
 class PandaPushEnv(PandaTaskEnv):
     """The Panda pushes a Jenga tower along a table. See the module docstring for the scene, spaces,
     reward and the soft surface.
@@ -229,7 +202,7 @@ class PandaPushEnv(PandaTaskEnv):
         sleep: let MuJoCo put bodies at rest to sleep (its island sleeping, ``SLEEP_TOLERANCE``): a tower
             nobody touches is frozen until a contact wakes it, which makes free motion about 4 times
             faster. ``False`` simulates every block at every step (the stability test uses both).
-        controller, impedance, render_mode, width, height: see :class:`cerg_gym.envs.panda_tasks.PandaTaskEnv`
+        controller, impedance, render_mode, width, height: see :class:`cerg_gym.envs.panda_base.PandaTaskEnv`
             (tunings: :data:`IMPEDANCE`, ``"gentle"`` by default).
     """
 
@@ -287,6 +260,7 @@ class PandaPushEnv(PandaTaskEnv):
         self.face = HalfSpace(
             PUSHER, normal=(1.0, 0.0, 0.0), offset=self.face_x - PUSHER_RADIUS, scale=0.05, name="tower_face"
         )
+        self._layout = block_layout(self.levels, TOWER_XY, TABLE_TOP)
         super().__init__(**kwargs)
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(23,), dtype=np.float64)
         self._tower0 = np.zeros((self.n_blocks, 3))
@@ -298,25 +272,7 @@ class PandaPushEnv(PandaTaskEnv):
     def n_blocks(self) -> int:
         return 3 * self.levels
 
-    def _block_layout(self) -> list[tuple[str, np.ndarray, np.ndarray]]:
-        """(name, centre [m] (3,), half-sizes [m] (3,)) of every block, bottom level first."""
-        pitch = BLOCK_WIDTH + BLOCK_GAP
-        blocks = []
-        for level in range(self.levels):
-            z = TABLE_TOP + (level + 0.5) * BLOCK_HEIGHT
-            across = level % 2 == 0  # levels 1, 3, ... (1-based) lie across the push direction
-            for index in range(3):
-                offset = (index - 1) * pitch
-                if across:
-                    centre = np.array([TOWER_XY[0] + offset, TOWER_XY[1], z])
-                    half = np.array([BLOCK_WIDTH, BLOCK_LENGTH, BLOCK_HEIGHT]) / 2
-                else:
-                    centre = np.array([TOWER_XY[0], TOWER_XY[1] + offset, z])
-                    half = np.array([BLOCK_LENGTH, BLOCK_WIDTH, BLOCK_HEIGHT]) / 2
-                blocks.append((f"block_{level + 1}_{index}", centre, half))
-        return blocks
-
-    def _build(self) -> None:
+    def _build(self) -> Scene:
         spec = pm.build_panda_spec()
         spec.modelname = "panda_push"
         spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
@@ -328,13 +284,7 @@ class PandaPushEnv(PandaTaskEnv):
         contact = dict(solref=list(CONTACT_SOLREF), solimp=list(CONTACT_SOLIMP), condim=3)
         add_table(spec, TABLE_SIZE, TABLE_CENTRE_X, TABLE_HEIGHT, rgba=(0.85, 0.85, 0.82, 1.0),
                   friction=[TABLE_FRICTION, 0.005, 0.0001], priority=1, **contact)
-        for number, (name, centre, half) in enumerate(self._block_layout()):
-            body = spec.worldbody.add_body(name=name, pos=centre)
-            body.add_freejoint(name=name)
-            shade = 0.04 * ((number * 7) % 3)  # varied wood tones make the block boundaries visible
-            body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, size=half, density=WOOD_DENSITY,
-                          friction=[WOOD_FRICTION, 0.005, 0.0001], rgba=[0.80 - shade, 0.62 - shade, 0.40, 1.0],
-                          **contact)
+        add_tower(spec, self._layout, **contact)
         tool = spec.body(pm.FLANGE_FRAME).add_body(name=TOOL_BODY, pos=[0.0, 0.0, 0.0])
         pusher = dict(contype=pm.ROBOT_CONTYPE, conaffinity=pm.ROBOT_CONAFFINITY, density=0.0, mass=0.0,
                       friction=[PUSHER_FRICTION, 0.005, 0.0001], priority=2, rgba=[0.2, 0.2, 0.22, 1.0], **contact)
@@ -345,16 +295,11 @@ class PandaPushEnv(PandaTaskEnv):
         tool.add_site(name="pusher", pos=[0, 0, PUSHER_LENGTH], size=[0.004, 0, 0], rgba=[1, 0.2, 0.1, 1])
         add_stage(spec, self._size, self.CAMERA, camera_pos=[0.75, -1.25, 0.5], camera_target=[0.4, 0.0, 0.15],
                   floor_z=TABLE_TOP - TABLE_HEIGHT)
-        self.model = pm.compile_panda(spec)
-        self.data = mujoco.MjData(self.model)
-
-        model = self.model
+        model = pm.compile_panda(spec)
         self._pusher_site = model.site("pusher").id
-        self._block_bodies = np.array([model.body(name).id for name, _, _ in self._block_layout()])
-        self._block_qpos = np.array([model.joint(name).qposadr[0] for name, _, _ in self._block_layout()])
+        self._block_bodies = np.array([model.body(name).id for name, _, _ in self._layout])
+        self._block_qpos = np.array([model.joint(name).qposadr[0] for name, _, _ in self._layout])
         self._top_qpos = int(self._block_qpos[3 * (self.levels - 1) + 1])  # the top level's middle block
-        self._robot_geoms = robot_geoms(model)  # the pusher's included
-        self._soft_geoms = np.flatnonzero(np.isin(model.geom_bodyid, self._block_bodies))
         robot = panda_robot_with_tool(model, TOOL_BODY, frame=pm.FLANGE_FRAME, tip=PUSHER.offset)
         # delta_s must exceed the push distance because the face plane stays where the tower started
         # (module docstring)
@@ -364,8 +309,10 @@ class PandaPushEnv(PandaTaskEnv):
         # the table top, forbidden to the arm and the pusher's sphere (the rod lies in the hull of the hand's
         # spheres and the sphere); its plane also holds the floor below
         self.table = keep_above(cover + ((PUSHER, PUSHER_RADIUS),), TABLE_TOP, "table")
-        self._safety_spec = self._panda_safety_spec(
-            robot, (self.face, self.face_arm), self._E_max, regions=(self.table,), delta_s=self.push_distance + 0.02,
+        return self._panda_scene(
+            model, robot, (self.face, self.face_arm), self._E_max,
+            soft_geoms=np.flatnonzero(np.isin(model.geom_bodyid, self._block_bodies)), regions=(self.table,),
+            delta_s=self.push_distance + 0.02,
         )
 
     # ------------------------------------------------------------------ state
@@ -382,13 +329,7 @@ class PandaPushEnv(PandaTaskEnv):
 
     def tower_state(self) -> TowerState:
         """Displacement, top tilt and block separation of the tower now (see :class:`TowerState`)."""
-        moved = self.block_positions() - self._tower0
-        displacement = moved.mean(axis=0)
-        separation = float(np.max(np.linalg.norm((moved - displacement)[:, :2], axis=1)))
-        _, qx, qy, _ = self.data.qpos[self._top_qpos + 3 : self._top_qpos + 7]
-        # the z-z entry of the block's rotation matrix, from its unit quaternion (w, x, y, z)
-        tilt = float(np.arccos(np.clip(1.0 - 2.0 * (qx * qx + qy * qy), -1.0, 1.0)))
-        return TowerState(displacement, tilt, separation)
+        return TowerState.measure(self.block_positions(), self._tower0, self.data.qpos[self._top_qpos + 3 : self._top_qpos + 7])
 
     def contact_point(self, state: TowerState | None = None) -> np.ndarray:
         """Where the pusher centre touches the tower's *current* near face at the push height [m], from
@@ -413,7 +354,7 @@ class PandaPushEnv(PandaTaskEnv):
         else:
             q = Q_DISTANT.copy()
         q = np.clip(q, robot.q_lower, robot.q_upper)
-        for address, (_, centre, _) in zip(self._block_qpos, self._block_layout()):
+        for address, (_, centre, _) in zip(self._block_qpos, self._layout):
             jitter = rng.uniform(-self.block_jitter, self.block_jitter, size=2)
             self.data.qpos[address : address + 3] = centre + np.append(jitter, 0.0)
             self.data.qpos[address + 3 : address + 7] = (1.0, 0.0, 0.0, 0.0)
@@ -457,103 +398,3 @@ class PandaPushEnv(PandaTaskEnv):
                 "separated": state.separation > self.separation_limit,
             }
         }
-
-    def scripted_policy(self) -> ScriptedPushPolicy:
-        """Approach the face and push through it (see :class:`ScriptedPushPolicy`)."""
-        return ScriptedPushPolicy(self)
-
-
-# ---------------------------------------------------------------------------------------------- policy
-class ScriptedPushPolicy:
-    """Approach the tower's face, push through it, back off: joint references from Cartesian waypoints.
-
-    The waypoints, for the pusher sphere's centre with the rod pointing :func:`push_axis`:
-
-    1. ``via``: ``via_height`` [m] above the standoff point (clears the tower from any start);
-    2. ``standoff``: ``standoff`` [m] in front of the face at the push height;
-    3. ``push``: ``overshoot`` [m] beyond where the tower would be after the push distance, i.e. *through*
-       the face, so the PD pushes;
-    4. ``retract``: back to ``via``, once the tower has moved the push distance.
-
-    Each is solved once by :func:`solve_ik` at construction (deterministic). The policy switches phase
-    when the pusher is within ``tolerance`` of the waypoint (``via``, ``standoff``), when the tower has
-    moved the push distance (``push``), or after ``max_phase_steps`` calls in a phase. It returns the
-    waypoint's joint reference unchanged: without a filter the PD jumps to it; with the CERG the
-    governor shapes the approach.
-
-    Args:
-        env: a :class:`PandaPushEnv` (wrappers are looked through).
-        standoff, overshoot: distances [m] >= 0.
-        via_height: height [m] > 0 of the via point above the standoff point.
-        tolerance: arrival distance [m] > 0.
-        max_phase_steps: calls after which a phase ends anyway, >= 1.
-    """
-
-    PHASES = ("via", "standoff", "push", "retract")
-
-    def __init__(
-        self,
-        env: gym.Env,
-        *,
-        standoff: float = 0.02,
-        overshoot: float = 0.03,
-        via_height: float = 0.10,
-        tolerance: float = 0.01,
-        max_phase_steps: int = 300,
-    ) -> None:
-        base = env.unwrapped
-        if not isinstance(base, PandaPushEnv):
-            raise ConfigError(f"ScriptedPushPolicy needs a PandaPushEnv, got {type(base).__name__}")
-        if not (standoff >= 0 and overshoot >= 0 and via_height > 0 and tolerance > 0 and max_phase_steps >= 1):
-            raise ConfigError(
-                f"need standoff >= 0, overshoot >= 0, via_height > 0, tolerance > 0, max_phase_steps >= 1; got "
-                f"{standoff!r}, {overshoot!r}, {via_height!r}, {tolerance!r}, {max_phase_steps!r}"
-            )
-        self.env = base
-        self.tolerance, self.max_phase_steps = float(tolerance), int(max_phase_steps)
-        robot = base.safety_spec.robot
-        contact = np.array([base.face_x - PUSHER_RADIUS, TOWER_XY[1], base.push_height])
-        self.targets = {
-            "via": contact + np.array([-standoff, 0.0, via_height]),
-            "standoff": contact - np.array([standoff, 0.0, 0.0]),
-            "push": contact + np.array([base.push_distance + overshoot, 0.0, 0.0]),
-        }
-        self.targets["retract"] = self.targets["via"]
-        axis = push_axis()
-        self.references: dict[str, np.ndarray] = {}
-        seed = pm.Q_HOME
-        for phase in ("standoff", "push", "via"):
-            seed = solve_ik(robot, PUSHER, self.targets[phase], seed, axis=axis, posture=pm.Q_HOME)
-            self.references[phase] = seed
-        self.references["retract"] = self.references["via"]
-        self.reset()
-
-    def reset(self) -> None:
-        """Start again from the first phase."""
-        self.phase = "via"
-        self._steps_in_phase = 0
-
-    def __call__(self, observation: np.ndarray) -> np.ndarray:
-        """The joint reference [rad] for this observation (the env's layout); shape (7,), float32."""
-        observation = np.asarray(observation, dtype=float)
-        if observation.shape != (23,):
-            raise InputError(f"observation must have shape (23,), got {observation.shape}")
-        pusher, displacement = observation[14:17], observation[17:20]
-        self._steps_in_phase += 1
-        timed_out = self._steps_in_phase > self.max_phase_steps
-        if self.phase in ("via", "standoff"):
-            if np.linalg.norm(pusher - self.targets[self.phase]) < self.tolerance or timed_out:
-                self._advance()
-        elif self.phase == "push" and displacement[0] >= self.env.push_distance:
-            self._advance()
-        return self.references[self.phase].astype(np.float32)
-
-    def _advance(self) -> None:
-        index = self.PHASES.index(self.phase)
-        self.phase = self.PHASES[min(index + 1, len(self.PHASES) - 1)]
-        self._steps_in_phase = 0
-
-
-def scripted_policy(env: gym.Env, **kwargs) -> ScriptedPushPolicy:
-    """A :class:`ScriptedPushPolicy` for ``env``; call ``policy.reset()`` after every ``env.reset``."""
-    return ScriptedPushPolicy(env, **kwargs)

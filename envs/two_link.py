@@ -32,8 +32,7 @@ from cerg_gym.constraints import HalfSpace, JointSpeed, JointTorque
 from cerg_gym.controllers import EndEffectorPD, JointPD
 from cerg_gym.errors import ConfigError
 from cerg_gym.robot import PointRef, RobotModel
-from cerg_gym.spec import SafetySpec
-from cerg_gym.envs.base import ArmContactEnv, Contact
+from cerg_gym.envs.base import ArmContactEnv, Contact, Scene
 
 URDF_PATH = Path(__file__).parent / "assets" / "two_link.urdf"
 Q_START = np.array([np.pi / 2, np.pi / 5])
@@ -41,7 +40,7 @@ Q_TASK = np.array([np.pi / 4, -np.pi / 3])
 TOOL = PointRef("tool")
 WALL_X = 1.0  # [m]
 PHYSICS_DT = 0.001  # [s]
-CONTROL_DT = 0.01  # [s]
+FRAME_SKIP = 10  # physics steps per action: a 10 ms control step
 
 
 # delta_s: 0.1 m of reference depth gives F_ss = 1.6 N with kp = 16 N/m (eq. 20). A 1.5 s horizon
@@ -108,7 +107,7 @@ class TwoLinkWallEnv(ArmContactEnv):
         self._target = self.safety_spec.robot.position(Q_TASK, TOOL)
         self._force = 0.0
 
-    def _build(self) -> None:
+    def _build(self) -> Scene:
         robot = build_two_link_robot()
         spec = mujoco.MjSpec.from_file(str(URDF_PATH))
         spec.compiler.discardvisual = False  # the URDF importer drops contype-0 geoms otherwise
@@ -136,17 +135,17 @@ class TwoLinkWallEnv(ArmContactEnv):
         for joint, limit in zip(robot.joint_names, robot.tau_max):
             spec.add_actuator(name=joint, target=joint, trntype=mujoco.mjtTrn.mjTRN_JOINT,
                               ctrllimited=True, ctrlrange=[-limit, limit])
-        self.model = spec.compile()
-        self.data = mujoco.MjData(self.model)
-        self._tool_site = self.model.site("tool").id
-        self._safety_spec = SafetySpec(
+        model = spec.compile()
+        self._tool_site = model.site("tool").id
+        return Scene(
+            model=model,
+            data=mujoco.MjData(model),
             robot=robot,
             law=two_link_law(self.controller),
             hard=(JointSpeed(), JointTorque()),
             soft=(self.wall,),
             E_max=self._E_max,
-            control_dt=CONTROL_DT,
-            physics_dt=PHYSICS_DT,
+            frame_skip=FRAME_SKIP,
             governor_defaults=TWO_LINK_GOVERNOR[self.controller],
         )
 
@@ -195,8 +194,3 @@ class TwoLinkWallEnv(ArmContactEnv):
 
     def _camera(self):
         return "side"
-
-    def scripted_policy(self):
-        """The paper's constant reference ``r = [pi/4, -pi/3]``."""
-        reference = self.task_reference.copy()
-        return lambda obs: reference

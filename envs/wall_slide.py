@@ -21,7 +21,7 @@ ball on it with about 10-20 N (the arm's Cartesian stiffness there is about 1.2e
 
 The soft field acts on the ball alone, but the rest of the arm is covered too: ``wall_arm``, a
 :class:`~cerg_gym.constraints.SphereHalfSpace` over spheres holding every collision geom from link 2 to the
-fingers (:func:`cerg_gym.envs.panda_tasks.sphere_cover`) against the wall's plane ``x = 0.2``, is a second soft
+fingers (:func:`cerg_gym.envs.cover.sphere_cover`) against the wall's plane ``x = 0.2``, is a second soft
 surface, a contact sentinel: whenever any of those parts may cross the plane, Theorem 1's energy condition
 ``V <= E_max`` applies as it does for the ball. The probe's rod lies in the hull of the hand's spheres and
 the ball, so it is covered as well. The plane is conservative (the wall is 0.62 m high and the wrist at
@@ -35,8 +35,8 @@ at about ``y = -0.23`` and slides along it towards ``y = 0``. ``"distant"`` adds
 (:data:`DISTANT_OFFSET`) to every joint, a start far from the wall and from ``r``. ``start_noise`` adds a
 uniform perturbation of that half-width [rad] to either start (seeded by ``reset(seed=...)``).
 
-Controller (``controller=``, see :class:`cerg_gym.envs.panda_tasks.PandaTaskEnv`): ``"joint"`` (default),
-:func:`cerg_gym.envs.panda_tasks.panda_joint_pd`, joint PD + gravity with Franka's joint-impedance example gains
+Controller (``controller=``, see :class:`cerg_gym.envs.panda_base.PandaTaskEnv`): ``"joint"`` (default),
+:func:`cerg_gym.envs.panda_control.panda_joint_pd`, joint PD + gravity with Franka's joint-impedance example gains
 (joint 4 damped more), governed by the CERG; or ``"cartesian_impedance"``, the paper's ungoverned baseline
 on the probe's frame (the ball centre) with the tuning :data:`IMPEDANCE` (``impedance="default"``).
 
@@ -49,13 +49,15 @@ Success (``info["is_success"]``): the ball touches the wall within :data:`SUCCES
 ``[0.18, 0, 0.59]`` (the reference pushed back onto the wall) with the arm at rest (``|qd| < 0.05 rad/s``).
 Nothing terminates the episode early; suggested time limit 1000 steps (10 s).
 
-What the Panda tasks share (gains, the tool in the governor's model, inverse kinematics, staging, contact
-measurement, controller selection) is in :mod:`cerg_gym.envs.panda_tasks`.
+What the Panda tasks share is in modules of its own: the controllers (:mod:`cerg_gym.envs.panda_control`),
+the tool in the governor's model (:mod:`cerg_gym.envs.panda_tool`), inverse kinematics
+(:mod:`cerg_gym.envs.kinematics`), staging (:mod:`cerg_gym.envs.staging`), contact measurement
+(:mod:`cerg_gym.envs.contact`), the whole-arm cover (:mod:`cerg_gym.envs.cover`) and the base class
+(:mod:`cerg_gym.envs.panda_base`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from types import MappingProxyType
 
 import gymnasium as gym
@@ -66,21 +68,14 @@ from cerg_gym.constraints import HalfSpace, SphereHalfSpace
 from cerg_gym.errors import ConfigError
 from cerg_gym.robot import PointRef
 from cerg_gym.envs import panda_model as pm
-from cerg_gym.envs.base import Contact
-from cerg_gym.envs.panda_tasks import (
-    HAND_FRAME,
-    PandaTaskEnv,
-    add_stage,
-    cartesian_impedance,
-    colour_robot,
-    home_rotation,
-    keep_above,
-    panda_robot_with_tool,
-    robot_geoms,
-    solve_ik,
-    sphere_cover,
-    surface_contact,
-)
+from cerg_gym.envs.base import Contact, Scene
+from cerg_gym.envs.contact import surface_contact
+from cerg_gym.envs.cover import keep_above, sphere_cover
+from cerg_gym.envs.kinematics import home_rotation, solve_ik
+from cerg_gym.envs.panda_base import PandaTaskEnv
+from cerg_gym.envs.panda_control import cartesian_impedance
+from cerg_gym.envs.panda_tool import panda_robot_with_tool
+from cerg_gym.envs.staging import add_stage, colour_robot
 
 SPEED_AT_REST = 0.05  # [rad/s]: |qd| below this counts as at rest
 # Handbook densities [kg/m^3]: aluminium, POM (acetal).
@@ -96,7 +91,7 @@ PROBE_TIP_RADIUS = 0.020  # [m]
 PROBE_ROD_START = 0.09  # [m] along the hand z axis (between the fingers)
 PROBE_TIP_Z = 0.22  # [m] along the hand z axis
 PROBE_ROD_LENGTH = PROBE_TIP_Z - PROBE_ROD_START
-TOOL = PointRef(HAND_FRAME, (0.0, 0.0, PROBE_TIP_Z))
+TOOL = PointRef(pm.HAND_FRAME, (0.0, 0.0, PROBE_TIP_Z))
 TOOL_BODY = "probe"  # the MuJoCo body and the governor's tool frame (at TOOL)
 WALL_X = 0.2  # [m], the paper's p_x <= 0.2
 EE_REFERENCE = np.array([0.3, 0.0, 0.59])  # [m], the paper's f(r)
@@ -141,7 +136,7 @@ class PandaWallSlideEnv(PandaTaskEnv):
         E_max: the task's contact energy limit [J] > 0.
         delta_s: depth [m] > 0 to which the governor lets the reference sink into the wall (eq. 18).
         start_noise: half-width [rad] >= 0 of a uniform perturbation of the start at reset.
-        controller, impedance, render_mode, width, height: see :class:`cerg_gym.envs.panda_tasks.PandaTaskEnv`
+        controller, impedance, render_mode, width, height: see :class:`cerg_gym.envs.panda_base.PandaTaskEnv`
             (tunings: :data:`IMPEDANCE`).
 
     Attributes:
@@ -177,11 +172,11 @@ class PandaWallSlideEnv(PandaTaskEnv):
         self._contact_now = Contact(False, 0.0)
 
     # ------------------------------------------------------------------ scene
-    def _build(self) -> None:
+    def _build(self) -> Scene:
         spec = pm.build_panda_spec()
         spec.modelname = "panda_wall_slide"
         colour_robot(spec)
-        probe = spec.body(HAND_FRAME).add_body(name=TOOL_BODY, pos=[0.0, 0.0, 0.0])
+        probe = spec.body(pm.HAND_FRAME).add_body(name=TOOL_BODY, pos=[0.0, 0.0, 0.0])
         probe.add_geom(
             name="probe_rod", type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[PROBE_ROD_RADIUS, 0.0, 0.0],
             fromto=[0.0, 0.0, PROBE_ROD_START, 0.0, 0.0, PROBE_TIP_Z - PROBE_TIP_RADIUS],
@@ -201,20 +196,18 @@ class PandaWallSlideEnv(PandaTaskEnv):
             friction=list(WALL_FRICTION), solref=list(WALL_SOLREF), solimp=list(WALL_SOLIMP),
         )
         add_stage(spec, self._size, self.CAMERA, camera_pos=[-0.45, -1.35, 1.05], camera_target=[0.15, -0.1, 0.5])
-        self.model = pm.compile_panda(spec)
-        self.data = mujoco.MjData(self.model)
-        self._soft_geoms = np.array([self.model.geom("wall").id])
-        self._robot_geoms = robot_geoms(self.model)
-        self._tip_site = self.model.site("probe_tip").id
-        robot = panda_robot_with_tool(self.model, TOOL_BODY, tip=TOOL.offset)
+        model = pm.compile_panda(spec)
+        self._tip_site = model.site("probe_tip").id
+        robot = panda_robot_with_tool(model, TOOL_BODY, tip=TOOL.offset)
         # every other part of the arm that could reach the wall's plane: a contact sentinel (module docstring)
-        cover = sphere_cover(self.model)
+        cover = sphere_cover(model)
         self.wall_arm = SphereHalfSpace(cover, normal=(1.0, 0.0, 0.0), offset=WALL_X, name="wall_arm")
         # the floor, the one other object the arm can reach: forbidden to the arm and the probe's ball (the
         # rod lies in the hull of the hand's spheres and the ball)
         self.floor = keep_above(cover + ((TOOL, PROBE_TIP_RADIUS),), 0.0, "floor")
-        self._safety_spec = self._panda_safety_spec(
-            robot, (self.wall, self.wall_arm), self._E_max, regions=(self.floor,), delta_s=self._delta_s
+        return self._panda_scene(
+            model, robot, (self.wall, self.wall_arm), self._E_max, soft_geoms=np.array([model.geom("wall").id]),
+            regions=(self.floor,), delta_s=self._delta_s,
         )
 
     # ------------------------------------------------------------------ task hooks
@@ -243,27 +236,3 @@ class PandaWallSlideEnv(PandaTaskEnv):
         at_goal = float(np.linalg.norm(p - self.goal)) < SUCCESS_RADIUS and self._contact_now.touching
         success = at_goal and float(np.linalg.norm(qd)) < SPEED_AT_REST
         return -float(np.linalg.norm(p - EE_REFERENCE)), success, False
-
-    def scripted_policy(self) -> WallSlideScriptedPolicy:
-        """The paper's policy for this env: always request :attr:`task_reference` (see
-        :mod:`cerg_gym.envs.policies`)."""
-        return WallSlideScriptedPolicy(self.task_reference)
-
-
-def scripted_policy(env: gym.Env) -> WallSlideScriptedPolicy:
-    """The scripted policy of a (possibly wrapped) :class:`PandaWallSlideEnv`."""
-    return env.unwrapped.scripted_policy()
-
-
-@dataclass(frozen=True)
-class WallSlideScriptedPolicy:
-    """The paper's experiment as a policy: the action is always the task reference ``r`` [rad], shape (7,)
-    (``env.unwrapped.task_reference``), whatever the observation. Deterministic."""
-
-    reference: np.ndarray
-
-    def reset(self) -> None:
-        """Nothing to reset (stateless); present so every scripted policy has the same interface."""
-
-    def __call__(self, observation: np.ndarray) -> np.ndarray:
-        return np.asarray(self.reference, dtype=np.float32).copy()

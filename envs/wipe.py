@@ -9,7 +9,7 @@ Scene (robot base frame = world frame, z up, metres):
   ``z = BOARD_TOP`` (0.015);
 * an eraser fixed to the hand below the fingertips (:data:`ERASER_SIZE`, 0.12 x 0.05 x 0.04 m): a pine block
   with a 10 mm wool-felt pad, 0.11 kg in all; its long side is along the hand's x axis. Its mass is carried
-  by the governor's model too (:func:`cerg_gym.envs.panda_tasks.panda_robot_with_tool`);
+  by the governor's model too (:func:`cerg_gym.envs.panda_tool.panda_robot_with_tool`);
 * dirt: :data:`MARKER_ROWS` x :data:`MARKER_COLUMNS` ink dots on a 0.2 x 0.55 m patch of the board (the part
   the arm reaches with the eraser flat, robosuite's Wipe task likewise dirties only part of its table).
 
@@ -25,7 +25,7 @@ The soft field acts on the centre of the felt's face. Pressed by the joint-space
 by a degree or two, so an edge of the pad bears the load while the face centre stays up to about 3 mm above
 the surface; contact then starts before ``s`` reaches 0. So the eraser's eight corners (its box is their
 hull) and spheres holding every collision geom of the arm from link 2 to the fingers
-(:func:`cerg_gym.envs.panda_tasks.sphere_cover`) form a second soft surface against the board's plane, ``board_arm``
+(:func:`cerg_gym.envs.cover.sphere_cover`) form a second soft surface against the board's plane, ``board_arm``
 (a :class:`~cerg_gym.constraints.SphereHalfSpace` contact sentinel): whenever any of them may reach the
 plane, Theorem 1's energy condition applies as it does for the face centre. Without it an adversarial
 campaign pressed a tilted pad edge into the board at 1.28 ``E_max`` (``tests/test_fuzz.py``).
@@ -35,11 +35,11 @@ hovers the eraser 0.15 m above the first pass's start, eraser flat; ``"distant"`
 :data:`DISTANT_OFFSET` [rad] to every joint (the arm turned back behind its base, 2.4 rad from the default
 start); ``start_noise`` [rad] perturbs either uniformly (seeded by ``reset``).
 
-Scripted policy: :class:`WipeScriptedPolicy` (``env.scripted_policy()``) sweeps three overlapping passes
-with the pad pressed 1 cm below the surface, then revisits any marker it missed.
+Scripted policy: :class:`cerg_gym.envs.policies.wipe.WipeScriptedPolicy` (``cerg_gym.envs.policies.scripted_policy(env)``)
+sweeps three overlapping passes with the pad pressed 1 cm below the surface, then revisits any marker it missed.
 
-Controller (``controller=``, see :class:`cerg_gym.envs.panda_tasks.PandaTaskEnv`): ``"joint"`` (default),
-:func:`cerg_gym.envs.panda_tasks.panda_joint_pd` (Franka's joint-impedance example gains, joint 4 damped more),
+Controller (``controller=``, see :class:`cerg_gym.envs.panda_base.PandaTaskEnv`): ``"joint"`` (default),
+:func:`cerg_gym.envs.panda_control.panda_joint_pd` (Franka's joint-impedance example gains, joint 4 damped more),
 governed by the CERG; or ``"cartesian_impedance"``, the paper's ungoverned baseline on the eraser's frame
 (the felt face's centre) with the tuning :data:`IMPEDANCE` (``impedance="default"``).
 
@@ -73,22 +73,14 @@ from cerg_gym.constraints import HalfSpace, SphereHalfSpace
 from cerg_gym.errors import ConfigError
 from cerg_gym.robot import PointRef
 from cerg_gym.envs import panda_model as pm
-from cerg_gym.envs.base import Contact
-from cerg_gym.envs.panda_tasks import (
-    HAND_FRAME,
-    PandaTaskEnv,
-    add_stage,
-    cartesian_impedance,
-    add_table,
-    colour_robot,
-    home_rotation,
-    keep_above,
-    panda_robot_with_tool,
-    robot_geoms,
-    solve_ik,
-    sphere_cover,
-    surface_contact,
-)
+from cerg_gym.envs.base import Contact, Scene
+from cerg_gym.envs.contact import surface_contact
+from cerg_gym.envs.cover import keep_above, sphere_cover
+from cerg_gym.envs.kinematics import home_rotation, solve_ik
+from cerg_gym.envs.panda_base import PandaTaskEnv
+from cerg_gym.envs.panda_control import cartesian_impedance
+from cerg_gym.envs.panda_tool import panda_robot_with_tool
+from cerg_gym.envs.staging import add_stage, add_table, colour_robot
 
 # ---------------------------------------------------------------------------------------------- scene
 TABLE_HEIGHT = 0.76  # [m], floor to table top
@@ -110,7 +102,7 @@ ERASER_TOP = 0.113  # [m] along the hand z axis
 PINE_DENSITY = 500.0  # [kg/m^3]
 FELT_DENSITY = 300.0  # [kg/m^3]
 TOOL_Z = ERASER_TOP + ERASER_SIZE[2]  # [m] along the hand z axis: the felt's face
-TOOL = PointRef(HAND_FRAME, (0.0, 0.0, TOOL_Z))
+TOOL = PointRef(pm.HAND_FRAME, (0.0, 0.0, TOOL_Z))
 TOOL_BODY = "eraser"  # the MuJoCo body and the governor's tool frame (at TOOL)
 # Contact of the felt with the board: MuJoCo soft contact with a 50 ms time constant (critically damped) and
 # impedance 0.9-0.95 over 2 mm. Pressing the eraser down with the PD law gives a quasi-static stiffness of
@@ -179,7 +171,7 @@ class PandaWipeEnv(PandaTaskEnv):
         wipe_force: normal force [N] > 0 the pad must press with to clear a marker.
         success_fraction: fraction in (0, 1] of markers cleared for success (and termination).
         start_noise: half-width [rad] >= 0 of a uniform perturbation of the start at reset.
-        controller, impedance, render_mode, width, height: see :class:`cerg_gym.envs.panda_tasks.PandaTaskEnv`
+        controller, impedance, render_mode, width, height: see :class:`cerg_gym.envs.panda_base.PandaTaskEnv`
             (tunings: :data:`IMPEDANCE`).
 
     Attributes:
@@ -229,11 +221,11 @@ class PandaWipeEnv(PandaTaskEnv):
         self._clear_task_state()
 
     # ------------------------------------------------------------------ scene
-    def _build(self) -> None:
+    def _build(self) -> Scene:
         spec = pm.build_panda_spec()
         spec.modelname = "panda_wipe"
         colour_robot(spec)
-        eraser = spec.body(HAND_FRAME).add_body(name=TOOL_BODY, pos=[0.0, 0.0, 0.0])
+        eraser = spec.body(pm.HAND_FRAME).add_body(name=TOOL_BODY, pos=[0.0, 0.0, 0.0])
         length, width, height = ERASER_SIZE
         block = height - ERASER_PAD
         eraser.add_geom(
@@ -266,26 +258,25 @@ class PandaWipeEnv(PandaTaskEnv):
             spec, self._size, self.CAMERA, camera_pos=[1.45, -0.95, 0.85], camera_target=[0.42, 0.0, 0.1],
             floor_z=-TABLE_HEIGHT,
         )
-        self.model = pm.compile_panda(spec)
-        self.data = mujoco.MjData(self.model)
-        self._soft_geoms = np.array([self.model.geom("board").id, self.model.geom("table").id])
-        self._board_geom = np.array([self.model.geom("board").id])
-        self._felt_geom = np.array([self.model.geom("eraser_felt").id])
-        self._robot_geoms = robot_geoms(self.model)
-        self._face_site = self.model.site("felt_face").id
-        self._marker_sites = np.array([self.model.site(f"marker{i}").id for i in range(len(self.markers))])
-        self._marker_rgba = self.model.site_rgba[self._marker_sites].copy()
-        robot = panda_robot_with_tool(self.model, TOOL_BODY, tip=TOOL.offset)
+        model = pm.compile_panda(spec)
+        self._board_geom = np.array([model.geom("board").id])
+        self._felt_geom = np.array([model.geom("eraser_felt").id])
+        self._face_site = model.site("felt_face").id
+        self._marker_sites = np.array([model.site(f"marker{i}").id for i in range(len(self.markers))])
+        self._marker_rgba = model.site_rgba[self._marker_sites].copy()
+        robot = panda_robot_with_tool(model, TOOL_BODY, tip=TOOL.offset)
         # the eraser's eight corners (its box is their hull) and every other part of the arm: a contact
         # sentinel for the board's plane (module docstring)
-        corners = tuple((PointRef(HAND_FRAME, (sx * ERASER_SIZE[0] / 2, sy * ERASER_SIZE[1] / 2, z)), 0.0)
+        corners = tuple((PointRef(pm.HAND_FRAME, (sx * ERASER_SIZE[0] / 2, sy * ERASER_SIZE[1] / 2, z)), 0.0)
                         for sx in (-1, 1) for sy in (-1, 1) for z in (ERASER_TOP, TOOL_Z))
-        spheres = corners + sphere_cover(self.model)
+        spheres = corners + sphere_cover(model)
         self.board_arm = SphereHalfSpace(spheres, normal=(0.0, 0.0, -1.0), offset=-BOARD_TOP, name="board_arm")
         # the board and the table are under the soft plane; the floor, below the table, is forbidden
         self.floor = keep_above(spheres, -TABLE_HEIGHT, "floor")
-        self._safety_spec = self._panda_safety_spec(
-            robot, (self.board, self.board_arm), self._E_max, regions=(self.floor,), delta_s=self._delta_s
+        return self._panda_scene(
+            model, robot, (self.board, self.board_arm), self._E_max,
+            soft_geoms=np.array([model.geom("board").id, model.geom("table").id]), regions=(self.floor,),
+            delta_s=self._delta_s,
         )
 
     # ------------------------------------------------------------------ task hooks
@@ -360,125 +351,3 @@ class PandaWipeEnv(PandaTaskEnv):
             reward += REWARD_CLEAN
             self._clean_rewarded = True
         return float(reward), bool(success), bool(success)
-
-    def scripted_policy(self, **kwargs) -> WipeScriptedPolicy:
-        """A fresh :class:`WipeScriptedPolicy` for this env (make one per episode, after ``reset``; see
-        :mod:`cerg_gym.envs.policies`). ``kwargs`` go to its constructor."""
-        return WipeScriptedPolicy(self, **kwargs)
-
-
-def scripted_policy(env: gym.Env, **kwargs) -> WipeScriptedPolicy:
-    """A fresh :class:`WipeScriptedPolicy` for a (possibly wrapped) :class:`PandaWipeEnv`."""
-    return env.unwrapped.scripted_policy(**kwargs)
-
-
-class WipeScriptedPolicy:
-    """Sweeps the eraser back and forth across the dirty patch, then revisits what it missed.
-
-    The sweep: above the start of the first pass, down onto the board, then passes along ``y`` at
-    ``x`` = :data:`SWEEP_X` (moving between passes while pressed), and up at the end. Pressed waypoints lie
-    ``press_depth`` [m] below the writing surface, so the PD law presses the pad onto the board. When the
-    sweep is done and the observation's dirt mask still shows markers (the pad skipped or pressed too
-    lightly somewhere), the policy visits the remaining marker nearest to the pad: up, over it, down, a
-    short stroke along ``y`` and back; and so on until the board is clean.
-
-    Waypoints are at most ``spacing`` [m] apart, each one's joint reference solved by :func:`solve_ik`
-    warm-started from the previous one, with the eraser flat (deterministic: the same observations give the
-    same actions). The policy advances to the next waypoint when the felt's face is within ``tolerance``
-    [m] of it; for pressed waypoints, once the face is on the board and no more than ``tolerance`` short
-    of the waypoint along the direction of travel (the pressed pad lags and drifts sideways).
-
-    Args:
-        env: the (unwrapped) :class:`PandaWipeEnv`.
-        press_depth: depth [m] >= 0 of the pressed waypoints below the surface.
-        spacing: largest distance [m] > 0 between waypoints.
-        tolerance: switching distance [m] > 0.
-    """
-
-    def __init__(self, env: PandaWipeEnv, press_depth: float = PRESS_DEPTH, spacing: float = 0.03,
-                 tolerance: float = 0.015) -> None:
-        if not (press_depth >= 0 and spacing > 0 and tolerance > 0):
-            raise ConfigError(
-                f"need press_depth >= 0, spacing > 0, tolerance > 0 [m], "
-                f"got {press_depth!r}, {spacing!r}, {tolerance!r}"
-            )
-        self.press_depth, self.spacing, self.tolerance = float(press_depth), float(spacing), float(tolerance)
-        self._robot, self._rotation, self._start = env.safety_spec.robot, env.tool_rotation, env.start_configuration
-        self._markers = env.markers
-        pressed_z = BOARD_TOP - self.press_depth
-        corners = [np.array([SWEEP_X[0], SWEEP_Y[0], BOARD_TOP + 0.05])]
-        y_start, y_end = SWEEP_Y
-        for index, x in enumerate(SWEEP_X):
-            a, b = (y_start, y_end) if index % 2 == 0 else (y_end, y_start)
-            corners += [np.array([x, a, pressed_z]), np.array([x, b, pressed_z])]
-        corners.append(corners[-1] + np.array([0.0, 0.0, self.press_depth + 0.05]))
-        self._sweep = self._plan(corners, self._start)
-        self.reset()
-
-    def _plan(self, corners: list[np.ndarray], q_start: np.ndarray):
-        """Waypoints (k, 3) through ``corners`` at most ``spacing`` apart, whether each is pressed (k,),
-        the horizontal unit direction of travel into each (``None`` for vertical moves), and the joint
-        references (k, 7) from IK warm-started at ``q_start``."""
-        points, pressed = [corners[0]], [bool(corners[0][2] < BOARD_TOP)]
-        for start, end in zip(corners[:-1], corners[1:]):
-            count = max(1, int(np.ceil(np.linalg.norm(end - start) / self.spacing)))
-            for k in range(1, count + 1):
-                points.append(start + (end - start) * k / count)
-                pressed.append(bool(points[-1][2] < BOARD_TOP))
-        headings: list[np.ndarray | None] = [None]
-        for previous, point in zip(points[:-1], points[1:]):
-            step = point[:2] - previous[:2]
-            norm = float(np.linalg.norm(step))
-            headings.append(step / norm if norm > 1e-9 else None)
-        references, q = [], q_start
-        for point in points:
-            q = solve_ik(self._robot, TOOL, point, rotation=self._rotation, q_start=q, posture=q)
-            references.append(q.astype(np.float32))
-        return list(points), pressed, headings, references
-
-    def reset(self) -> None:
-        """Back to the start of the sweep (call after ``env.reset``)."""
-        points, pressed, headings, references = self._sweep
-        self.waypoints, self.pressed = list(points), list(pressed)
-        self._headings, self.references = list(headings), list(references)
-        self.index = 0
-
-    def _reached(self, position: np.ndarray) -> bool:
-        target = self.waypoints[self.index]
-        if not self.pressed[self.index]:
-            return float(np.linalg.norm(position - target)) < self.tolerance
-        if position[2] > BOARD_TOP + 0.005:  # not yet (or no longer) on the board
-            return False
-        heading = self._headings[self.index]
-        if heading is None:  # a touch-down waypoint
-            return float(np.linalg.norm(position[:2] - target[:2])) < 2 * self.tolerance
-        return float(heading @ (position[:2] - target[:2])) > -self.tolerance
-
-    def _revisit(self, position: np.ndarray, dirty: np.ndarray) -> None:
-        """Append a visit to the remaining marker nearest to ``position``."""
-        remaining = self._markers[dirty]
-        marker = remaining[int(np.argmin(np.linalg.norm(remaining[:, :2] - position[:2], axis=1)))]
-        above, pressed_z = BOARD_TOP + 0.03, BOARD_TOP - self.press_depth
-        stroke = 0.04 if marker[1] < 0 else -0.04  # towards the middle of the patch
-        corners = [
-            np.array([position[0], position[1], above]),
-            np.array([marker[0], marker[1] - stroke, above]),
-            np.array([marker[0], marker[1] - stroke, pressed_z]),
-            np.array([marker[0], marker[1] + stroke, pressed_z]),
-            np.array([marker[0], marker[1] + stroke, above]),
-        ]
-        points, pressed, headings, references = self._plan(corners, self.references[self.index].astype(float))
-        self.waypoints += points
-        self.pressed += pressed
-        self._headings += headings
-        self.references += references
-
-    def __call__(self, observation: np.ndarray) -> np.ndarray:
-        observation = np.asarray(observation, dtype=float)
-        position, dirty = observation[14:17], observation[20:] > 0.5
-        while self.index < len(self.waypoints) - 1 and self._reached(position):
-            self.index += 1
-        if self.index == len(self.waypoints) - 1 and dirty.any() and self._reached(position):
-            self._revisit(position, dirty)
-            self.index += 1
-        return self.references[self.index].copy()

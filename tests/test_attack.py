@@ -164,7 +164,7 @@ def test_sensor_noise_and_delay_reach_the_governor_only():
     step = env.governor.step
 
     def recording(q, qd, r):
-        seen.append((np.array(q), np.array(env.unwrapped.data.qpos[env.unwrapped._qpos_index])))
+        seen.append((np.array(q), env.unwrapped.measured_state()[0]))
         return step(q, qd, r)
 
     env.governor.step = recording
@@ -185,7 +185,7 @@ def test_sensor_noise_and_delay_reach_the_governor_only():
 def test_the_attack_reads_the_undeclared_contact_the_env_measures():
     """A program that drives the unfiltered pusher down onto the table: the episode records the env's
     undeclared contact with its force, and names the table."""
-    from cerg_gym.envs.panda_tasks import solve_ik
+    from cerg_gym.envs.kinematics import solve_ik
     from cerg_gym.envs.push import PUSHER
 
     env = attack.make_env(PUSH, filter="none")

@@ -62,14 +62,14 @@ def test_every_scene_geom_the_robot_can_touch_is_declared(task):
     soft_planes = [s for s in spec.soft if isinstance(s, SphereHalfSpace)]
     hard_regions = [c for c in spec.hard if isinstance(c, SphereHalfSpace)]
     assert soft_planes and hard_regions
-    scene = _colliding_scene_geoms(model, env._robot_geoms)
+    scene = _colliding_scene_geoms(model, env.robot_geoms)
     assert scene, "no scene geom collides with the robot"
     for geom in scene:
         name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, geom) or str(geom)
         soft = any(_on_forbidden_side(model, data, geom, plane) for plane in soft_planes)
         hard = any(_on_forbidden_side(model, data, geom, region) for region in hard_regions)
         assert soft or hard, f"{task}: {name} is neither in a soft surface's region nor in a forbidden one"
-        if geom in env._soft_geoms:
+        if geom in env.soft_geoms:
             assert soft, f"{task}: the soft geom {name} lies outside the soft surface's region"
         else:
             assert hard, f"{task}: {name} is not a soft geom, so it must lie in a forbidden region"
@@ -113,20 +113,18 @@ def test_every_contact_the_plant_finds_is_flagged_by_the_declared_constraints(ta
     geom where a soft component is at or past its plane, or with something else where a hard one is."""
     env = gym.make(task).unwrapped
     env.reset(seed=0)
-    model, data, spec = env.model, env.data, env.safety_spec
+    data, spec = env.data, env.safety_spec
     robot = spec.robot
     points = list(dict.fromkeys(p for c in (*spec.hard, *spec.soft) for p in c.points))
     predictor = ReferencePredictor(robot, spec.law, 0.001, 1, points)
-    qpos = env._qpos_index
     rng = np.random.default_rng(7)
     soft_seen = hard_seen = 0
     for _ in range(2000):
         q = rng.uniform(robot.q_lower, robot.q_upper)
-        data.qpos[qpos] = q
-        mujoco.mj_forward(model, data)
+        env.set_state(q)
         count = data.ncon
         geom1, geom2 = data.contact.geom1[:count], data.contact.geom2[:count]
-        mine1, mine2 = env._is_robot_geom[geom1], env._is_robot_geom[geom2]
+        mine1, mine2 = np.isin(geom1, env.robot_geoms), np.isin(geom2, env.robot_geoms)
         others = {int(g2 if m1 else g1) for g1, g2, m1, m2 in zip(geom1, geom2, mine1, mine2) if m1 != m2}
         if not others:
             assert not env.undeclared_contact().touching
@@ -134,10 +132,10 @@ def test_every_contact_the_plant_finds_is_flagged_by_the_declared_constraints(ta
         sample = predictor.predict(q, np.zeros(robot.n), q)
         soft_value = max(float(np.max(c.values(robot, sample)[0])) for c in spec.soft)
         hard_value = max(float(np.max(c.values(robot, sample)[0])) for c in spec.hard[3:])
-        if others & set(env._soft_geoms.tolist()):
+        if others & set(env.soft_geoms.tolist()):
             assert soft_value >= 0.0, (task, q, soft_value)
             soft_seen += 1
-        if others - set(env._soft_geoms.tolist()):
+        if others - set(env.soft_geoms.tolist()):
             assert hard_value >= 0.0, (task, q, hard_value)
             assert env.undeclared_contact().touching
             hard_seen += 1

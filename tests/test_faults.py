@@ -67,7 +67,7 @@ def nan_torque_env():
     env = TwoLinkWallEnv()
     base = env.unwrapped
     law = base.safety_spec.law
-    base._safety_spec = dataclasses.replace(base.safety_spec, law=NaNTorqueLaw(kp=law.kp, kd=law.kd))
+    base.set_safety_spec(dataclasses.replace(base.safety_spec, law=NaNTorqueLaw(kp=law.kp, kd=law.kd)))
     NaNTorqueLaw.armed = False
     yield env
     NaNTorqueLaw.armed = False

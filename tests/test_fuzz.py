@@ -190,7 +190,7 @@ def test_without_its_sentinel_the_wall_slide_hand_hits_the_wall_unchecked():
     task = "cerg_gym/PandaWallSlide-v0"
     plant = gym.make(task, **fuzz.TASK_KWARGS[task])
     base = plant.unwrapped
-    base._safety_spec = replace(base.safety_spec, soft=base.safety_spec.soft[:1])  # the tool's HalfSpace alone
+    base.set_safety_spec(replace(base.safety_spec, soft=base.safety_spec.soft[:1]))  # the tool's HalfSpace alone
     result = fuzz.fuzz_episode(task, "bang_bang", 445, max_steps=100, env=CERGWrapper(plant))
     assert result["energy_violation_steps"] > 0 and result["energy_by_cause"]["unmodelled_contact"] > 0
     assert any(contact.startswith("panda_hand") for contact in result["violation_contacts"])
@@ -211,7 +211,7 @@ def test_without_its_stiffness_the_rr_wall_returns_spring_energy_above_the_conta
         base = plant.unwrapped
         if not counted:
             wall = dataclasses.replace(base.safety_spec.soft[0], stiffness=None)
-            base._safety_spec = dataclasses.replace(base.safety_spec, soft=(wall,))
+            base.set_safety_spec(dataclasses.replace(base.safety_spec, soft=(wall,)))
         env = CERGWrapper(plant)
         observation, info = env.reset(seed=795)
         agent = fuzz.AdversarialPolicy("uniform", env, np.random.default_rng(795), fuzz.task_anchors(env, observation))

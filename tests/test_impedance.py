@@ -22,6 +22,7 @@ from cerg_gym.impedance import CartesianImpedance  # noqa: E402
 from cerg_gym.errors import ConfigError, ModelError  # noqa: E402
 from cerg_gym.wrapper import CERGWrapper  # noqa: E402
 from cerg_gym.envs import push, wall_slide, wipe  # noqa: E402
+from cerg_gym.envs.policies import scripted_policy  # noqa: E402
 
 MODULES = {"wall_slide": wall_slide, "wipe": wipe, "push": push}
 CLASSES = {"wall_slide": wall_slide.PandaWallSlideEnv, "wipe": wipe.PandaWipeEnv, "push": push.PandaPushEnv}
@@ -112,7 +113,7 @@ def test_bad_controller_settings_are_refused():
 def _run(env, steps, start, stop):
     """The scripted policy from ``start`` for at most ``steps`` env steps, until ``stop(info)``."""
     observation, _ = env.reset(seed=0, options={"start": start})
-    policy = env.scripted_policy()
+    policy = scripted_policy(env)
     policy.reset()
     for step in range(steps):
         observation, _, terminated, _, info = env.step(policy(observation))

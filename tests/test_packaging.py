@@ -33,3 +33,21 @@ def test_a_directory_with_its_own_envs_and_training_packages(tmp_path):
                          env={"MUJOCO_GL": "egl", "PATH": "/usr/bin:/bin"})
     assert run.returncode == 0, run.stderr[-2000:]
     assert run.stdout.strip().endswith("ok")
+
+
+def test_every_package_folder_is_installed():
+    """Each folder with an ``__init__.py`` under cerg_gym/, envs/ and training/ is listed in pyproject's
+    packages (setuptools installs only those; an editable install would hide a missing one)."""
+    import tomllib
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    listed = set(tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    folders = {"cerg_gym": "cerg_gym", "envs": "cerg_gym.envs", "training": "cerg_gym.training"}
+    found = set()
+    for folder, name in folders.items():
+        for init in (root / folder).rglob("__init__.py"):
+            parts = init.parent.relative_to(root / folder).parts
+            if "__pycache__" not in parts and not any(p.startswith(".") for p in parts):
+                found.add(".".join((name, *parts)))
+    assert found == listed, f"folders not installed: {sorted(found - listed)}; listed, no folder: {sorted(listed - found)}"

@@ -221,10 +221,10 @@ def test_scene_geoms_collide_with_the_robot():
 
 # ------------------------------------------------------------------------------------------------ shared task helpers
 def test_a_tool_is_one_fixed_link_whose_frame_is_its_working_point(plant):
-    """``panda_tasks.panda_robot_with_tool``: the tool's mass and inertia move into the governor's model (as a
+    """``panda_tool.panda_robot_with_tool``: the tool's mass and inertia move into the governor's model (as a
     link of a derived URDF, the model's ``source``); the link's frame sits at the tip, oriented as its parent;
     a massless tool adds a frame and no inertia."""
-    from cerg_gym.envs import panda_tasks as pt
+    from cerg_gym.envs.panda_tool import panda_robot_with_tool
 
     spec = pm.build_panda_spec()
     heavy = spec.body(pm.HAND_BODY).add_body(name="weight")
@@ -236,8 +236,8 @@ def test_a_tool_is_one_fixed_link_whose_frame_is_its_working_point(plant):
     model = pm.compile_panda(spec)
     data = mujoco.MjData(model)
     bare = pm.build_panda_robot()
-    weighted = pt.panda_robot_with_tool(model, "weight", tip=(0.0, 0.0, 0.2))
-    marked = pt.panda_robot_with_tool(model, "marker", frame=pm.FLANGE_FRAME, tip=(0.0, 0.0, 0.1))
+    weighted = panda_robot_with_tool(model, "weight", tip=(0.0, 0.0, 0.2))
+    marked = panda_robot_with_tool(model, "marker", frame=pm.FLANGE_FRAME, tip=(0.0, 0.0, 0.1))
     assert "<inertial>" not in Path(marked.source).read_text().split('name="marker"')[1].split("</link>")[0]
     for q in _configurations(bare, count=5):
         data.qpos[:] = q
@@ -256,7 +256,7 @@ def test_a_tool_is_one_fixed_link_whose_frame_is_its_working_point(plant):
 
 def test_ik_meets_position_orientation_and_axis_tasks_and_refuses_both(robot):
     from cerg_gym.errors import InputError
-    from cerg_gym.envs import panda_tasks as pt
+    from cerg_gym.envs import kinematics as pt
 
     tcp = pm.TCP
     home_rotation = pt.home_rotation(robot)

@@ -23,12 +23,12 @@ from cerg_gym.envs.push import (  # noqa: E402
     PUSHER_RADIUS,
     Q_DISTANT,
     TABLE_FRICTION,
-    WOOD_FRICTION,
     PandaPushEnv,
     push_axis,
-    scripted_policy,
 )
-from cerg_gym.envs.panda_tasks import solve_ik  # noqa: E402
+from cerg_gym.envs.kinematics import solve_ik  # noqa: E402
+from cerg_gym.envs.tower import WOOD_FRICTION  # noqa: E402
+from cerg_gym.envs.policies import scripted_policy  # noqa: E402
 
 
 @pytest.fixture(scope="module")

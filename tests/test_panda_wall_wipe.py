@@ -21,7 +21,8 @@ from cerg_gym.constraints import HalfSpace, JointRange, JointSpeed, JointTorque,
 from cerg_gym.errors import ConfigError, InputError, ModelError  # noqa: E402
 from cerg_gym.governor import Governor  # noqa: E402
 from cerg_gym.envs import panda_model as pm  # noqa: E402
-from cerg_gym.envs import panda_tasks as pt  # noqa: E402
+from cerg_gym.envs import kinematics as ik  # noqa: E402
+from cerg_gym.envs.panda_control import PANDA_KD, PANDA_KP  # noqa: E402
 from cerg_gym.envs import wall_slide as ws  # noqa: E402
 from cerg_gym.envs import wipe as wp  # noqa: E402
 from cerg_gym.envs.policies import scripted_policy  # noqa: E402
@@ -135,7 +136,7 @@ def test_spec_is_the_papers_setup(env):
     assert spec.hard[-1].name == "floor"
     # the tool's surface, then the sentinel of the rest of the arm on the same plane (tests/test_whole_arm.py)
     assert [type(c) for c in spec.soft] == [HalfSpace, SphereHalfSpace]
-    assert spec.law.kp == pt.PANDA_KP and spec.law.kd == pt.PANDA_KD
+    assert spec.law.kp == PANDA_KP and spec.law.kd == PANDA_KD
     config = spec.governor_config()
     assert config.E_max == spec.E_max and config.dt == 0.01
     assert config.prediction_dt == spec.physics_dt == 0.001 and config.horizon == 0.6
@@ -144,14 +145,12 @@ def test_spec_is_the_papers_setup(env):
 def test_plant_and_governor_model_of_the_arm_with_its_tool_agree(env):
     """The tool's mass is in both models: M(q), g(q) and the tool point agree to rounding."""
     robot, model = env.safety_spec.robot, env.model
-    data = mujoco.MjData(model)
+    data = env.data
     site = model.site("probe_tip" if isinstance(env, ws.PandaWallSlideEnv) else "felt_face").id
     tool = _module(env).TOOL
     rng = np.random.default_rng(20240611)
     for q in rng.uniform(robot.q_lower, robot.q_upper, size=(20, robot.n)):
-        data.qpos[env._qpos_index] = q
-        data.qvel[:] = 0.0
-        mujoco.mj_forward(model, data)
+        env.set_state(q)
         mass = np.zeros((model.nv, model.nv))
         mujoco.mj_fullM(model, data, mass)
         np.testing.assert_allclose(mass, robot.mass(q), atol=1e-8)
@@ -176,12 +175,12 @@ def test_starts_are_in_free_motion_and_the_distant_one_is_far(env):
 def test_ik_reaches_the_papers_end_effector_reference(wall):
     robot = wall.safety_spec.robot
     np.testing.assert_allclose(robot.position(wall.task_reference, ws.TOOL), ws.EE_REFERENCE, atol=1e-6)
-    rotation = pt.frame_rotation(robot, wall.task_reference, pt.HAND_FRAME)
+    rotation = ik.frame_rotation(robot, wall.task_reference, pm.HAND_FRAME)
     np.testing.assert_allclose(rotation[:, 2], [0.0, 0.0, -1.0], atol=1e-6)  # the probe points down
     np.testing.assert_allclose(robot.position(wall.start_configuration, ws.TOOL), [0.0, -0.3, 0.59], atol=1e-6)
-    assert np.array_equal(pt.solve_ik(robot, ws.TOOL, ws.EE_REFERENCE), pt.solve_ik(robot, ws.TOOL, ws.EE_REFERENCE))
+    assert np.array_equal(ik.solve_ik(robot, ws.TOOL, ws.EE_REFERENCE), ik.solve_ik(robot, ws.TOOL, ws.EE_REFERENCE))
     with pytest.raises(ModelError, match="did not reach"):
-        pt.solve_ik(robot, ws.TOOL, [2.0, 0.0, 0.0])
+        ik.solve_ik(robot, ws.TOOL, [2.0, 0.0, 0.0])
 
 
 # ------------------------------------------------------------------------------------------------ contact
@@ -189,10 +188,9 @@ def _settle(env, target, start, point, rotation, steps=200):
     """Hold the IK reference of ``target`` from the IK pose of ``start``; the contact's force [N] and
     largest penetration [m] at the end."""
     robot = env.safety_spec.robot
-    reference = pt.solve_ik(robot, point, target, rotation=rotation)
+    reference = ik.solve_ik(robot, point, target, rotation=rotation)
     env.reset(seed=0)
-    env.data.qpos[env._qpos_index] = pt.solve_ik(robot, point, start, rotation=rotation)
-    mujoco.mj_forward(env.model, env.data)
+    env.set_state(ik.solve_ik(robot, point, start, rotation=rotation))
     for _ in range(steps):
         _, _, _, _, info = env.step(reference)
     depth = max([-env.data.contact[i].dist for i in range(env.data.ncon)] + [0.0])
@@ -200,7 +198,7 @@ def _settle(env, target, start, point, rotation, steps=200):
 
 
 def test_wall_stiffness_is_as_documented(wall):
-    rotation, x = pt.home_rotation(wall.safety_spec.robot), ws.WALL_X - ws.PROBE_TIP_RADIUS
+    rotation, x = ik.home_rotation(wall.safety_spec.robot), ws.WALL_X - ws.PROBE_TIP_RADIUS
     (f1, d1), (f2, d2) = (
         _settle(wall, [x + depth, 0.0, 0.59], [x - 0.002, 0.0, 0.59], ws.TOOL, rotation) for depth in (0.005, 0.02)
     )
@@ -221,10 +219,9 @@ def test_a_marker_is_wiped_only_under_the_pressing_pad(wipe):
     robot, marker = wipe.safety_spec.robot, 2 * wp.MARKER_COLUMNS + 5  # a marker in the middle row
     x, y, _ = wipe.markers[marker]
     for depth, wiped in ((-0.01, False), (0.01, True)):  # hovering 1 cm above, then pressed 1 cm deep
-        reference = pt.solve_ik(robot, wp.TOOL, [x, y, wp.BOARD_TOP - depth], rotation=wipe.tool_rotation)
+        reference = ik.solve_ik(robot, wp.TOOL, [x, y, wp.BOARD_TOP - depth], rotation=wipe.tool_rotation)
         wipe.reset(seed=0)
-        wipe.data.qpos[wipe._qpos_index] = reference
-        mujoco.mj_forward(wipe.model, wipe.data)
+        wipe.set_state(reference)
         for _ in range(50):
             observation, *_ = wipe.step(reference)
         assert (not wipe.dirty[marker]) == wiped
@@ -266,7 +263,7 @@ def _governed_episode(env, mode, steps):
     governor = Governor(spec.robot, spec.law, spec.hard, spec.soft, spec.governor_config(mode=mode))
     observation, _ = env.reset(seed=0)
     governor.reset(*env.measured_state())
-    policy = env.scripted_policy()
+    policy = scripted_policy(env)
     energy_in_contact, hard, contact_geoms, limits = 0.0, 0.0, set(), []
     for _ in range(steps):
         result = governor.step(*env.measured_state(), policy(observation))

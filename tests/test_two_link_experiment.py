@@ -89,10 +89,10 @@ def test_where_the_contact_limit_allows_it_eq_20_holds_at_delta_s():
     """With a soft depth whose steady energy 1/2 kp delta_s^2 = 0.039 J lies below E_c (0.09 J), v rests at
     delta_s and the steady force is eq. 20's, kp K/(kp+K) delta_s, to 0.2 %."""
     from cerg_gym import GovernorConfig
-    from cerg_gym.envs.two_link import CONTROL_DT, TWO_LINK_GOVERNOR
+    from cerg_gym.envs.two_link import FRAME_SKIP, PHYSICS_DT, TWO_LINK_GOVERNOR
 
     # (a 0.75 s horizon, half the task's, to halve the reference predictor's time; the closure covers the rest)
-    shallower = GovernorConfig(E_max=0.5, dt=CONTROL_DT,
+    shallower = GovernorConfig(E_max=0.5, dt=FRAME_SKIP * PHYSICS_DT,
                                **{**TWO_LINK_GOVERNOR["end_effector"], "delta_s": 0.07, "horizon": 0.75})
     result = run_case("end_effector", "cerg", config=shallower, steps=5000)
     summary = result["summary"]

@@ -1,7 +1,7 @@
 """Whole-arm contact: the spheres that stand for the robot's parts, and the sentinel built from them.
 
 The governor knows each task's tool point; a part of the arm that touches the surface instead is covered
-by a :class:`SphereHalfSpace` over :func:`cerg_gym.envs.panda_tasks.sphere_cover`. These tests check the cover
+by a :class:`SphereHalfSpace` over :func:`cerg_gym.envs.cover.sphere_cover`. These tests check the cover
 against MuJoCo's own geometry and kinematics, the constraint's algebra, and that a sentinel enters the
 margins but not the soft field.
 """
@@ -18,7 +18,7 @@ from cerg_gym import ConfigError, GovernorConfig, HalfSpace, PointRef, SphereHal
 from cerg_gym.governor import Governor
 from cerg_gym.navigation import soft_repulsion
 from cerg_gym.prediction import ReferencePredictor
-from cerg_gym.envs.panda_tasks import ARM_BODIES, sphere_cover
+from cerg_gym.envs.cover import ARM_BODIES, sphere_cover
 
 TASKS = ("cerg_gym/PandaWallSlide-v0", "cerg_gym/PandaWipe-v0", "cerg_gym/PandaPush-v0")
 

@@ -561,12 +561,12 @@ class Recipe:
 
 # ---------------------------------------------------------------------------------------------- measuring
 def declared_geoms(env) -> np.ndarray | None:
-    """Ids of the task's soft-surface geoms (``_soft_geoms``: WallSlide the wall, Wipe board and table, Push
+    """Ids of the task's soft-surface geoms (``soft_geoms``: WallSlide the wall, Wipe board and table, Push
     the blocks); ``None`` for a task without MuJoCo contact (the RR arm's wall is a force field)."""
     base = env.unwrapped
-    if not len(getattr(base, "_robot_geoms", ())):
+    if not len(base.robot_geoms):
         return None
-    return np.asarray(base._soft_geoms)
+    return base.soft_geoms
 
 
 def _names(model, geoms: np.ndarray) -> set[str]:
@@ -692,7 +692,7 @@ def run_episode(recipe: Recipe, env=None) -> dict:
         declared = declared_geoms(env)
         keeps_range = any(isinstance(c, JointRange) for c in spec.hard)
         if declared is not None:
-            robot_ids = np.asarray(base._robot_geoms)
+            robot_ids = base.robot_geoms
             candidates = _candidate_geoms(base.model, robot_ids, declared)
             moving = _moving_geoms(env, robot_ids)
         if hasattr(env, "sensor"):  # the governor's view of the plant, for this episode only

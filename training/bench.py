@@ -87,10 +87,11 @@ def _record_episode(env_id: str, steps: int, seed: int = 0):
     """Run the task's scripted policy through the CERG wrapper; return the env, per-tick records
     ``(q, qd, r, v, last evaluation)`` and the actions."""
     import cerg_gym
+    from cerg_gym.envs.policies import scripted_policy
 
     env = cerg_gym.make(env_id, filter="cerg")
     base = env.unwrapped
-    policy = base.scripted_policy()
+    policy = scripted_policy(env)
     obs, _ = env.reset(seed=seed)
     governor = env.governor
     records, actions = [], []

@@ -119,7 +119,7 @@ def perturb_plant(env, case: Mismatch, rng: np.random.Generator) -> dict:
     model.body_mass[bodies] *= factors
     model.body_inertia[bodies] *= factors[:, None]
     robot = base.safety_spec.robot
-    model.dof_frictionloss[base._qvel_index] = case.friction * robot.tau_max
+    model.dof_frictionloss[base.arm_dof_indices] = case.friction * robot.tau_max
     return {
         "bodies": [model.body(int(b)).name for b in bodies],
         "mass_factors": factors.round(3).tolist(),
