@@ -1,4 +1,4 @@
-"""Batched filtering: one call filters the states of many envs that share one safety spec (DESIGN §5).
+"""Batched filtering: one call filters the states of many envs that share one safety spec (docs/design.md §7).
 
 :class:`BatchGovernor` holds ``count`` independent :class:`~cerg_gym.governor.Governor` states over one
 robot, law, constraint set and config, and one shared predictor. A tick of the whole batch makes at most

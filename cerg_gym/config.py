@@ -25,8 +25,9 @@ class GovernorConfig:
         E_max: energy allowed in contact [J], > 0 (eq. 13).
         kappa_h: gain of the hard margin ``Delta_h`` (eq. 10) [rad/s], > 0.
         kappa_s: gain of the soft margin ``Delta_s`` (eq. 15) [rad/s], > 0.
-        kappa_E: gain of the energy margin ``Delta_E = kappa_E (E_max - V) / E_max`` [rad/s], > 0; this
-            is the paper's ``kappa_E`` times ``E_max``, which keeps the margin dimensionless.
+        kappa_E: gain of the energy margin ``Delta_E = kappa_E (E_c - W) / E_c`` [rad/s], > 0, with
+            ``W = V + S`` and ``E_c`` the contact energy limit (docs/contact.md); this is the paper's
+            ``kappa_E`` times ``E_max``, which keeps the margin dimensionless.
         eta: smoothing radius of the attraction field (eq. 8) [rad], > 0.
         zeta: influence margin of the hard repulsion (eq. 9), dimensionless, > delta_h.
         delta_h: static safety margin of the hard repulsion (eq. 9), dimensionless, in (0, zeta).

@@ -49,6 +49,7 @@ from cerg_gym.config import GovernorConfig
 from cerg_gym.constraints import Constraint, HalfSpace, SphereHalfSpace, SublevelBound
 from cerg_gym.controllers import ControllerLaw, GovernedLaw
 from cerg_gym.errors import ConfigError, ModelError
+from cerg_gym.info import CergInfo
 from cerg_gym.margins import Margin, compose, energy_capacity, energy_margin
 from cerg_gym.navigation import attraction, energy_weight, hard_repulsion, soft_repulsion
 from cerg_gym.prediction import Predictor, Trajectory
@@ -119,26 +120,16 @@ class GovernorResult:
     evaluation: Evaluation
     recovering: bool = False
 
-    def as_info(self) -> dict:
-        """The ``info["cerg"]`` dictionary."""
+    def as_info(self, nonfinite_action: bool = False) -> CergInfo:
+        """The ``info["cerg"]`` record; ``nonfinite_action``: the wrapper held ``v`` on a NaN/inf action."""
         ev = self.evaluation
-        return {
-            "v": self.v.copy(),
-            "delta": ev.delta,
-            "delta_hard": ev.delta_hard,
-            "delta_soft": ev.delta_soft,
-            "delta_energy": ev.delta_energy,
-            "binding": ev.binding,
-            "energy": ev.energy,
-            "surface_energy": ev.surface_energy,
-            "contact_energy_limit": ev.contact_energy_limit,
-            "contact_energy_binding": ev.contact_energy_binding,
-            "feasible": self.feasible,
-            "held": self.held,
-            "recovering": self.recovering,
-            "correction": self.correction,
-            "clipped": self.clipped,
-        }
+        return CergInfo(
+            v=self.v.copy(), delta=ev.delta, delta_hard=ev.delta_hard, delta_soft=ev.delta_soft,
+            delta_energy=ev.delta_energy, binding=ev.binding, energy=ev.energy, surface_energy=ev.surface_energy,
+            contact_energy_limit=ev.contact_energy_limit, contact_energy_binding=ev.contact_energy_binding,
+            feasible=self.feasible, held=self.held, recovering=self.recovering, correction=self.correction,
+            clipped=self.clipped, nonfinite_action=bool(nonfinite_action),
+        )
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ limits. The model is built from the same URDF (or MJCF) file as the simulated pl
 governor describe one robot.
 
 It also holds the *configuration-independent* bounds the terminal closure of a finite prediction
-horizon needs (DESIGN §3): bounds on the diagonal of ``M(q)^-1``, Lipschitz constants of point
+horizon needs (docs/design.md §3): bounds on the diagonal of ``M(q)^-1``, Lipschitz constants of point
 positions and of ``g(q)``, and a global bound on ``|g(q)|``. The Lipschitz bounds follow from the
 kinematic chain alone (a revolute joint moves a point at most as far as the point is from its axis),
 so they hold for every configuration, not just sampled ones.
@@ -258,7 +258,7 @@ class RobotModel:
         """Per joint, an upper bound of ``(M(q)^-1)_ii`` over all configurations [1/(kg m^2)]; shape (n,).
 
         It bounds speeds by energy: ``1/2 qd' M qd >= qd_i^2 / (2 (M^-1)_ii)``. With armature ``a`` the
-        bound ``1/a_i`` is exact (``M >= diag(a)``). Without it, twice the largest value seen over 2000
+        bound ``1/a_i`` is exact (``M >= diag(a)``). Without it, 1.25 times the largest value seen over 2000
         seeded configurations in the joint range: an estimate, not a proof, and said so here.
         """
         if np.min(self.armature) > 0:

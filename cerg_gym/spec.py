@@ -1,4 +1,4 @@
-"""The safety specification an environment publishes for the filter (DESIGN §4).
+"""The safety specification an environment publishes for the filter (docs/design.md §5).
 
 An env owns its robot model, controller law, constraints, ``E_max`` and control step; the wrapper reads
 this object instead of knowing anything about the task.

@@ -14,8 +14,9 @@ import numpy as np
 
 from cerg_gym.batch import BatchGovernor
 from cerg_gym.config import GovernorConfig
-from cerg_gym.errors import ConfigError, InputError
-from cerg_gym.wrapper import check_references
+from cerg_gym.errors import ConfigError, UnsafeStateError
+from cerg_gym.checks import check_action
+from cerg_gym.info import stack_cerg
 
 
 class CERGVectorWrapper(gym.vector.VectorWrapper):
@@ -46,14 +47,19 @@ class CERGVectorWrapper(gym.vector.VectorWrapper):
 
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
+        hard = np.asarray(info["safety"]["hard_violation"], dtype=float)
+        if np.any(hard > 0):  # as CERGWrapper.reset: no reference can certify a state already outside
+            unsafe = np.flatnonzero(hard > 0)
+            raise UnsafeStateError(
+                f"the start states of sub-envs {unsafe.tolist()} already violate a hard constraint "
+                f"(by {hard[unsafe].round(4).tolist()} of its limit): no reference can certify them"
+            )
         self.governor.reset(*self._states())
         self._restarting[:] = False
         return obs, info
 
     def step(self, actions):
-        actions = check_references(actions, (self.num_envs, self._n))
-        if not np.all(np.isfinite(actions)):
-            raise InputError(f"actions must be finite, got {actions}")
+        actions = check_action(actions, (self.num_envs, self._n))
         qs, qds = self._states()
         # a sub-env that ended last step restarts now and ignores its action: keep its governor still
         references = np.where(self._restarting[:, None], self.governor.v, actions)
@@ -65,9 +71,7 @@ class CERGVectorWrapper(gym.vector.VectorWrapper):
                 self.governor.reset_one(int(index), after_q[index], after_qd[index])
         self._restarting = np.logical_or(terminated, truncated)
         info = dict(info)
-        # every key of the single wrapper's info["cerg"], one row per sub-env
-        rows = [r.as_info() for r in results]
-        info["cerg"] = {key: np.array([row[key] for row in rows]) for key in rows[0]}
+        info["cerg"] = stack_cerg([r.as_info() for r in results])
         return obs, rewards, terminated, truncated, info
 
     def close(self):

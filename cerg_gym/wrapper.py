@@ -2,7 +2,7 @@
 
 The agent's action is the desired joint reference ``r``; the wrapper steps the env with the certified
 reference ``v`` the governor makes of it and reports the governor's view under ``info["cerg"]``. It
-knows nothing of the task: everything comes from the env's ``safety_spec`` (DESIGN §4).
+knows nothing of the task: everything comes from the env's ``safety_spec`` (docs/design.md §5).
 """
 
 from __future__ import annotations
@@ -10,37 +10,15 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
+from cerg_gym.checks import check_action
 from cerg_gym.config import MODES, GovernorConfig
 from cerg_gym.errors import ConfigError, InputError, UnsafeStateError
 from cerg_gym.governor import Governor, GovernorResult
+from cerg_gym.info import merge_safety
+from cerg_gym.observe import ObserveReference
 
 NONFINITE_POLICIES = ("raise", "hold")
 FILTERS = ("none", *MODES)  # what a caller may ask for: no filter, or a governor mode
-
-
-def check_references(action, shape: tuple[int, ...]) -> np.ndarray:
-    """``action`` as a float array of ``shape``, or ``InputError`` naming what was received (shape,
-    dtype). Non-finite values are left for the caller's policy."""
-    array = np.asarray(action)
-    if array.shape != shape:
-        raise InputError(f"action must be a joint reference of shape {shape}, got shape {array.shape}: {action!r}")
-    if array.dtype == bool or not np.issubdtype(array.dtype, np.number) or np.iscomplexobj(array):
-        raise InputError(f"action must be real numbers, got dtype {array.dtype}: {action!r}")
-    return array.astype(float)
-
-
-def merge_safety(infos: list[dict]) -> dict:
-    """One ``info["safety"]`` for several env steps: the worst of each measurement."""
-    if len(infos) == 1:
-        return infos[0]
-    merged = dict(infos[-1])
-    for key in ("energy", "contact_force", "energy_in_contact", "hard_violation", "cost", "speed_ratio", "torque_ratio",
-                "undeclared_force"):
-        merged[key] = max(info.get(key, 0.0) for info in infos)
-    merged["in_contact"] = any(info["in_contact"] for info in infos)
-    merged["undeclared_contact"] = any(info.get("undeclared_contact", False) for info in infos)
-    merged["violated"] = tuple(dict.fromkeys(name for info in infos for name in info["violated"]))
-    return merged
 
 
 class CERGWrapper(gym.Wrapper):
@@ -54,8 +32,6 @@ class CERGWrapper(gym.Wrapper):
             control step: one governor tick per env step.
         ticks_per_action: env steps (each one governor tick) per agent action, >= 1; rewards are summed
             and ``info["safety"]`` keeps the worst of the ticks.
-        observe_reference: append the applied reference ``v`` [rad] to the observation, so that the
-            agent's problem stays Markov (``v`` is part of the closed loop's state).
         nonfinite: ``"raise"`` an ``InputError`` on a NaN/inf action (default), or ``"hold"`` the last
             certified ``v`` and flag ``info["cerg"]["nonfinite_action"]``.
         sensor: a callable ``(q, qd) -> (q, qd)`` the measured state passes through before the governor
@@ -70,7 +46,6 @@ class CERGWrapper(gym.Wrapper):
         E_max: float | None = None,
         config: GovernorConfig | None = None,
         ticks_per_action: int = 1,
-        observe_reference: bool = False,
         nonfinite: str = "raise",
         sensor=None,
     ):
@@ -93,30 +68,17 @@ class CERGWrapper(gym.Wrapper):
         if sensor is not None and not callable(sensor):
             raise ConfigError(f"sensor must be a callable (q, qd) -> (q, qd) or None, got {sensor!r}")
         self.ticks_per_action = ticks_per_action
-        self.observe_reference = bool(observe_reference)
         self.nonfinite = nonfinite
         self.sensor = sensor
         self._n = spec.robot.n
-        if self.observe_reference:
-            inner = env.observation_space
-            if not isinstance(inner, gym.spaces.Box) or len(inner.shape) != 1:
-                raise ConfigError(f"observe_reference needs a flat Box observation space, got {inner}")
-            low = np.concatenate([inner.low, spec.robot.q_lower]).astype(inner.dtype)
-            high = np.concatenate([inner.high, spec.robot.q_upper]).astype(inner.dtype)
-            self.observation_space = gym.spaces.Box(low, high, dtype=inner.dtype)
 
     @property
     def mode(self) -> str:
         return self.governor.config.mode
 
-    def _observe(self, obs):
-        if not self.observe_reference:
-            return obs
-        return np.concatenate([obs, self.governor.v]).astype(self.observation_space.dtype)
-
     def _check_action(self, action) -> tuple[np.ndarray | None, bool]:
         """The reference as floats, or ``None`` with a flag when a non-finite one is to be held."""
-        array = check_references(action, (self._n,))
+        array = check_action(action, (self._n,), require_finite=False)
         if np.all(np.isfinite(array)):
             return array, False
         if self.nonfinite == "raise":
@@ -134,8 +96,8 @@ class CERGWrapper(gym.Wrapper):
             self.sensor.reset()
         evaluation = self.governor.reset(*self._measure())
         start = GovernorResult(self.governor.v, evaluation.delta >= 0, False, 0.0, False, evaluation)
-        info["cerg"] = {**start.as_info(), "nonfinite_action": False}
-        return self._observe(obs), info
+        info["cerg"] = start.as_info()
+        return obs, info
 
     def _measure(self) -> tuple[np.ndarray, np.ndarray]:
         """The plant's joint state as the governor sees it (through ``sensor``)."""
@@ -154,8 +116,8 @@ class CERGWrapper(gym.Wrapper):
             if terminated or truncated:
                 break
         info["safety"] = merge_safety(safeties)
-        info["cerg"] = {**result.as_info(), "nonfinite_action": nonfinite}
-        return self._observe(obs), total_reward, terminated, truncated, info
+        info["cerg"] = result.as_info(nonfinite_action=nonfinite)
+        return obs, total_reward, terminated, truncated, info
 
 
 _PLUGINS_LOADED = False
@@ -178,18 +140,20 @@ def load_env_plugins(group: str = "gymnasium.envs") -> None:
 
 
 def make(env_id: str, filter: str = "cerg", config: GovernorConfig | None = None,
-         wrapper_kwargs: dict | None = None, **env_kwargs) -> gym.Env:
+         wrapper_kwargs: dict | None = None, observe_reference: bool = False, **env_kwargs) -> gym.Env:
     """``gymnasium.make(env_id, **env_kwargs)`` behind a ``CERGWrapper`` in mode ``filter``; ``"none"``
     returns the bare env (the raw action goes straight to the controller).
 
     Task settings such as ``E_max`` go to the env, whose safety spec the wrapper then follows;
-    ``wrapper_kwargs`` reach ``CERGWrapper`` (``ticks_per_action``, ``observe_reference``, ...).
+    ``wrapper_kwargs`` reach ``CERGWrapper`` (``ticks_per_action``, ``nonfinite``, ``sensor``).
+    ``observe_reference`` appends the applied reference ``v`` to the observation
+    (:class:`cerg_gym.observe.ObserveReference`, outermost), with or without a filter.
     """
     if filter not in FILTERS:
         raise ConfigError(f"filter must be one of {FILTERS}, got {filter!r}")
     if env_id not in gym.registry:
         load_env_plugins()
     env = gym.make(env_id, **env_kwargs)
-    if filter == "none":
-        return env
-    return CERGWrapper(env, mode=filter, config=config, **(wrapper_kwargs or {}))
+    if filter != "none":
+        env = CERGWrapper(env, mode=filter, config=config, **(wrapper_kwargs or {}))
+    return ObserveReference(env) if observe_reference else env

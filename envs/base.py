@@ -7,7 +7,7 @@ is set through the public :meth:`ArmContactEnv.set_state`.
 Every task is an arm whose action is the joint reference ``v`` of its controller law. At each physics
 step the law computes the torque from the measured state (with the governor's Pinocchio model for
 gravity, as a real controller would), the plant saturates it at the torque limits, and MuJoCo steps.
-Over the physics steps of one env step the env measures what DESIGN §4 asks for ``info["safety"]``.
+Over the physics steps of one env step the env measures what docs/design.md §6 defines for ``info["safety"]``.
 
 A task subclass builds its scene and says what contact, reward and success mean.
 """
@@ -24,8 +24,10 @@ import numpy as np
 
 from cerg_gym.constraints import Constraint, HalfSpace, SphereHalfSpace
 from cerg_gym.controllers import ControllerLaw
-from cerg_gym.errors import ConfigError, InputError
-from cerg_gym.metrics import hard_violations, safety_info
+from cerg_gym.checks import check_action
+from cerg_gym.errors import ConfigError
+from cerg_gym.info import SafetyInfo, safety_info
+from cerg_gym.metrics import hard_violations
 from cerg_gym.prediction import Trajectory
 from cerg_gym.robot import RobotModel
 from cerg_gym.spec import SafetySpec
@@ -219,7 +221,7 @@ class ArmContactEnv(gym.Env):
         return self._last_observation.copy(), {"safety": self.last_safety}
 
     def step(self, action):
-        v = self._check_action(action)
+        v = check_action(action, self.action_space.shape)
         self._v = v
         spec = self.safety_spec
         robot, law = spec.robot, spec.law
@@ -245,7 +247,6 @@ class ArmContactEnv(gym.Env):
         diverged = self._divergence_warnings() > diverged_before
         if diverged or not (np.all(np.isfinite(qs)) and np.all(np.isfinite(qds)) and np.all(np.isfinite(us))):
             # an unstable simulation ends the episode; the agent sees the last real observation, no NaN
-            self.last_safety = {**self.last_safety, "unstable": True}
             info = {"safety": self.last_safety, "is_success": False, "unstable": True}
             return self._last_observation.copy(), 0.0, False, True, info
         self.last_safety = self._measure(qs, qds, us, energies, forces, touching, undeclared, undeclared_force)
@@ -274,17 +275,6 @@ class ArmContactEnv(gym.Env):
         return -1
 
     # ------------------------------------------------------------------ measurement
-    def _check_action(self, action) -> np.ndarray:
-        array = np.asarray(action)
-        if array.shape != self.action_space.shape:
-            raise InputError(f"action must have shape {self.action_space.shape}, got shape {array.shape}: {action!r}")
-        if not np.issubdtype(array.dtype, np.number) or np.issubdtype(array.dtype, np.complexfloating):
-            raise InputError(f"action must be a real numeric array, got dtype {array.dtype}")
-        array = array.astype(float)
-        if not np.all(np.isfinite(array)):
-            raise InputError(f"action must be finite, got {array}")
-        return array
-
     def undeclared_contact(self) -> Contact:
         """Contact of the robot (``self._robot_geoms``) with any geom that is not one of the task's soft
         surfaces (``self._soft_geoms``) in the current ``self.data``: touching, and the sum of the normal
@@ -304,7 +294,7 @@ class ArmContactEnv(gym.Env):
             force += wrench[0]
         return Contact(True, float(force))
 
-    def _measure(self, qs, qds, us, energies, forces, touching, undeclared, undeclared_force) -> dict:
+    def _measure(self, qs, qds, us, energies, forces, touching, undeclared, undeclared_force) -> SafetyInfo:
         spec = self.safety_spec
         robot = spec.robot
         points = {p: np.array([robot.position(q, p) for q in qs]) for p in self._points}
@@ -325,7 +315,7 @@ class ArmContactEnv(gym.Env):
             undeclared_force=float(undeclared_force.max()),
         )
 
-    def _measure_still(self) -> dict:
+    def _measure_still(self) -> SafetyInfo:
         q, qd = self.measured_state()
         u = self.safety_spec.law.torque(self.safety_spec.robot, q, qd, self._v)
         contact = self._contact()

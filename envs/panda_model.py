@@ -1,6 +1,6 @@
 """The Franka Emika Panda, defined once for the plant (MuJoCo) and the governor (Pinocchio).
 
-The only source of the robot is the URDF shipped by the ``example-robot-data`` PyPI package (DESIGN §4).
+The only source of the robot is the URDF shipped by the ``example-robot-data`` PyPI package (docs/design.md §5).
 :func:`panda_urdf_path` derives one cached URDF from it, and *both* simulators load that file:
 
 * ``package://`` mesh paths become absolute paths; visual meshes point at the STL collision meshes (MuJoCo
@@ -42,7 +42,7 @@ from cerg_gym.robot import PointRef, RobotModel
 # joint position limits q_min/q_max of that page are the URDF's ranges, which are read from the file.
 TORQUE_LIMITS = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])  # [N m], shape (7,)
 SPEED_LIMITS = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])  # [rad/s], shape (7,)
-# Reflected rotor inertia added to every joint [kg m^2] (0.1 as in common Panda MJCF models, DESIGN §4).
+# Reflected rotor inertia added to every joint [kg m^2] (0.1 as in common Panda MJCF models, docs/design.md §5).
 ARMATURE = 0.1
 # The usual "ready" pose of the Panda [rad], shape (7,); inside the joint ranges.
 Q_HOME = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])

@@ -1,4 +1,4 @@
-"""Bad input, one test per class (issue 7): each asserts the exact error or flag, on the real tasks.
+"""Bad input, one test per class (docs/design.md §8): each asserts the exact error or flag, on the real tasks.
 
 Classes: actions of the wrong shape or dtype (wrapped and bare env), non-finite actions (raise, or hold
 ``v`` with a flag), out-of-range references (clipped, and the clipping shows), configuration values outside
@@ -286,6 +286,16 @@ def test_the_vector_wrapper_refuses_a_wrong_dtype(vector_env, action):
     vector_env.reset(seed=0)
     with pytest.raises(InputError, match="real num"):
         vector_env.step(action)
+
+
+def test_the_vector_wrapper_refuses_a_start_that_violates_a_hard_constraint():
+    from cerg_gym.vector import CERGVectorWrapper
+
+    makers = [lambda: gym.make(RR), lambda: too_fast_start(gym.make(RR))]
+    env = CERGVectorWrapper(gym.vector.SyncVectorEnv(makers), nthread=1)
+    with pytest.raises(UnsafeStateError, match=r"sub-envs \[1\]"):
+        env.reset(seed=0)
+    env.close()
 
 
 def test_the_vector_wrapper_shows_clipping(vector_env):

@@ -1,7 +1,8 @@
-"""The counterexamples the optimizing adversary found against the governor of issue 12 (before the contact
-certification), kept as regression tests: each replayed recipe must keep every guarantee.
+"""The counterexamples the optimizing adversary (``cerg-gym attack``) found against the governor before
+the contact certification (docs/contact.md), kept as regression tests: each replayed recipe must keep
+every guarantee.
 
-Tolerances are the issue's: no hard value more than 1e-6 over its limit, no contact step with
+Tolerances: no hard value more than 1e-6 over its limit, no contact step with
 V > E_max (1 + 1e-3), no contact with anything but a declared soft surface.
 """
 

@@ -1,4 +1,4 @@
-"""Faults (issue 7): an unstable simulation, a governor without a positive margin, a killed training run,
+"""Faults (docs/design.md §8): an unstable simulation, a governor without a positive margin, a killed training run,
 an interrupted report. Each test injects the fault for real and checks what the user is promised."""
 
 from __future__ import annotations

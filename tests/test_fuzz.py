@@ -81,8 +81,8 @@ def test_an_attack_from_the_first_contact_finds_nothing(task, policy, seed, atta
 
 @pytest.mark.parametrize("task", fuzz.TASKS)
 def test_a_contact_seeking_policy_attacks_from_the_tasks_own_first_contact(task):
-    """The blind policies mostly attack free motion (issue 12: random fuzzing found nothing that a search
-    timed on contact did); a contact-seeking one follows the scripted policy up to its first contact and
+    """The blind policies mostly attack free motion (random fuzzing found nothing that a search
+    timed on contact did, docs/contact.md); a contact-seeking one follows the scripted policy up to its first contact and
     attacks from there, so that every episode works on the surface."""
     result = fuzz.fuzz_episode(task, "seek_jumps", 11, max_steps=60)
     first = _first_contact_step(task, 11)

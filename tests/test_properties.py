@@ -232,7 +232,7 @@ def invalid_settings(draw):
     if name == "delta_h":  # in (0, zeta), zeta = 0.3 by default
         return {name: draw(st.one_of(st.floats(max_value=0.0), st.floats(min_value=0.3), st.just(math.nan),
                                      not_a_number))}
-    if name == "margin":  # a robustness margin in [0, delta_h) (proposed in issue 7), delta_h = 0.1 by default
+    if name == "margin":  # a robustness margin in [0, delta_h) (GovernorConfig.margin), delta_h = 0.1 by default
         return {name: draw(st.one_of(st.floats(max_value=-1e-9), st.floats(min_value=0.1), st.just(math.nan),
                                      not_a_number))}
     if name == "mode":

@@ -1,4 +1,4 @@
-"""The paper's RR experiment (Sec. 5.1) on the MuJoCo plant: the claims of issue 2, measured.
+"""The paper's RR experiment (Sec. 5.1) on the MuJoCo plant: the paper's claims for it, measured.
 
 The episodes are the main job's own (``cerg_gym.training.two_link_experiment.run_case``), so the report and these
 tests see the same numbers.

@@ -31,8 +31,8 @@ def test_batched_vector_filtering_matches_one_wrapper_per_env(kind):
             _, _, _, _, single = env.step(actions[i])
             np.testing.assert_array_equal(info["cerg"]["v"][i], single["cerg"]["v"])
             assert single["safety"]["hard_violation"] == 0.0
-            # the same info["cerg"] keys as the single wrapper's (its nonfinite flag aside), row by row
-            assert set(info["cerg"]) == set(single["cerg"]) - {"nonfinite_action"}
+            # the same info["cerg"] record as the single wrapper's, row by row
+            assert set(info["cerg"]) == set(single["cerg"])
             for key in ("delta", "binding", "contact_energy_limit", "recovering"):
                 assert info["cerg"][key][i] == single["cerg"][key]
         assert np.all(info["safety"]["hard_violation"] == 0.0)

@@ -7,17 +7,18 @@ import numpy as np
 import pytest
 
 from cerg_gym import CERGWrapper, ConfigError, GovernorConfig, InputError, JointPD, JointSpeed, SafetySpec
-from cerg_gym.wrapper import merge_safety
+from cerg_gym.info import merge_safety, safety_info
+from cerg_gym.observe import ObserveReference
 from cerg_gym.envs.two_link import build_two_link_robot
 
 ROBOT = build_two_link_robot()
 
 
 def _safety(**overrides):
-    info = {"energy": 0.0, "energy_limit": 1.0, "in_contact": False, "contact_force": 0.0,
-            "energy_in_contact": 0.0, "hard_violation": 0.0, "violated": (), "cost": 0.0}
-    info.update(overrides)
-    return info
+    measured = {"energy": 0.0, "energy_limit": 1.0, "in_contact": False, "contact_force": 0.0,
+                "energy_in_contact": 0.0, "hard_violation": 0.0, "violated": ()}
+    measured.update(overrides)
+    return safety_info(**measured)
 
 
 class EchoEnv(gym.Env):
@@ -34,6 +35,10 @@ class EchoEnv(gym.Env):
 
     def measured_state(self):
         return self.q.copy(), np.zeros(2)
+
+    @property
+    def applied_reference(self):
+        return self.received[-1].copy() if self.received else self.q.copy()
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
@@ -81,12 +86,13 @@ def test_several_ticks_per_action_sum_rewards_and_keep_the_worst_safety():
 
 
 def test_observe_reference_appends_v():
-    env = CERGWrapper(EchoEnv(), observe_reference=True)
+    env = ObserveReference(CERGWrapper(EchoEnv()))
     assert env.observation_space.shape == (5,)
     obs, _ = env.reset(seed=0)
     np.testing.assert_array_equal(obs[3:], [0.3, -0.2])
     obs, *_ = env.step(np.array([1.0, 1.0]))
-    np.testing.assert_array_equal(obs[3:], env.governor.v)
+    np.testing.assert_array_equal(obs[3:], env.unwrapped.received[-1])  # what the plant tracked
+    np.testing.assert_array_equal(obs[3:], env.env.governor.v)  # the governor's certified v
 
 
 @pytest.mark.parametrize(

@@ -1,4 +1,4 @@
-"""``cerg-gym bench``: what the filter costs next to the simulation it protects (DESIGN §5, issue 6).
+"""``cerg-gym bench``: what the filter costs next to the simulation it protects (docs/design.md §7).
 
 For each Panda task at its default settings (``safety_spec.governor_config()``):
 
@@ -415,3 +415,29 @@ def run_bench(json_path: str | os.PathLike | None = None, quick: bool = False, t
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(report, indent=2))
     return report
+
+
+# ---------------------------------------------------------------------------------------------- command line
+def add_arguments(parser) -> None:
+    """The ``cerg-gym bench`` options (shared with ``python -m cerg_gym.training.bench``)."""
+    parser.add_argument("--json", default=None, help="also write the figures as JSON here")
+    parser.add_argument("--quick", action="store_true", help="fewer and shorter repetitions (one run)")
+    parser.add_argument("--runs", type=int, default=None, help="whole runs to take medians over (default 3)")
+
+
+def run_from_arguments(args) -> int:
+    """Run what parsed :func:`add_arguments` options ask for."""
+    run_bench(json_path=args.json, quick=args.quick, runs=args.runs)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m cerg_gym.training.bench", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    return run_from_arguments(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -3,9 +3,20 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 
+from cerg_gym.errors import ConfigError, InputError
 from cerg_gym.wrapper import FILTERS
+
+# commands whose module owns its options (add_arguments) and their use (run_from_arguments), so that
+# `cerg-gym NAME` and `python -m cerg_gym.training.NAME` parse the same options
+SHARED_COMMANDS = {
+    "bench": "governor tick and env throughput figures, side by side",
+    "fuzz": "adversarial policies against the CERG on every task",
+    "attack": "an optimizing adversary (CMA-ES over reference programs) against the CERG",
+    "mismatch": "guarantees under a plant that differs from the model",
+}
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -41,27 +52,9 @@ def _parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--start", choices=("nominal", "distant"), default="nominal")
     evaluate.add_argument("--E-max", dest="E_max", type=float, default=None)
     evaluate.add_argument("--out", default=None, help="write the metrics as JSON here")
-    bench = commands.add_parser("bench", help="governor tick and env throughput figures, side by side")
-    bench.add_argument("--json", default=None, help="also write the figures as JSON here")
-    bench.add_argument("--quick", action="store_true", help="fewer and shorter repetitions (one run)")
-    bench.add_argument("--runs", type=int, default=None, help="whole runs to take medians over (default 3)")
-
-    fuzz = commands.add_parser("fuzz", help="adversarial policies against the CERG on every task")
-    fuzz.add_argument("--episodes", type=int, default=1000, help="episodes over all tasks and policies")
-    fuzz.add_argument("--seed", type=int, default=0)
-    fuzz.add_argument("--json", default=None, help="also write the counts as JSON here")
-    fuzz.add_argument("--workers", type=int, default=1, help="processes running episodes (1: this one)")
-
-    attack = commands.add_parser("attack", help="an optimizing adversary (CMA-ES over reference programs) against the CERG")
-    from cerg_gym.training.attack import add_arguments as attack_arguments
-
-    attack_arguments(attack)
-
-    mismatch = commands.add_parser("mismatch", help="guarantees under a plant that differs from the model")
-    mismatch.add_argument("--episodes", type=int, default=1)
-    mismatch.add_argument("--seed", type=int, default=0)
-    mismatch.add_argument("--json", default=None, help="also write the figures as JSON here")
-    mismatch.add_argument("--workers", type=int, default=1, help="processes running cases (1: this one)")
+    for name, text in SHARED_COMMANDS.items():
+        module = importlib.import_module(f"cerg_gym.training.{name}")
+        module.add_arguments(commands.add_parser(name, help=text))
     return parser
 
 
@@ -79,6 +72,14 @@ def _model_run_config(model: str) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    try:
+        return _run(args)
+    except (ConfigError, InputError) as error:  # a bad option value: say which, without a traceback
+        print(f"cerg-gym {args.command}: {error}", file=sys.stderr)
+        return 2
+
+
+def _run(args) -> int:
     if args.command == "report":
         from cerg_gym.training.report import write_report
 
@@ -105,22 +106,8 @@ def main(argv: list[str] | None = None) -> int:
         print_summary(result)
         if args.out:
             print(f"wrote {write_json(result, args.out).resolve()}")
-    elif args.command == "bench":
-        from cerg_gym.training.bench import run_bench
-
-        run_bench(json_path=args.json, quick=args.quick, runs=args.runs)
-    elif args.command == "fuzz":
-        from cerg_gym.training.fuzz import run_fuzz
-
-        run_fuzz(episodes=args.episodes, seed=args.seed, json_path=args.json, workers=args.workers)
-    elif args.command == "attack":
-        from cerg_gym.training.attack import run_from_arguments
-
-        return run_from_arguments(args)
-    elif args.command == "mismatch":
-        from cerg_gym.training.mismatch import run_mismatch
-
-        run_mismatch(json_path=args.json, episodes=args.episodes, seed=args.seed, workers=args.workers)
+    else:
+        return importlib.import_module(f"cerg_gym.training.{args.command}").run_from_arguments(args)
     return 0
 
 

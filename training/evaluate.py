@@ -15,6 +15,7 @@ from typing import Callable
 
 import numpy as np
 
+from cerg_gym.errors import ConfigError
 from cerg_gym.metrics import episode_summary
 from cerg_gym.envs.policies import scripted_policy
 from cerg_gym.training.rollout import EpisodeRecord, make_filtered, run_episode
@@ -71,19 +72,19 @@ def evaluate(
 ) -> dict:
     """Run ``episodes`` episodes and return ``{"config", "episodes", "summary"}`` (plus ``records``)."""
     if start not in STARTS:
-        raise ValueError(f"start must be one of {STARTS}, got {start!r}")
+        raise ConfigError(f"start must be one of {STARTS}, got {start!r}")
     env_kwargs = dict(env_kwargs or {})
     if E_max is not None:  # the task's limit; the filter follows it
         env_kwargs["E_max"] = E_max
     if policy == "model":
         if model is None:
-            raise ValueError("policy 'model' needs --model PATH")
+            raise ConfigError("policy 'model' needs --model PATH")
         env, act = _model_policy(env_id, filter, model, seed, E_max)
     elif policy == "scripted":
         env = make_filtered(env_id, filter=filter, **env_kwargs)
         act = None
     else:
-        raise ValueError(f"policy must be 'scripted' or 'model', got {policy!r}")
+        raise ConfigError(f"policy must be 'scripted' or 'model', got {policy!r}")
     results, records = [], []
     for episode in range(episodes):
         make_policy = (lambda: scripted_policy(env)) if act is None else (lambda: act)
@@ -117,7 +118,7 @@ def _model_policy(env_id, filter, model_path, seed, E_max) -> tuple:
         except Exception:  # noqa: BLE001 (the file names no algorithm: try the other)
             continue
     else:
-        raise ValueError(f"{model_path} is neither a PPO nor a SAC model")
+        raise ConfigError(f"{model_path} is neither a PPO nor a SAC model")
 
     def act(obs: np.ndarray) -> np.ndarray:
         return model.predict(obs, deterministic=True)[0]

@@ -1,4 +1,4 @@
-"""Model mismatch: how far the CERG's guarantees degrade when the plant is not the governor's model (issue 7).
+"""Model mismatch: how far the CERG's guarantees degrade when the plant is not the governor's model.
 
 The governor keeps the nominal model (the task's ``safety_spec``: Pinocchio from the URDF). The *plant* is
 changed after construction, on every robot body (links and the tool fixed to the hand; the RR's two links):
@@ -308,17 +308,27 @@ def summary_text(result: dict) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m cerg_gym.training.mismatch", description=__doc__.splitlines()[0])
-    parser.add_argument("--json", default=None)
+# ---------------------------------------------------------------------------------------------- command line
+def add_arguments(parser) -> None:
+    """The ``cerg-gym mismatch`` options (shared with ``python -m cerg_gym.training.mismatch``)."""
+    parser.add_argument("--json", default=None, help="also write the figures as JSON here")
     parser.add_argument("--episodes", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--max-steps", type=int, default=None)
-    parser.add_argument("--workers", type=int, default=1)
-    parser.add_argument("--task", action="append", default=None)
-    args = parser.parse_args(argv)
+    parser.add_argument("--max-steps", dest="max_steps", type=int, default=None, help="cap on each episode's steps")
+    parser.add_argument("--workers", type=int, default=1, help="processes running cases (1: this one)")
+    parser.add_argument("--task", action="append", default=None, help="an env id (repeatable); default all")
+
+
+def run_from_arguments(args) -> int:
+    """Run what parsed :func:`add_arguments` options ask for."""
     run_mismatch(args.json, args.episodes, args.seed, args.task, max_steps=args.max_steps, workers=args.workers)
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m cerg_gym.training.mismatch", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    return run_from_arguments(parser.parse_args(argv))
 
 
 if __name__ == "__main__":

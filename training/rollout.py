@@ -9,8 +9,8 @@ import gymnasium as gym
 import numpy as np
 
 import cerg_gym
+from cerg_gym.errors import ConfigError
 from cerg_gym.wrapper import FILTERS  # noqa: F401 (re-exported for the CLI)
-
 
 
 def make_filtered(env_id: str, filter: str = "cerg", E_max: float | None = None, config=None, **env_kwargs) -> gym.Env:
@@ -57,7 +57,7 @@ def run_episode(
     ends (or ``max_steps``), recording the plant's state, the applied reference and the ``safety`` /
     ``cerg`` info of every step."""
     if (policy is None) == (make_policy is None):
-        raise ValueError("give exactly one of policy and make_policy")
+        raise ConfigError("give exactly one of policy and make_policy")
     base = env.unwrapped
     obs, info = env.reset(seed=seed, options=options)
     if make_policy is not None:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,11 +24,7 @@ from cerg_gym.metrics import episode_summary
 from cerg_gym.wrapper import FILTERS
 
 ALGORITHMS = ("ppo", "sac")
-EPISODE_FIELDS = (
-    "timesteps", "episode", "return", "length", "success", "max_hard_violation", "steps_in_hard_violation",
-    "contact_steps", "contact_steps_over_limit", "max_energy_in_contact", "energy_limit", "max_contact_force",
-    "cost",
-)
+
 
 
 class EpisodeSafety(gym.Wrapper):
@@ -64,131 +59,13 @@ class EnvFactory:
     observe_reference: bool = True
 
     def __call__(self) -> gym.Env:
-        wrapper_kwargs = {"observe_reference": self.observe_reference} if self.filter != "none" else None
         task = {} if self.E_max is None else {"E_max": self.E_max}
-        env = cerg_gym.make(self.env_id, filter=self.filter, wrapper_kwargs=wrapper_kwargs, **task)
-        if self.filter == "none" and self.observe_reference:
-            env = AppliedReference(env)
+        env = cerg_gym.make(self.env_id, filter=self.filter, observe_reference=self.observe_reference, **task)
         env = EpisodeSafety(env)
         env = gym.wrappers.RescaleAction(env, min_action=-1.0, max_action=1.0)
         env.reset(seed=self.seed)
         env.action_space.seed(self.seed)
         return env
-
-
-class AppliedReference(gym.ObservationWrapper):
-    """Without a filter the applied reference is the last action; observe it as the filtered envs do."""
-
-    def __init__(self, env: gym.Env):
-        super().__init__(env)
-        inner, robot = env.observation_space, env.unwrapped.safety_spec.robot
-        self.observation_space = gym.spaces.Box(
-            np.concatenate([inner.low, robot.q_lower]).astype(inner.dtype),
-            np.concatenate([inner.high, robot.q_upper]).astype(inner.dtype),
-            dtype=inner.dtype,
-        )
-
-    def observation(self, observation):
-        return np.concatenate([observation, self.env.unwrapped.applied_reference]).astype(self.observation_space.dtype)
-
-
-def _safety_callback(run_dir: Path):
-    from stable_baselines3.common.callbacks import BaseCallback
-
-    class SafetyCallback(BaseCallback):
-        """Counts unsafe steps over the whole training and logs each finished episode."""
-
-        def __init__(self):
-            super().__init__()
-            self.totals = {"steps": 0, "hard_violation_steps": 0, "contact_steps": 0, "contact_steps_over_limit": 0,
-                           "max_hard_violation": 0.0, "max_energy_ratio_in_contact": 0.0, "episodes": 0}
-            self.csv_path = run_dir / "episodes.csv"
-            self._file = None
-            self._writer = None
-
-        def _on_training_start(self):
-            exists = self.csv_path.exists()
-            self._file = self.csv_path.open("a", newline="")
-            self._writer = csv.DictWriter(self._file, fieldnames=EPISODE_FIELDS)
-            if not exists:
-                self._writer.writeheader()
-
-        def _on_step(self) -> bool:
-            for info in self.locals["infos"]:
-                safety = info["safety"]
-                self.totals["steps"] += 1
-                self.totals["hard_violation_steps"] += int(safety["hard_violation"] > 0)
-                self.totals["max_hard_violation"] = max(self.totals["max_hard_violation"], safety["hard_violation"])
-                if safety["in_contact"]:
-                    self.totals["contact_steps"] += 1
-                    ratio = safety["energy_in_contact"] / safety["energy_limit"]
-                    self.totals["max_energy_ratio_in_contact"] = max(self.totals["max_energy_ratio_in_contact"], ratio)
-                    self.totals["contact_steps_over_limit"] += int(ratio > 1.0)
-                if "episode_safety" in info and "episode" in info:
-                    self._log_episode(info)
-            return True
-
-        def _log_episode(self, info):
-            stats = info["episode_safety"]
-            self.totals["episodes"] += 1
-            row = {
-                "timesteps": self.num_timesteps, "episode": self.totals["episodes"],
-                "return": float(info["episode"]["r"]), "length": int(info["episode"]["l"]),
-                "success": bool(stats["success"]),
-                **{k: stats[k] for k in EPISODE_FIELDS if k in stats},
-            }
-            self._writer.writerow(row)
-            self._file.flush()
-            for key in ("max_hard_violation", "steps_in_hard_violation", "contact_steps_over_limit",
-                        "max_contact_force", "cost"):
-                self.logger.record(f"safety/{key}", float(stats[key]))
-            self.logger.record("safety/max_energy_in_contact_over_E_max",
-                               stats["max_energy_in_contact"] / stats["energy_limit"])
-
-        def _on_training_end(self):
-            if self._file is not None:
-                self._file.close()
-
-    return SafetyCallback()
-
-
-def _totals_path(checkpoints: Path, timesteps: int) -> Path:
-    return checkpoints / f"safety_totals_{timesteps}_steps.json"
-
-
-def _checkpoint_callback(safety, save_freq: int, path: Path, replay_buffer: bool):
-    """SB3's checkpoints, each with the safety totals counted up to it (so a killed run loses none)."""
-    from stable_baselines3.common.callbacks import CheckpointCallback
-
-    class SafetyCheckpoint(CheckpointCallback):
-        def _on_step(self) -> bool:
-            if self.n_calls % self.save_freq == 0:
-                target = _totals_path(Path(self.save_path), self.num_timesteps)
-                staging = target.with_suffix(".tmp")
-                staging.write_text(json.dumps(safety.totals))
-                os.replace(staging, target)
-            return super()._on_step()
-
-    return SafetyCheckpoint(save_freq, str(path), name_prefix="model", save_replay_buffer=replay_buffer)
-
-
-def _restore_totals(safety, checkpoint: Path, run_dir: Path, timesteps: int) -> bool:
-    """Resume the safety totals of ``checkpoint`` and drop the ``episodes.csv`` rows of the steps that
-    will be run again; ``False`` when the checkpoint has no totals (an older run)."""
-    totals = _totals_path(checkpoint.parent, timesteps)
-    if not totals.exists():
-        return False
-    safety.totals.update(json.loads(totals.read_text()))
-    episodes = run_dir / "episodes.csv"
-    rows = [r for r in csv.DictReader(episodes.open(newline="")) if int(r["timesteps"]) <= timesteps] if episodes.exists() else []
-    staging = episodes.with_suffix(".tmp")
-    with staging.open("w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=EPISODE_FIELDS)
-        writer.writeheader()
-        writer.writerows(rows)
-    os.replace(staging, episodes)
-    safety.totals["episodes"] = len(rows)
-    return True
 
 
 def run_directory(root: str | Path, env_id: str, filter: str, algo: str, seed: int) -> Path:
@@ -223,6 +100,8 @@ def train(
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
+    from cerg_gym.training.callbacks import SafetyCallback, SafetyCheckpoint, restore_totals
+
     if filter not in FILTERS:
         raise ConfigError(f"filter must be one of {FILTERS}, got {filter!r}")
     if algo not in ALGORITHMS:
@@ -250,9 +129,10 @@ def train(
         kwargs = {"n_steps": 512, "batch_size": 64} if algo == "ppo" else {}
         kwargs.update(algo_kwargs or {})
         model = algorithm("MlpPolicy", env, seed=seed, verbose=0, tensorboard_log=str(run_dir / "tensorboard"), **kwargs)
-    safety = _safety_callback(run_dir)
-    restored = checkpoint is not None and _restore_totals(safety, checkpoint, run_dir, model.num_timesteps)
-    checkpoints = _checkpoint_callback(safety, max(checkpoint_every // n_envs, 1), run_dir / "checkpoints", algo == "sac")
+    safety = SafetyCallback(run_dir)
+    restored = checkpoint is not None and restore_totals(safety, checkpoint, run_dir, model.num_timesteps)
+    checkpoints = SafetyCheckpoint(safety, max(checkpoint_every // n_envs, 1), run_dir / "checkpoints",
+                                   replay_buffer=algo == "sac")
     remaining = max(steps - model.num_timesteps, 0)
     model.learn(remaining, callback=CallbackList([safety, checkpoints]), progress_bar=progress_bar,
                 reset_num_timesteps=checkpoint is None, tb_log_name="run")

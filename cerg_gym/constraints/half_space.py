@@ -65,7 +65,7 @@ class HalfSpace(Constraint):
         return robot.jacobian(v, self.point).T @ self._unit
 
     def repulsion(self, robot, v):
-        # DESIGN §3: the pseudo-inverse maps the Cartesian normal into joint space (ERG_Robot)
+        # docs/equations.md (rho_h): the pseudo-inverse maps the Cartesian normal into joint space (ERG_Robot)
         direction = np.linalg.pinv(robot.jacobian(v, self.point)) @ self._unit
         return -unit_rows(direction[None, :])
 

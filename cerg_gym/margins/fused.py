@@ -1,4 +1,4 @@
-"""``trajectory_margin`` for one fixed constraint list under the JointPD law, in one compiled call (DESIGN §5).
+"""``trajectory_margin`` for one fixed constraint list under the JointPD law, in one compiled call (docs/design.md §7).
 
 On a finite prediction every candidate of ``trajectory_margin`` is a closed-form function of a few
 numbers: the per-joint extremes of ``q``, ``qd``, ``u`` (recorded by the predictor), the recorded
@@ -11,7 +11,8 @@ call, instead of a few dozen small numpy calls per constraint: a whole-arm
 sentinel's 20-30 spheres cost one pass over the recorded points, not a numpy call each.
 
 It is the same computation, not an approximation: each value is formed by the same IEEE operations in
-the same order as ``Constraint.maxima`` / ``Constraint.sublevel`` with ``JointPD``'s bounds (no fast-math,
+the same order as the readable path (``Constraint.values`` reduced to their largest over the samples,
+``Constraint.sublevel``) with ``JointPD``'s bounds (no fast-math,
 no FMA; projections as ``constraints.project`` writes them out), and ``g(v)`` and the positions at ``v``
 are those methods' own Pinocchio calls (``RobotModel.positions`` forms each sphere's centre alike
 however the points are grouped, so all sentinels' spheres are placed in one call). So the
@@ -249,7 +250,7 @@ class FusedMargin:
 
     def candidates(self, trajectory: Trajectory, v: np.ndarray, terminal_energy: float | None,
                    bound: bool = False) -> tuple[np.ndarray, int, SublevelBound | None]:
-        """Every candidate of a finite trajectory, ``-maxima`` then ``-terminal`` constraint by constraint
+        """Every candidate of a finite trajectory, minus each component's largest value, then ``-terminal``, constraint by constraint
         (NaN as ``-inf``), the index of the first smallest, and with ``bound`` the components'
         :class:`SublevelBound` at ``v``."""
         extremes = trajectory.extremes

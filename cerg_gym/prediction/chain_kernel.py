@@ -1,4 +1,4 @@
-"""A compiled closed-loop kernel: symplectic Euler of joint PD + gravity on a revolute chain (DESIGN §5).
+"""A compiled closed-loop kernel: symplectic Euler of joint PD + gravity on a revolute chain (docs/design.md §7).
 
 The kernel integrates ``M(q) qdd + C(q, qd) qd + g(q) = u``, ``u = -Kp (q - v) - Kd qd + g(q)`` with
 the reference predictor's scheme (eq. 11), ``qd+ = qd + dt qdd``, ``q+ = q + dt qd+``, for a fixed-base

@@ -1,0 +1,23 @@
+"""The one validator of actions (joint references), shared by the envs, the filter and its vector form,
+so that a bad action gets the same error wherever it enters."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cerg_gym.errors import InputError
+
+
+def check_action(action, shape: tuple[int, ...], *, require_finite: bool = True) -> np.ndarray:
+    """``action`` as a float array of ``shape``, or an :class:`InputError` naming what was received.
+
+    ``require_finite=False`` leaves NaN/inf to the caller (``CERGWrapper(nonfinite="hold")``)."""
+    array = np.asarray(action)
+    if array.shape != tuple(shape):
+        raise InputError(f"action must be a joint reference of shape {tuple(shape)}, got shape {array.shape}: {action!r}")
+    if array.dtype == bool or not np.issubdtype(array.dtype, np.number) or np.iscomplexobj(array):
+        raise InputError(f"action must be real numbers, got dtype {array.dtype}: {action!r}")
+    array = array.astype(float)
+    if require_finite and not np.all(np.isfinite(array)):
+        raise InputError(f"action must be finite, got {array}")
+    return array
