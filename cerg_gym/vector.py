@@ -13,9 +13,9 @@ import gymnasium as gym
 import numpy as np
 
 from cerg_gym.batch import BatchGovernor
+from cerg_gym.checks import check_action
 from cerg_gym.config import GovernorConfig
 from cerg_gym.errors import ConfigError, UnsafeStateError
-from cerg_gym.checks import check_action
 from cerg_gym.info import stack_cerg
 
 
