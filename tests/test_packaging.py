@@ -51,3 +51,33 @@ def test_every_package_folder_is_installed():
             if "__pycache__" not in parts and not any(p.startswith(".") for p in parts):
                 found.add(".".join((name, *parts)))
     assert found == listed, f"folders not installed: {sorted(found - listed)}; listed, no folder: {sorted(listed - found)}"
+
+
+def _imported_modules(path) -> set[str]:
+    import ast
+
+    tree = ast.parse(path.read_text())
+    names = set()
+    for node in ast.walk(tree):  # module level and inside functions (lazy imports count too)
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+    return names
+
+
+def test_imports_point_downward_only():
+    """training -> envs -> cerg_gym: the core imports neither layer above it, the tasks not training."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    above = {"cerg_gym": ("cerg_gym.envs", "cerg_gym.training", "envs", "training"),
+             "envs": ("cerg_gym.training", "training")}
+    wrong = []
+    for folder, forbidden in above.items():
+        for path in sorted((root / folder).rglob("*.py")):
+            for name in _imported_modules(path):
+                if any(name == f or name.startswith(f + ".") for f in forbidden):
+                    wrong.append(f"{path.relative_to(root)} imports {name}")
+    assert not wrong, wrong
+    assert any(path.name == "governor.py" for path in (root / "cerg_gym").rglob("*.py"))  # the walk found the core
