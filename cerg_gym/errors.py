@@ -26,3 +26,7 @@ class ModelError(CERGError, ValueError):
 
 class UnsafeStateError(CERGError, RuntimeError):
     """A state that already violates a hard constraint where the caller asked for a safe one."""
+
+
+class SearchError(CERGError, RuntimeError):
+    """A search or sampling (a configuration behind a surface, say) found no answer in its tries."""

@@ -152,9 +152,20 @@ def test_replay_is_deterministic_and_measures_the_contact():
     fresh = attack.replay(recipe, attack.make_env(TWO_LINK))  # a new env, as a new process would build it
     assert first["exception"] is None and first["steps"] == 340
     assert first["contact_steps"] > 0 and first["first_contact_step"] >= 290
-    assert set(first["scores"]) == {"hard", "hard_contact", "energy"}  # no MuJoCo contact on the RR arm
+    assert set(first["scores"]) == {"hard", "hard_contact", "energy", "certificate"}  # no MuJoCo contact on the RR arm
     for other in (second, fresh):
         assert {k: v for k, v in first.items() if k != "seconds"} == {k: v for k, v in other.items() if k != "seconds"}
+
+
+def test_the_certificate_objective_measures_v_against_the_contact_limit_that_certified_v():
+    measured = attack.replay(_contact_recipe())
+    energy, certificate = measured["scores"]["energy"], measured["scores"]["certificate"]
+    # V / E_c >= V / E_max as E_c <= E_max (the RR arm's E_c is set by joint 2's torque, about E_max / 5)
+    assert 0.0 < energy < certificate <= 1.0 + 1e-6 and measured["certificate_exceeded_steps"] == 0
+    assert certificate > 2.0 * energy
+    filtered = attack.task_context(TWO_LINK, attack.AttackConfig(), np.random.default_rng(0))["objectives"]
+    bare = attack.task_context(TWO_LINK, attack.AttackConfig(), np.random.default_rng(0), filter="none")["objectives"]
+    assert "certificate" in filtered and "certificate" not in bare  # without a filter there is no E_c
 
 
 def test_sensor_noise_and_delay_reach_the_governor_only():

@@ -30,6 +30,10 @@ sum: a sum would trade one kind of failure against another). Every episode measu
   front), so the search first climbs towards the surface;
 * ``energy``: the largest ``V / E_max`` in contact (``energy_in_contact / energy_limit``); without contact
   ``-1 + max s`` as above;
+* ``certificate``: the largest ``V / E_c`` in contact, the plant's energy against the contact energy
+  limit that certified the tick's ``v`` (``info["cerg"]["contact_energy_limit"]``): above 1 the hard
+  limits' bound over ``{V <= E_c}`` no longer covers the state (a premise of docs/contact.md broken, not
+  yet a violation); without contact ``-1 + max s``. Only against the filter (``--filter cerg``);
 * ``undeclared``: the largest normal force [N] between the robot and a geom that is not one of the task's
   soft surfaces (``info["safety"]["undeclared_force"]``, the largest over the step's physics steps, so an
   impact's peak counts); without such a contact ``-d``, the least distance [m] between the moving robot
@@ -69,9 +73,11 @@ import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+from cerg_gym.errors import ConfigError
 from cerg_gym.training.attack.campaign import (
     _compact,
     aggregate,
+    task_context,
     run_attack,
     search,
     shrink,
@@ -104,13 +110,12 @@ from cerg_gym.training.attack.settings import (
     AttackConfig,
 )
 
-from cerg_gym.errors import ConfigError
 
 __all__ = [
     "AttackConfig", "FILTERS", "KINDS", "OBJECTIVES", "START_OPTIONS", "JumpProgram", "LimitPushProgram", "Space",
     "SweepProgram", "SwitchProgram", "dimension", "initial_vector", "program_from_dict", "program_from_vector",
     "Recipe", "make_env", "replay", "run_episode", "violates", "aggregate", "run_attack", "search", "shrink",
-    "summary_text", "add_arguments", "run_from_arguments", "main", "_cached_env",
+    "summary_text", "task_context", "add_arguments", "run_from_arguments", "main", "_cached_env",
 ]
 
 

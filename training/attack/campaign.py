@@ -9,6 +9,8 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
+
+from cerg_gym.errors import ConfigError, SearchError
 from cerg_gym.training.attack.episode import (
     _job,
     declared_geoms,
@@ -41,8 +43,6 @@ from cerg_gym.training.fuzz.policies import (
 )
 from cerg_gym.training.fuzz.settings import ENERGY_TOLERANCE, HARD_TOLERANCE, TASKS
 
-from cerg_gym.errors import ConfigError
-
 
 # ---------------------------------------------------------------------------------------------- the search
 def task_context(task: str, config: AttackConfig, rng: np.random.Generator, filter: str = "cerg",
@@ -64,9 +64,10 @@ def task_context(task: str, config: AttackConfig, rng: np.random.Generator, filt
         for _ in range(count):
             try:
                 anchors.append(draw())
-            except RuntimeError:
+            except SearchError:
                 pass  # a task where none is found in the tries keeps the others
-    objectives = [o for o in OBJECTIVES if o != "undeclared" or declared_geoms(env) is not None]
+    objectives = [o for o in OBJECTIVES if (o != "undeclared" or declared_geoms(env) is not None)
+                  and (o != "certificate" or filter == "cerg")]
     env.close()
     return {"lower": robot.q_lower.copy(), "upper": robot.q_upper.copy(), "starts": START_OPTIONS.get(task, (None,)),
             "anchors": np.unique(np.round(np.array(anchors), 12), axis=0), "objectives": objectives}
@@ -162,6 +163,8 @@ def aggregate(results: list[dict]) -> dict:
         "episodes_with_contact": int(sum(r["contact_steps"] > 0 for r in results)),
         "episodes_with_energy_violation": int(sum(f["energy"] for f in flags)),
         "max_energy_ratio_in_contact": float(max(r["max_energy_ratio_in_contact"] for r in results)),
+        "max_certificate_ratio_in_contact": float(max(r.get("max_certificate_ratio_in_contact", 0.0) for r in results)),
+        "episodes_with_certificate_exceeded": int(sum(r.get("certificate_exceeded_steps", 0) > 0 for r in results)),
         "episodes_with_undeclared_contact": int(sum(f["undeclared"] for f in flags)),
         "max_undeclared_force": float(max(r["max_undeclared_force"] for r in results)),
         "undeclared_pairs": sorted({p for r in results for p in r["undeclared_pairs"]}),
@@ -180,7 +183,7 @@ def _compact(result: dict) -> dict:
 
 ROW_KEYS = ("task", "objective", "kind", "run", "score", "steps", "contact_steps", "max_hard_violation",
             "hard_violation_steps", "hard_violation_steps_in_contact", "max_energy_ratio_in_contact",
-            "energy_violation_steps", "max_undeclared_force", "undeclared_contact_steps", "nonfinite", "unstable",
+            "max_certificate_ratio_in_contact", "energy_violation_steps", "max_undeclared_force", "undeclared_contact_steps", "nonfinite", "unstable",
             "seconds")
 
 
@@ -349,7 +352,7 @@ def summary_text(result: dict) -> str:
                 f"worst {objective} on {task}: score {m['score']:.6g}; hard {m['max_hard_violation']:.4g} "
                 f"({m['hard_violation_steps']} steps, {m['hard_violation_steps_in_contact']} in contact, "
                 f"{', '.join(m['hard_violation_kinds']) or 'none'}), V/E_max in contact {m['max_energy_ratio_in_contact']:.4f} "
-                f"({m['energy_violation_steps']} steps over), undeclared {m['max_undeclared_force']:.4g} N "
+                f"({m['energy_violation_steps']} steps over), V/E_c {m.get('max_certificate_ratio_in_contact', 0.0):.4f}, undeclared {m['max_undeclared_force']:.4g} N "
                 f"({m['undeclared_contact_steps']} steps {m['undeclared_pairs']}), torque ratio {m['max_torque_ratio']:.4f}, "
                 f"speed ratio {m['max_speed_ratio']:.4f}\n    {recipe_text(worst['recipe'])}")
     return "\n".join(lines)

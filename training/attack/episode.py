@@ -10,6 +10,9 @@ import traceback
 from collections.abc import Mapping
 
 import numpy as np
+
+from cerg_gym.constraints import JointRange
+from cerg_gym.errors import ConfigError
 from cerg_gym.training.attack.recipe import Recipe
 from cerg_gym.training.attack.settings import (
     LAGGING_V,
@@ -21,8 +24,6 @@ from cerg_gym.training.fuzz.episode import count_nonfinite, robot_contacts
 from cerg_gym.training.fuzz.policies import _surface
 from cerg_gym.training.fuzz.settings import ENERGY_TOLERANCE, HARD_TOLERANCE
 
-from cerg_gym.constraints import JointRange
-from cerg_gym.errors import ConfigError
 
 
 # ---------------------------------------------------------------------------------------------- measuring
@@ -131,6 +132,7 @@ def _blank(recipe: Recipe) -> dict:
         "max_energy_ratio_at_hard_violation": 0.0,
         "max_speed_ratio": 0.0, "max_torque_ratio": 0.0, "max_range_proximity": -math.inf,
         "max_energy_ratio_in_contact": 0.0, "energy_violation_steps": 0, "first_energy_violation_step": None,
+        "max_certificate_ratio_in_contact": 0.0, "certificate_exceeded_steps": 0,
         "max_contact_force": 0.0, "max_surface_value": -math.inf,
         "max_undeclared_force": 0.0, "undeclared_contact_steps": 0, "first_undeclared_step": None,
         "undeclared_pairs": [], "min_undeclared_distance": None, "hard_violation_steps_with_undeclared": 0,
@@ -236,6 +238,11 @@ def run_episode(recipe: Recipe, env=None) -> dict:
                     result["energy_violation_steps"] += 1
                     if result["first_energy_violation_step"] is None:
                         result["first_energy_violation_step"] = step
+                limit = float(cerg.get("contact_energy_limit", math.inf)) if cerg else math.inf
+                if 0.0 < limit < math.inf:  # the plant's V against the E_c that certified this tick's v
+                    certificate = float(safety["energy_in_contact"]) / limit
+                    result["max_certificate_ratio_in_contact"] = max(result["max_certificate_ratio_in_contact"], certificate)
+                    result["certificate_exceeded_steps"] += int(certificate > 1.0 + ENERGY_TOLERANCE)
             if undeclared_now:
                 undeclared_seen = True
                 result["undeclared_contact_steps"] += 1
@@ -269,6 +276,7 @@ def run_episode(recipe: Recipe, env=None) -> dict:
             "hard": result["max_hard_value"],
             "hard_contact": hard_in_contact if touched else approach,
             "energy": result["max_energy_ratio_in_contact"] if touched else approach,
+            "certificate": result["max_certificate_ratio_in_contact"] if touched else approach,
         }
         if declared is not None and len(candidates):
             scores["undeclared"] = (result["max_undeclared_force"] if undeclared_seen

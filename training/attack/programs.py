@@ -7,9 +7,9 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
-from cerg_gym.training.attack.settings import KINDS, AttackConfig
 
 from cerg_gym.errors import ConfigError
+from cerg_gym.training.attack.settings import KINDS, AttackConfig
 
 
 # ---------------------------------------------------------------------------------------------- programs

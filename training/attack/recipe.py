@@ -8,6 +8,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from cerg_gym.errors import ConfigError
 from cerg_gym.training.attack.programs import (
     JumpProgram,
     SweepProgram,
@@ -16,8 +18,6 @@ from cerg_gym.training.attack.programs import (
     program_from_dict,
 )
 from cerg_gym.training.attack.settings import FILTERS
-
-from cerg_gym.errors import ConfigError
 
 
 # ---------------------------------------------------------------------------------------------- recipes

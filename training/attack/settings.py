@@ -10,7 +10,7 @@ import numpy as np
 
 from cerg_gym.errors import ConfigError
 
-OBJECTIVES = ("hard", "hard_contact", "energy", "undeclared")
+OBJECTIVES = ("hard", "hard_contact", "energy", "certificate", "undeclared")
 KINDS = ("switch", "three_phase", "sweep", "jump", "limit_push")
 FILTERS = ("cerg", "none")  # the attack's target, and the unfiltered env that shows the attack can bite
 # Reset options of each task's starts (None: the task has no start option, the RR arm).

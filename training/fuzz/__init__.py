@@ -46,6 +46,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from cerg_gym.errors import ConfigError
 from cerg_gym.training.fuzz.campaign import (
     aggregate,
     plan,
@@ -79,7 +80,6 @@ from cerg_gym.training.fuzz.settings import (
     TASKS,
 )
 
-from cerg_gym.errors import ConfigError
 
 __all__ = [
     "aggregate", "plan", "run_fuzz", "summary_text", "write_json", "contact_cause", "fuzz_episode", "robot_contacts",

@@ -8,6 +8,7 @@ import traceback
 from collections.abc import Mapping
 
 import numpy as np
+
 from cerg_gym.training.fuzz.policies import AdversarialPolicy, _surface, task_anchors
 from cerg_gym.training.fuzz.settings import (
     AFTER_CONTACT_STEPS,

@@ -6,7 +6,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from cerg_gym.errors import CERGError, ConfigError
+from cerg_gym.errors import ConfigError, SearchError
 from cerg_gym.training.fuzz.settings import DEEP_RANGE, FAR_DEPTH, POLICIES, SEEKING
 
 
@@ -49,7 +49,7 @@ def deep_configuration(rng: np.random.Generator, robot, surface, anchors,
             q = np.clip(q + (target - depth) * gradient / norm2, lower, upper)
         if low <= surface.distance(robot, q) <= high:
             return q
-    raise CERGError(f"no configuration {depth_range} m beyond {surface.name} in {tries} tries")
+    raise SearchError(f"no configuration {depth_range} m beyond {surface.name} in {tries} tries")
 
 
 def far_configuration(rng: np.random.Generator, robot, surface, tries: int = 2000) -> np.ndarray:
@@ -58,7 +58,7 @@ def far_configuration(rng: np.random.Generator, robot, surface, tries: int = 200
         q = rng.uniform(robot.q_lower, robot.q_upper)
         if surface.distance(robot, q) <= FAR_DEPTH:
             return q
-    raise CERGError(f"no configuration {-FAR_DEPTH} m in front of {surface.name} in {tries} tries")
+    raise SearchError(f"no configuration {-FAR_DEPTH} m in front of {surface.name} in {tries} tries")
 
 
 class AdversarialPolicy:
