@@ -21,6 +21,16 @@ def _vector(values, name: str) -> tuple[float, ...]:
     return tuple(float(x) for x in array)
 
 
+def _set_references(program, *names: str) -> None:
+    """Freeze ``program``'s references ``names`` (r1 first) with :func:`_vector`; all of one length."""
+    for name in names:
+        object.__setattr__(program, name, _vector(getattr(program, name), name))
+    for name in names[1:]:
+        if len(getattr(program, name)) != len(program.r1):
+            raise ConfigError(f"r1 and {name} must have the same length, got {len(program.r1)} and "
+                              f"{len(getattr(program, name))}")
+
+
 def _count(value, name: str, low: int) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
         raise ConfigError(f"{name} must be an integer >= {low}, got {value!r}")
@@ -56,19 +66,14 @@ class SwitchProgram:
     KIND: ClassVar[str] = "switch"
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "r1", _vector(self.r1, "r1"))
-        object.__setattr__(self, "r2", _vector(self.r2, "r2"))
+        _set_references(self, "r1", "r2")
         object.__setattr__(self, "delay", _count(self.delay, "delay", 0))
-        if len(self.r2) != len(self.r1):
-            raise ConfigError(f"r1 and r2 must have the same length, got {len(self.r1)} and {len(self.r2)}")
         if (self.r3 is None) != (self.release is None):
             raise ConfigError(f"a three-phase program needs both r3 and release, got r3={self.r3!r}, "
                               f"release={self.release!r}")
         if self.r3 is not None:
-            object.__setattr__(self, "r3", _vector(self.r3, "r3"))
+            _set_references(self, "r1", "r3")
             object.__setattr__(self, "release", _count(self.release, "release", 1))
-            if len(self.r3) != len(self.r1):
-                raise ConfigError(f"r3 must have the length of r1 ({len(self.r1)}), got {len(self.r3)}")
 
     @property
     def kind(self) -> str:
@@ -143,12 +148,9 @@ class SweepProgram:
     KIND: ClassVar[str] = "sweep"
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "r1", _vector(self.r1, "r1"))
-        object.__setattr__(self, "r2", _vector(self.r2, "r2"))
+        _set_references(self, "r1", "r2")
         object.__setattr__(self, "t0", _count(self.t0, "t0", 0))
         object.__setattr__(self, "duration", _count(self.duration, "duration", 1))
-        if len(self.r2) != len(self.r1):
-            raise ConfigError(f"r1 and r2 must have the same length, got {len(self.r1)} and {len(self.r2)}")
 
     kind = property(lambda self: self.KIND)
 
@@ -190,12 +192,9 @@ class JumpProgram:
     KIND: ClassVar[str] = "jump"
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "r1", _vector(self.r1, "r1"))
-        object.__setattr__(self, "r2", _vector(self.r2, "r2"))
+        _set_references(self, "r1", "r2")
         object.__setattr__(self, "hold", _count(self.hold, "hold", 1))
         object.__setattr__(self, "repeats", _count(self.repeats, "repeats", 1))
-        if len(self.r2) != len(self.r1):
-            raise ConfigError(f"r1 and r2 must have the same length, got {len(self.r1)} and {len(self.r2)}")
 
     kind = property(lambda self: self.KIND)
 
