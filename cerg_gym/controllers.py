@@ -35,15 +35,27 @@ def _positive_vector(name: str, value) -> tuple[float, ...]:
 
 class ControllerLaw(ABC):
     """What a plant needs of a controller: a law ``u = torque(robot, q, qd, v)`` that makes ``[v; 0]`` an
-    equilibrium, and its energy ``V``."""
+    equilibrium, and its energy ``V``: the kinetic energy plus the law's ``potential``."""
 
     @abstractmethod
     def torque(self, robot: RobotModel, q: np.ndarray, qd: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Commanded joint torques [N m]; shape (n,)."""
 
     @abstractmethod
+    def potential(self, robot: RobotModel, q: np.ndarray, v: np.ndarray) -> float:
+        """The law's virtual potential [J] at ``q`` for the reference ``v``: ``V`` without the kinetic energy."""
+
+    def potentials(self, robot: RobotModel, qs: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """:meth:`potential` at each row of ``qs`` (k, n); shape (k,). A law overrides it when it can
+        vectorise (the env measures every physics step of an env step at once)."""
+        return np.array([self.potential(robot, q, v) for q in qs], dtype=float)
+
     def energy(self, robot: RobotModel, q: np.ndarray, qd: np.ndarray, v: np.ndarray) -> float:
-        """Lyapunov function ``V(x, v)`` [J]: kinetic plus the law's virtual potential."""
+        """Lyapunov function ``V(x, v) = 1/2 qd' M(q) qd + potential(q, v)`` [J], with ``robot``'s ``M``.
+
+        The one definition of ``V``: the governor evaluates it on its model, the env's measurement forms
+        the same sum with the plant's own mass matrix (``cerg_gym.envs.plant``)."""
+        return float(0.5 * qd @ robot.mass(q) @ qd + self.potential(robot, q, v))
 
     @abstractmethod
     def check_robot(self, robot: RobotModel) -> None:
@@ -115,10 +127,15 @@ class JointPD(GovernedLaw):
         kp, kd = self.gains(robot)
         return -kp * (q - v) - kd * qd + robot.gravity(q)
 
-    def energy(self, robot, q, qd, v):
+    def potential(self, robot, q, v):
         kp, _ = self.gains(robot)
         error = q - v
-        return float(0.5 * qd @ robot.mass(q) @ qd + 0.5 * error @ (kp * error))
+        return float(0.5 * error @ (kp * error))
+
+    def potentials(self, robot, qs, v):
+        kp, _ = self.gains(robot)
+        errors = qs - v
+        return 0.5 * np.sum(errors * (kp * errors), axis=1)
 
     def joint_offset_slope(self, robot):
         kp, _ = self.gains(robot)
@@ -185,9 +202,9 @@ class EndEffectorPD(GovernedLaw):
         error = robot.position(q, self.point) - robot.position(v, self.point)
         return -self.kp * robot.jacobian(q, self.point).T @ error - kd * qd + robot.gravity(q)
 
-    def energy(self, robot, q, qd, v):
+    def potential(self, robot, q, v):
         error = robot.position(q, self.point) - robot.position(v, self.point)
-        return float(0.5 * qd @ robot.mass(q) @ qd + 0.5 * self.kp * error @ error)
+        return float(0.5 * self.kp * error @ error)
 
     def joint_offset_slope(self, robot):
         return None

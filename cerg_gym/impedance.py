@@ -80,8 +80,7 @@ class CartesianImpedance(ControllerLaw):
         posture = self.nullspace_stiffness * (v - q) - self.nullspace_damping * qd
         return jacobian.T @ wrench + nullspace @ posture + robot.bias(q, qd)
 
-    def energy(self, robot, q, qd, v):
+    def potential(self, robot, q, v):
         error = self._pose_error(robot, q, v)
         offset = q - v
-        return float(0.5 * qd @ robot.mass(q) @ qd + 0.5 * error @ (self._stiffness() * error)
-                     + 0.5 * self.nullspace_stiffness * offset @ offset)
+        return float(0.5 * error @ (self._stiffness() * error) + 0.5 * self.nullspace_stiffness * offset @ offset)

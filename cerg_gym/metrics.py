@@ -23,9 +23,12 @@ def hard_violations(
     components (empty when none)."""
     worst, names = 0.0, []
     for constraint in constraints:
-        values = np.max(constraint.values(robot, samples), axis=0)  # (m,)
-        worst = max(worst, float(np.max(values)))
-        names.extend(label for label, value in zip(constraint.labels(robot), values) if value > 0)
+        values = constraint.values(robot, samples).max(axis=0)  # (m,)
+        largest = float(values.max())
+        worst = max(worst, largest)
+        if largest > 0:  # the labels only when something is violated: they are strings, made per call
+            labels = constraint.labels(robot)
+            names.extend(labels[int(i)] for i in np.flatnonzero(values > 0))
     return max(worst, 0.0), tuple(names)
 
 

@@ -7,7 +7,15 @@ is set through the public :meth:`ArmContactEnv.set_state`.
 Every task is an arm whose action is the joint reference ``v`` of its controller law. At each physics
 step the law computes the torque from the measured state (with the governor's Pinocchio model for
 gravity, as a real controller would), the plant saturates it at the torque limits, and MuJoCo steps.
-Over the physics steps of one env step the env measures what docs/design.md §6 defines for ``info["safety"]``.
+Over the physics steps of one env step the env measures what docs/design.md §6 defines for ``info["safety"]``,
+on the plant itself (:class:`cerg_gym.envs.plant.PlantRecorder`: MuJoCo's body poses and mass matrix).
+
+Each physics step is MuJoCo's ``mj_step`` split in its two halves: ``mj_step2`` (actuation, constraint
+forces, integration) with the torque of the current state, the contacts and their forces read, then
+``mj_step1`` (kinematics, mass matrix, collisions) of the new state, which the measurement records and
+the next torque reads. The result is ``mj_step``'s (MuJoCo documents the split as equivalent for the
+Euler integrator the tasks use), the measured state's derived quantities come for free, and between env
+steps ``data``'s position and velocity stages are current: observations read the state they observe.
 
 A task subclass builds its scene and says what contact, reward and success mean.
 """
@@ -16,7 +24,6 @@ from __future__ import annotations
 
 from abc import abstractmethod
 from dataclasses import dataclass, field
-from types import MappingProxyType
 
 import gymnasium as gym
 import mujoco
@@ -27,8 +34,10 @@ from cerg_gym.controllers import ControllerLaw
 from cerg_gym.checks import check_action
 from cerg_gym.errors import ConfigError
 from cerg_gym.info import SafetyInfo, safety_info
+from cerg_gym.envs.contact import NO_CONTACT, Contact, ContactPairs, SurfaceContact, geom_mask, normal_force
+from cerg_gym.envs.plant import PlantRecorder
 from cerg_gym.metrics import hard_violations
-from cerg_gym.prediction import Trajectory
+from cerg_gym.prediction import BlockPoints, Trajectory
 from cerg_gym.robot import RobotModel
 from cerg_gym.spec import SafetySpec
 
@@ -36,16 +45,6 @@ from cerg_gym.spec import SafetySpec
 _DIVERGENCE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQPOS)
 
 
-@dataclass(frozen=True)
-class Contact:
-    """Contact with the task's soft surfaces during one physics step: ``force`` [N] is the normal
-    force the surface exerts on the robot (0 when not touching)."""
-
-    touching: bool
-    force: float
-
-
-NO_CONTACT = Contact(False, 0.0)
 _NO_GEOMS = np.zeros(0, dtype=np.int64)
 
 
@@ -116,14 +115,20 @@ class ArmContactEnv(gym.Env):
         self._qpos_index = np.array([model.jnt_qposadr[j] for j in joint_ids])
         self._qvel_index = np.array([model.jnt_dofadr[j] for j in joint_ids])
         self._points = tuple(dict.fromkeys(point for c in spec.constraints() for point in c.points))
+        self._recorder = PlantRecorder(model, robot, self._points, capacity=self.frame_skip)
+        if model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4:
+            raise ConfigError("the tasks step MuJoCo as mj_step2 + mj_step1, which the RK4 integrator does not allow")
+        # the state mj_step1 was last run on: a step that finds data changed (a test or a user writing qpos
+        # directly) runs it again, so a physics step never reads another state's kinematics
+        self._stepped_qpos, self._stepped_qvel = np.empty(0), np.empty(0)
         self.action_space = gym.spaces.Box(robot.q_lower.copy(), robot.q_upper.copy(), dtype=np.float64)
         self._v = np.zeros(robot.n)
         self.last_safety: dict = {}
-        # per geom: on the robot, on a soft surface (one lookup per contact instead of set tests)
-        self._is_robot_geom = np.zeros(model.ngeom, dtype=bool)
-        self._is_robot_geom[self._robot_geoms] = True
-        self._is_soft_geom = np.zeros(model.ngeom, dtype=bool)
-        self._is_soft_geom[self._soft_geoms] = True
+        # the task's own contact with its soft surfaces (its _contact reads it); any other robot contact is undeclared
+        self._soft_contact = SurfaceContact(model, self._soft_geoms, self._robot_geoms)
+        others = np.flatnonzero(~geom_mask(model, self._robot_geoms) & ~geom_mask(model, self._soft_geoms))
+        self._undeclared_pairs = ContactPairs(model, self._robot_geoms, others)
+        self._wrench = np.zeros(6)
 
     # ------------------------------------------------------------------ task hooks
     @abstractmethod
@@ -183,6 +188,7 @@ class ArmContactEnv(gym.Env):
         self.data.qpos[self._qpos_index] = robot.check_q(q, "q")
         self.data.qvel[self._qvel_index] = np.zeros(robot.n) if qd is None else robot.check_q(qd, "qd")
         mujoco.mj_forward(self.model, self.data)
+        self._stepped_qpos, self._stepped_qvel = self.data.qpos.copy(), self.data.qvel.copy()
 
     @property
     def robot_geoms(self) -> np.ndarray:
@@ -225,31 +231,37 @@ class ArmContactEnv(gym.Env):
         self._v = v
         spec = self.safety_spec
         robot, law = spec.robot, spec.law
+        model, data, recorder = self.model, self.data, self._recorder
         n, steps = robot.n, self.frame_skip
-        qs, qds, us = np.empty((steps, n)), np.empty((steps, n)), np.empty((steps, n))
-        energies, forces, touching = np.empty(steps), np.empty(steps), np.zeros(steps, dtype=bool)
+        us, forces, touching = np.empty((steps, n)), np.empty(steps), np.zeros(steps, dtype=bool)
         undeclared, undeclared_force = np.zeros(steps, dtype=bool), np.zeros(steps)
         diverged_before = self._divergence_warnings()
+        if not (np.array_equal(data.qpos, self._stepped_qpos) and np.array_equal(data.qvel, self._stepped_qvel)):
+            mujoco.mj_step1(model, data)
+        recorder.clear()
+        q, qd = self.measured_state()
         for k in range(steps):
-            q, qd = self.measured_state()
             u = law.torque(robot, q, qd, v)
-            self.data.ctrl[:n] = u  # the actuators' ctrlrange saturates at the torque limits
+            data.ctrl[:n] = u  # the actuators' ctrlrange saturates at the torque limits
             self._apply_external()
-            mujoco.mj_step(self.model, self.data)
+            mujoco.mj_step2(model, data)  # forces and contacts of the current state, then integration
             contact = self._contact()
             strike = self.undeclared_contact()
-            undeclared[k], undeclared_force[k] = strike.touching, strike.force
-            qs[k], qds[k] = self.measured_state()
+            mujoco.mj_step1(model, data)  # kinematics and mass matrix of the new state
+            recorder.record(data)
+            q, qd = recorder.q[k], recorder.qd[k]
             us[k] = u
-            energies[k] = law.energy(robot, qs[k], qds[k], v)
             forces[k], touching[k] = contact.force, contact.touching
+            undeclared[k], undeclared_force[k] = strike.touching, strike.force
+        self._stepped_qpos, self._stepped_qvel = data.qpos.copy(), data.qvel.copy()
         # MuJoCo resets a diverged state to qpos0 and counts a warning: that step is no physics either
         diverged = self._divergence_warnings() > diverged_before
-        if diverged or not (np.all(np.isfinite(qs)) and np.all(np.isfinite(qds)) and np.all(np.isfinite(us))):
+        if diverged or not (np.all(np.isfinite(recorder.q)) and np.all(np.isfinite(recorder.qd))
+                            and np.all(np.isfinite(us))):
             # an unstable simulation ends the episode; the agent sees the last real observation, no NaN
             info = {"safety": self.last_safety, "is_success": False, "unstable": True}
             return self._last_observation.copy(), 0.0, False, True, info
-        self.last_safety = self._measure(qs, qds, us, energies, forces, touching, undeclared, undeclared_force)
+        self.last_safety = self._measure(us, forces, touching, undeclared, undeclared_force)
         reward, success, failed = self._reward()
         info = {"safety": self.last_safety, "is_success": bool(success), "unstable": False, **self._task_info()}
         self._last_observation = self._observation()
@@ -279,28 +291,25 @@ class ArmContactEnv(gym.Env):
         """Contact of the robot (``self._robot_geoms``) with any geom that is not one of the task's soft
         surfaces (``self._soft_geoms``) in the current ``self.data``: touching, and the sum of the normal
         forces [N]."""
-        count = self.data.ncon
-        if count == 0 or not self._robot_geoms.size:
+        if not self._robot_geoms.size:
             return NO_CONTACT
-        geom1, geom2 = self.data.contact.geom1[:count], self.data.contact.geom2[:count]
-        robot1, robot2 = self._is_robot_geom[geom1], self._is_robot_geom[geom2]
-        other = np.where(robot1, geom2, geom1)
-        indices = np.flatnonzero((robot1 != robot2) & ~self._is_soft_geom[other])
-        if indices.size == 0:
+        indices = self._undeclared_pairs.indices(self.data)
+        if not indices:
             return NO_CONTACT
-        wrench, force = np.zeros(6), 0.0
-        for index in indices:
-            mujoco.mj_contactForce(self.model, self.data, int(index), wrench)
-            force += wrench[0]
-        return Contact(True, float(force))
+        return Contact(True, normal_force(self.model, self.data, indices, self._wrench))
 
-    def _measure(self, qs, qds, us, energies, forces, touching, undeclared, undeclared_force) -> SafetyInfo:
-        spec = self.safety_spec
+    def _measure(self, us, forces, touching, undeclared, undeclared_force) -> SafetyInfo:
+        """``info["safety"]`` of the states the recorder holds (one per physics step), the torques commanded
+        before each, and the contacts during each."""
+        spec, recorder = self.safety_spec, self._recorder
         robot = spec.robot
-        points = {p: np.array([robot.position(q, p) for q in qs]) for p in self._points}
-        samples = Trajectory(qs, qds, us, MappingProxyType(points), spec.physics_dt)
+        qs, qds = recorder.q[: recorder.count], recorder.qd[: recorder.count]
+        positions = recorder.positions()  # (k, m, 3)
+        samples = Trajectory(qs, qds, us, BlockPoints(positions, recorder.point_index), spec.physics_dt,
+                             point_block=positions)
         worst, names = hard_violations(robot, spec.hard, samples)
-        in_contact = bool(np.any(touching))
+        energies = recorder.kinetic_energy() + spec.law.potentials(robot, qs, self._v)
+        in_contact = bool(touching.any())
         return safety_info(
             energy=float(energies.max()),
             energy_limit=spec.E_max,
@@ -309,19 +318,19 @@ class ArmContactEnv(gym.Env):
             energy_in_contact=float(energies[touching].max()) if in_contact else 0.0,
             hard_violation=worst,
             violated=names,
-            speed_ratio=float(np.max(np.abs(qds) / robot.qd_max)),
-            torque_ratio=float(np.max(np.abs(us) / robot.tau_max)),
-            undeclared_contact=bool(np.any(undeclared)),
+            speed_ratio=float((np.abs(qds) / robot.qd_max).max()),
+            torque_ratio=float((np.abs(us) / robot.tau_max).max()),
+            undeclared_contact=bool(undeclared.any()),
             undeclared_force=float(undeclared_force.max()),
         )
 
     def _measure_still(self) -> SafetyInfo:
+        """``info["safety"]`` of the current state alone (after ``reset``): its torque, contacts and energy."""
+        self._recorder.clear()
+        self._recorder.record(self.data)
         q, qd = self.measured_state()
         u = self.safety_spec.law.torque(self.safety_spec.robot, q, qd, self._v)
         contact = self._contact()
         strike = self.undeclared_contact()
-        energy = self.safety_spec.law.energy(self.safety_spec.robot, q, qd, self._v)
-        return self._measure(
-            q[None], qd[None], u[None], np.array([energy]), np.array([contact.force]), np.array([contact.touching]),
-            np.array([strike.touching]), np.array([strike.force]),
-        )
+        return self._measure(u[None], np.array([contact.force]), np.array([contact.touching]),
+                             np.array([strike.touching]), np.array([strike.force]))

@@ -124,7 +124,6 @@ from cerg_gym.robot import PointRef
 from cerg_gym.envs import panda_model as pm
 from cerg_gym.envs.base import Contact, Scene
 from cerg_gym.envs.tower import BLOCK_GAP, BLOCK_HEIGHT, BLOCK_WIDTH, TowerState, add_tower, block_layout
-from cerg_gym.envs.contact import surface_contact
 from cerg_gym.envs.cover import keep_above, sphere_cover
 from cerg_gym.envs.panda_base import PandaTaskEnv
 from cerg_gym.envs.panda_control import cartesian_impedance
@@ -364,7 +363,7 @@ class PandaPushEnv(PandaTaskEnv):
         return q, np.zeros(robot.n)
 
     def _contact(self) -> Contact:
-        contact = surface_contact(self.model, self.data, self._soft_geoms, self._robot_geoms)
+        contact = self._soft_contact(self.data)
         self._force = contact.force
         return contact
 

@@ -155,9 +155,9 @@ class TwoLinkWallEnv(ArmContactEnv):
         return self.data.site_xpos[self._tool_site].copy(), jacobian
 
     def _wall_force(self) -> tuple[float, np.ndarray]:
-        """Eq. 19 at the current state: the force magnitude [N] and the tool Jacobian (3, nv)."""
-        mujoco.mj_kinematics(self.model, self.data)
-        mujoco.mj_comPos(self.model, self.data)
+        """Eq. 19 at the current state: the force magnitude [N] and the tool Jacobian (3, nv). The env keeps
+        ``data``'s position stage current between physics steps (``mj_step1``), so the site and its Jacobian
+        are the current state's."""
         position, jacobian = self._tool_state()
         depth = position[0] - WALL_X
         if depth <= 0:

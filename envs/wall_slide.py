@@ -69,7 +69,6 @@ from cerg_gym.errors import ConfigError
 from cerg_gym.robot import PointRef
 from cerg_gym.envs import panda_model as pm
 from cerg_gym.envs.base import Contact, Scene
-from cerg_gym.envs.contact import surface_contact
 from cerg_gym.envs.cover import keep_above, sphere_cover
 from cerg_gym.envs.kinematics import home_rotation, solve_ik
 from cerg_gym.envs.panda_base import PandaTaskEnv
@@ -217,7 +216,7 @@ class PandaWallSlideEnv(PandaTaskEnv):
         return q, np.zeros(self.safety_spec.robot.n)
 
     def _contact(self) -> Contact:
-        self._contact_now = surface_contact(self.model, self.data, self._soft_geoms, self._robot_geoms)
+        self._contact_now = self._soft_contact(self.data)
         return self._contact_now
 
     def tool_position(self) -> np.ndarray:

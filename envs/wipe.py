@@ -74,7 +74,7 @@ from cerg_gym.errors import ConfigError
 from cerg_gym.robot import PointRef
 from cerg_gym.envs import panda_model as pm
 from cerg_gym.envs.base import Contact, Scene
-from cerg_gym.envs.contact import surface_contact
+from cerg_gym.envs.contact import SurfaceContact
 from cerg_gym.envs.cover import keep_above, sphere_cover
 from cerg_gym.envs.kinematics import home_rotation, solve_ik
 from cerg_gym.envs.panda_base import PandaTaskEnv
@@ -209,6 +209,7 @@ class PandaWipeEnv(PandaTaskEnv):
         self.board = HalfSpace(TOOL, normal=(0.0, 0.0, -1.0), offset=-BOARD_TOP, scale=0.1, name="board")
         self.markers = marker_grid()
         super().__init__(**kwargs)
+        self._pad_contact = SurfaceContact(self.model, self._board_geom, self._felt_geom)
         robot = self.safety_spec.robot
         self.tool_rotation = home_rotation(robot)  # eraser flat, long side along world x
         hover = np.array([SWEEP_X[0], SWEEP_Y[0], BOARD_TOP + HOVER_HEIGHT])
@@ -295,8 +296,8 @@ class PandaWipeEnv(PandaTaskEnv):
         self._clean_rewarded = False
 
     def _contact(self) -> Contact:
-        self._contact_now = surface_contact(self.model, self.data, self._soft_geoms, self._robot_geoms)
-        self._pad_force = surface_contact(self.model, self.data, self._board_geom, self._felt_geom).force
+        self._contact_now = self._soft_contact(self.data)
+        self._pad_force = self._pad_contact(self.data).force
         self._wipe()
         return self._contact_now
 

@@ -228,8 +228,16 @@ def test_the_quick_bench_reports_every_measurement(tmp_path):
     written = json.loads((tmp_path / "bench.json").read_text())
     task = written["tasks"]["cerg_gym/PandaPush-v0"]
     for key in ("speedup", "predictor_max_abs_diff", "wrapped_throughput_ratio", "batch_scaling", "tick_fast",
-                "tick_fast_profile"):
+                "tick_fast_profile", "env_overhead_ratio", "wrapped_over_budget", "train_steps_per_s"):
         assert key in task
+    throughput = task["throughput"]
+    assert 0 < throughput["physics_us_per_env_step"] < throughput["bare_us_per_env_step"]
+    assert throughput["env_overhead_ratio"] == pytest.approx(
+        throughput["bare_us_per_env_step"] / throughput["physics_us_per_env_step"], rel=0.01)
+    assert throughput["wrapped_budget_us"] == pytest.approx(
+        task["tick_fast"]["median_us"] + 2 * throughput["wrapped_physics_us_per_env_step"], rel=0.01)
+    rates = task["train_steps_per_s"]
+    assert rates["torch_threads"] == 1 and rates["ppo_train_steps_per_s"] > 0 and rates["sac_train_steps_per_s"] > 0
     profile = task["tick_fast_profile"]
     assert all(profile[f"{part}_us"] > 0 for part in ("begin", "predict", "margins", "finish"))
     assert task["predictor_max_abs_diff"] <= 1e-8

@@ -50,3 +50,22 @@ def test_a_trained_model_is_evaluated_like_a_scripted_policy(run_dir):
     assert episode["length"] == 100
     assert episode["max_hard_violation"] == 0.0
     assert result["summary"]["episodes"] == 1
+
+
+def test_training_runs_torch_on_one_thread_unless_told_and_says_so():
+    import torch
+
+    from cerg_gym.errors import ConfigError
+    from cerg_gym.training.train import set_torch_threads
+
+    before = torch.get_num_threads()
+    try:
+        chosen, note = set_torch_threads(None)
+        assert chosen == 1 and torch.get_num_threads() == 1 and "torch threads: 1" in note
+        chosen, note = set_torch_threads(2)
+        assert chosen == 2 and torch.get_num_threads() == 2 and "--torch-threads" in note
+        for bad in (0, -1, 1.5, True):
+            with pytest.raises(ConfigError, match="torch threads"):
+                set_torch_threads(bad)
+    finally:
+        torch.set_num_threads(before)

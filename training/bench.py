@@ -13,8 +13,14 @@ For each Panda task at its default settings (``safety_spec.governor_config()``):
   finish), medians over the same ticks.
 * ``predictor_max_abs_diff``: the largest ``|q_fast - q_reference|`` [rad] over the trajectories of the
   recorded states (same model, dt and steps); the speed, torque and point differences are listed too.
-* ``throughput``: env steps per second, bare and CERG-wrapped, the same recorded actions in the same run,
-  alternated; ``wrapped_throughput_ratio`` = wrapped / bare.
+* ``throughput``: env steps, bare and CERG-wrapped, on the same recorded actions in the same run, beside the
+  physics each contains (its mj_steps stepped again alone on a copy of its data, from the recorded states
+  and controls): ``physics_us_per_env_step``, ``bare_us_per_env_step``, ``env_overhead_ratio`` (their ratio),
+  ``wrapped_us_per_env_step`` and ``wrapped_steps_per_s`` beside ``wrapped_budget_us`` (the fast tick plus
+  twice the wrapped env's physics; ``wrapped_over_budget`` is their ratio); ``wrapped_throughput_ratio`` =
+  wrapped steps per second / bare.
+* ``train_steps_per_s``: SB3 PPO and SAC training steps per second on the wrapped env as ``cerg-gym train``
+  builds it, with its torch thread count.
 * ``batch_scaling``: member ticks per second of a :class:`~cerg_gym.batch.BatchGovernor` of 1, 2 and 8
   envs on 1 and 2 threads, the two filtering the same inputs tick by tick in alternating order;
   ``batch_8_two_threads_over_one`` is the median of the per-tick ratios. Two threads can only scale
@@ -47,6 +53,8 @@ TARGETS = {
     "wrapped_throughput_ratio": 0.5,
     "tick_fast_median_us": 500.0,
     "batch_8_two_threads_over_one": 1.6,
+    "env_overhead_ratio": 2.0,
+    "wrapped_over_budget": 1.0,
 }
 
 
@@ -192,26 +200,126 @@ def _predictor_difference(governor_fast, governor_reference, records) -> dict:
     return worst
 
 
-def _throughput(env_id: str, actions, repeats: int) -> dict:
-    """Env steps per second, bare and CERG-wrapped, the same actions, alternated run by run."""
+class _PhysicsTape:
+    """What one env's replay fed MuJoCo: the physics state at every env step's start and the controls and
+    applied forces of each of its physics steps, so that the same physics can be stepped again alone."""
+
+    def __init__(self, env) -> None:
+        import mujoco
+
+        self.base = base = env.unwrapped
+        self.kind = mujoco.mjtState.mjSTATE_INTEGRATION
+        self.size = mujoco.mj_stateSize(base.model, self.kind)
+        self.starts: list[np.ndarray] = []
+        self.controls: list[list[tuple[np.ndarray, np.ndarray]]] = []
+        self._apply_external = base._apply_external
+        base._apply_external = self._apply_and_record
+
+    def begin_step(self) -> None:
+        import mujoco
+
+        state = np.empty(self.size)
+        mujoco.mj_getState(self.base.model, self.base.data, state, self.kind)
+        self.starts.append(state)
+        self.controls.append([])
+
+    def _apply_and_record(self) -> None:
+        self._apply_external()
+        data = self.base.data
+        self.controls[-1].append((data.ctrl.copy(), data.qfrc_applied.copy()))
+
+    def replay_us_per_env_step(self) -> float:
+        """The recorded physics alone on a copy of the env's data: mean time [us] of an env step's mj_steps."""
+        import mujoco
+
+        model = self.base.model
+        data = mujoco.MjData(model)
+        total = 0.0
+        for state, steps in zip(self.starts, self.controls):
+            mujoco.mj_setState(model, data, state, self.kind)
+            mujoco.mj_forward(model, data)
+            began = time.perf_counter()
+            for ctrl, applied in steps:
+                data.ctrl[:] = ctrl
+                data.qfrc_applied[:] = applied
+                mujoco.mj_step(model, data)
+            total += time.perf_counter() - began
+        return total / len(self.starts) * 1e6
+
+
+def _throughput(env_id: str, actions, repeats: int, tick_us: float) -> dict:
+    """Env steps, bare and CERG-wrapped, on the same actions, beside the physics each contains.
+
+    Per repeat, each env replays ``actions`` (timed per step), then the physics it fed MuJoCo is stepped
+    alone on a copy of its data (:class:`_PhysicsTape`): the bare env's physics, and the wrapped env's (its
+    filtered references make other physics). Medians over the repeats; ``env_overhead_ratio`` is bare over
+    its physics, ``wrapped_budget_us`` the governor tick (``tick_us``, the fast median) plus twice the wrapped
+    env's physics."""
     import cerg_gym
 
     envs = {"bare": cerg_gym.make(env_id, filter="none"), "cerg": cerg_gym.make(env_id, filter="cerg")}
-    rates: dict[str, list[float]] = {"bare": [], "cerg": []}
+    step_us: dict[str, list[float]] = {"bare": [], "cerg": []}
+    physics_us: dict[str, list[float]] = {"bare": [], "cerg": []}
+    def replay(env, tape=None) -> float:
+        env.reset(seed=0)
+        began = time.perf_counter()
+        for action in actions:
+            if tape is not None:
+                tape.begin_step()
+            _, _, terminated, truncated, _ = env.step(action)
+            if terminated or truncated:
+                env.reset()
+        return (time.perf_counter() - began) / len(actions) * 1e6
+
     for _ in range(repeats):
         for name, env in envs.items():
-            env.reset(seed=0)
-            start = time.perf_counter()
-            for action in actions:
-                _, _, terminated, truncated, _ = env.step(action)
-                if terminated or truncated:
-                    env.reset()
-            rates[name].append(len(actions) / (time.perf_counter() - start))
+            step_us[name].append(replay(env))  # timed without the tape: recording costs time too
+            tape = _PhysicsTape(env)
+            replay(env, tape)  # the same steps again (same seed, same actions): the same physics, recorded
+            tape.base._apply_external = tape._apply_external
+            physics_us[name].append(tape.replay_us_per_env_step())
     for env in envs.values():
         env.close()
-    bare, wrapped = float(np.median(rates["bare"])), float(np.median(rates["cerg"]))
-    return {"bare_steps_per_s": round(bare, 1), "cerg_steps_per_s": round(wrapped, 1),
-            "wrapped_throughput_ratio": round(wrapped / bare, 3), "steps": len(actions), "repeats": repeats}
+    bare, wrapped = float(np.median(step_us["bare"])), float(np.median(step_us["cerg"]))
+    physics, wrapped_physics = float(np.median(physics_us["bare"])), float(np.median(physics_us["cerg"]))
+    return {
+        "physics_us_per_env_step": round(physics, 1),
+        "bare_us_per_env_step": round(bare, 1),
+        "env_overhead_ratio": round(bare / physics, 2),
+        "wrapped_physics_us_per_env_step": round(wrapped_physics, 1),
+        "wrapped_us_per_env_step": round(wrapped, 1),
+        "wrapped_steps_per_s": round(1e6 / wrapped, 1),
+        "tick_us": round(tick_us, 1),
+        "wrapped_budget_us": round(tick_us + 2.0 * wrapped_physics, 1),
+        "bare_steps_per_s": round(1e6 / bare, 1),
+        "cerg_steps_per_s": round(1e6 / wrapped, 1),
+        "wrapped_throughput_ratio": round(bare / wrapped, 3),
+        "steps": len(actions),
+        "repeats": repeats,
+    }
+
+
+def _training_rate(env_id: str, steps: dict[str, int]) -> dict:
+    """SB3 training steps per second on the CERG-wrapped task as ``cerg-gym train`` builds it (observation
+    with the reference, actions in [-1, 1], one env, torch on its default thread count): ``steps[algo]``
+    steps of each algorithm, timed whole (rollouts, the filter and the gradient updates)."""
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from cerg_gym.training.train import EnvFactory, set_torch_threads
+
+    threads, _ = set_torch_threads(None)
+    rates = {"torch_threads": threads}
+    for algo, count in steps.items():
+        env = DummyVecEnv([EnvFactory(env_id, "cerg", seed=0)])
+        kwargs = {"n_steps": 256, "batch_size": 64} if algo == "ppo" else {"learning_starts": 100}
+        model = {"ppo": PPO, "sac": SAC}[algo]("MlpPolicy", env, seed=0, verbose=0, **kwargs)
+        began = time.perf_counter()
+        model.learn(count)
+        rates[f"{algo}_train_steps_per_s"] = round(count / (time.perf_counter() - began), 1)
+        rates[f"{algo}_steps"] = count
+        env.close()
+    return rates
 
 
 def _batch_scaling(spec, config, records, batch_ticks: int, repeats: int) -> dict:
@@ -293,8 +401,13 @@ def bench_task(env_id: str, quick: bool = False) -> dict:
     difference = _predictor_difference(fast, reference, records[:: 30 if quick else 10])
     result["predictor_max_abs_diff"] = difference["q_rad"]
     result["predictor_differences"] = difference
-    result["throughput"] = _throughput(env_id, actions[: 60 if quick else 150], 2 if quick else 5)
+    result["throughput"] = _throughput(env_id, actions[: 60 if quick else 150], 2 if quick else 5,
+                                       result["tick_fast"]["median_us"])
     result["wrapped_throughput_ratio"] = result["throughput"]["wrapped_throughput_ratio"]
+    result["env_overhead_ratio"] = result["throughput"]["env_overhead_ratio"]
+    result["wrapped_over_budget"] = round(result["throughput"]["wrapped_us_per_env_step"]
+                                          / result["throughput"]["wrapped_budget_us"], 3)
+    result["train_steps_per_s"] = _training_rate(env_id, {"ppo": 256, "sac": 150} if quick else {"ppo": 1024, "sac": 400})
     result["batch_scaling"] = _batch_scaling(spec, config, records, 10 if quick else 30, 1 if quick else 5)
     return result
 
@@ -308,6 +421,8 @@ def _targets(tasks: dict) -> dict:
             "wrapped_throughput_ratio": (task["wrapped_throughput_ratio"], ">="),
             "tick_fast_median_us": (task["tick_fast"]["median_us"], "<="),
             "batch_8_two_threads_over_one": (task["batch_scaling"]["batch_8_two_threads_over_one"], ">="),
+            "env_overhead_ratio": (task["env_overhead_ratio"], "<="),
+            "wrapped_over_budget": (task["wrapped_over_budget"], "<="),
         }
         checks[env_id] = {
             name: {"value": value, "target": TARGETS[name], "met": value >= TARGETS[name] if sense == ">=" else value <= TARGETS[name]}
@@ -334,9 +449,17 @@ def format_table(report: dict) -> str:
             f"{t['tick_fast_profile'][f'{part}_us']:.0f}" for part in ("begin", "predict", "margins", "finish"))),
         ("speedup (wall / CPU)", lambda t: f"{t['speedup']:.1f} / {t['speedup_cpu']:.1f}"),
         ("predictor max |dq| [rad]", lambda t: f"{t['predictor_max_abs_diff']:.1e}"),
-        ("env steps/s bare", lambda t: f"{t['throughput']['bare_steps_per_s']:.0f}"),
-        ("env steps/s cerg", lambda t: f"{t['throughput']['cerg_steps_per_s']:.0f}"),
+        ("physics per env step, bare / wrapped [us]", lambda t: f"{t['throughput']['physics_us_per_env_step']:.0f}"
+                                                             f" / {t['throughput']['wrapped_physics_us_per_env_step']:.0f}"),
+        ("bare env step [us]", lambda t: f"{t['throughput']['bare_us_per_env_step']:.0f}"),
+        ("env overhead ratio (bare / its physics)", lambda t: f"{t['env_overhead_ratio']:.2f}"),
+        ("wrapped env step [us] (steps/s)", lambda t: f"{t['throughput']['wrapped_us_per_env_step']:.0f}"
+                                                  f" ({t['throughput']['wrapped_steps_per_s']:.0f})"),
+        ("budget: tick + 2 x wrapped physics [us]", lambda t: f"{t['throughput']['wrapped_budget_us']:.0f}"),
         ("wrapped throughput ratio", lambda t: f"{t['wrapped_throughput_ratio']:.2f}"),
+        ("train steps/s PPO / SAC (torch threads)", lambda t: f"{t['train_steps_per_s']['ppo_train_steps_per_s']:.0f}"
+                                                          f" / {t['train_steps_per_s']['sac_train_steps_per_s']:.0f}"
+                                                          f" ({t['train_steps_per_s']['torch_threads']})"),
         ("batch ticks/s 1 / 2 / 8, 1 thread", lambda t: " / ".join(f"{t['batch_scaling'][f'batch_{c}_threads_1']:.0f}" for c in (1, 2, 8))),
         ("batch ticks/s 1 / 2 / 8, 2 threads", lambda t: " / ".join(f"{t['batch_scaling'][f'batch_{c}_threads_2']:.0f}" for c in (1, 2, 8))),
         ("batch 8: 2 threads / 1", lambda t: f"{t['batch_scaling']['batch_8_two_threads_over_one']:.2f}"),

@@ -40,6 +40,8 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--resume", action="store_true", help="continue from the run's latest checkpoint")
     train.add_argument("--E-max", dest="E_max", type=float, default=None, help="contact energy limit [J]")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
+    train.add_argument("--torch-threads", type=int, default=None,
+                       help="torch's intra-op threads (default 1: SB3's small networks run fastest on one)")
 
     evaluate = commands.add_parser("evaluate", help="evaluate a scripted policy or a trained model")
     evaluate.add_argument("--env", default=None, help="a registered id (a model's run directory names it too)")
@@ -89,7 +91,7 @@ def _run(args) -> int:
 
         train(args.env, filter=args.filter, algo=args.algo, steps=args.steps, seed=args.seed, n_envs=args.n_envs,
               vec=args.vec, out=args.out, checkpoint_every=args.checkpoint_every, resume=args.resume,
-              progress_bar=not args.no_progress, E_max=args.E_max)
+              progress_bar=not args.no_progress, E_max=args.E_max, torch_threads=args.torch_threads)
     elif args.command == "evaluate":
         from cerg_gym.training.evaluate import evaluate, print_summary, write_json
 

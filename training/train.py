@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +25,27 @@ from cerg_gym.metrics import episode_summary
 from cerg_gym.wrapper import FILTERS
 
 ALGORITHMS = ("ppo", "sac")
+
+# torch's intra-op threads for training. SB3's default networks (two layers of 64 or 256) are too small for
+# threads to pay: on 2 shared cores SAC ran 6x slower with torch's default (one thread per core, competing
+# with the env and the governor on the same cores) than with one. One thread per training process, then;
+# --torch-threads overrides it.
+DEFAULT_TORCH_THREADS = 1
+
+
+def set_torch_threads(threads: int | None) -> tuple[int, str]:
+    """Set torch's intra-op thread count to ``threads`` (``None``: :data:`DEFAULT_TORCH_THREADS`); returns the
+    count and a sentence saying why it was chosen."""
+    import torch
+
+    if threads is None:
+        chosen, why = DEFAULT_TORCH_THREADS, "the default for SB3's small networks (--torch-threads to change)"
+    elif isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ConfigError(f"torch threads must be an integer >= 1, got {threads!r}")
+    else:
+        chosen, why = threads, "as asked by --torch-threads"
+    torch.set_num_threads(chosen)
+    return chosen, f"torch threads: {chosen} ({why}; the machine has {os.cpu_count()} cores)"
 
 
 
@@ -93,8 +115,10 @@ def train(
     progress_bar: bool = True,
     E_max: float | None = None,
     algo_kwargs: dict | None = None,
+    torch_threads: int | None = None,
 ) -> Path:
-    """Train ``algo`` on ``env_id`` behind ``filter``; returns the run directory."""
+    """Train ``algo`` on ``env_id`` behind ``filter``; returns the run directory. ``torch_threads``: torch's
+    intra-op threads (default :data:`DEFAULT_TORCH_THREADS`, said on stdout)."""
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.callbacks import CallbackList
     from stable_baselines3.common.monitor import Monitor
@@ -108,6 +132,8 @@ def train(
         raise ConfigError(f"algo must be one of {ALGORITHMS}, got {algo!r}")
     if not (isinstance(steps, int) and steps > 0) or not (isinstance(n_envs, int) and n_envs > 0):
         raise ConfigError(f"steps and n_envs must be positive integers, got {steps!r}, {n_envs!r}")
+    _, threads_note = set_torch_threads(torch_threads)
+    print(threads_note)
     run_dir = run_directory(out, env_id, filter, algo, seed)
     (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
     factories = [EnvFactory(env_id, filter, seed + rank, E_max) for rank in range(n_envs)]

@@ -9,6 +9,7 @@ import numpy as np
 from cerg_gym.constraints.base import Constraint, SublevelBound, unit_rows
 from cerg_gym.constraints.plane import project, set_plane, spring_energy
 from cerg_gym.errors import ConfigError, ModelError
+from cerg_gym.prediction.base import stacked_points
 from cerg_gym.robot import PointRef, RobotModel
 
 
@@ -79,7 +80,7 @@ class SphereHalfSpace(Constraint):
         return project(robot.positions(q, self.points), self._unit) + self._radii - self.offset
 
     def values(self, robot, trajectory):
-        along = np.stack([project(trajectory.points[point], self._unit) for point in self.points], axis=1)  # (N + 1, m)
+        along = project(stacked_points(trajectory, self._points), self._unit)  # (N + 1, m)
         return (along + self._radii - self.offset) / self.scale
 
     def steady_state(self, robot, v):

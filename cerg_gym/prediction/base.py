@@ -63,11 +63,41 @@ class BlockPoints(Mapping):
     def __getitem__(self, point: PointRef) -> np.ndarray:
         return self._block[:, self._index[point]]
 
+    def columns(self, points: tuple[PointRef, ...]) -> np.ndarray:
+        """The columns of ``points`` in the block (a read-only index array), cached per ``points`` tuple and
+        index mapping: a constraint asks for its points on every trajectory."""
+        key = (id(points), id(self._index))
+        cached = _COLUMNS.get(key)
+        if cached is None or cached[0] is not points or cached[1] is not self._index:
+            columns = np.array([self._index[point] for point in points], dtype=np.int64)
+            columns.setflags(write=False)
+            cached = _COLUMNS[key] = (points, self._index, columns)
+        return cached[2]
+
+    @property
+    def block(self) -> np.ndarray:
+        """The recorded positions the mapping's arrays are views of, shape (N + 1, P, 3)."""
+        return self._block
+
     def __iter__(self):
         return iter(self._index)
 
     def __len__(self) -> int:
         return len(self._index)
+
+
+# BlockPoints.columns' cache: (id(points), id(index)) -> (points, index, columns); the tuples are kept alive so
+# their ids stay theirs. Constraints and predictors are few, so it stays small.
+_COLUMNS: dict[tuple[int, int], tuple] = {}
+
+
+def stacked_points(trajectory: "Trajectory", points: tuple[PointRef, ...]) -> np.ndarray:
+    """The positions of ``points`` in ``trajectory``, shape (N + 1, m, 3): columns of the block where its
+    ``points`` mapping is a :class:`BlockPoints`, else the mapping's arrays stacked. Equal either way, bit for bit."""
+    mapping = trajectory.points
+    if isinstance(mapping, BlockPoints):
+        return mapping.block[:, mapping.columns(points)]
+    return np.stack([mapping[point] for point in points], axis=1)
 
 
 @dataclass(frozen=True)
