@@ -1,5 +1,10 @@
 """cerg-gym: the Compliant Explicit Reference Governor as a safety filter for robot arms in contact."""
 
+from cerg_gym import rendering
+
+# before anything below imports mujoco, which reads MUJOCO_GL once (cerg_gym.rendering)
+rendering.BACKEND_NOTE = rendering.choose_gl_backend()
+
 from cerg_gym.config import MODES, GovernorConfig
 from cerg_gym.constraints import Constraint, HalfSpace, JointRange, JointSpeed, JointTorque, SphereHalfSpace
 from cerg_gym.backends import Backends

@@ -15,8 +15,10 @@ import numpy as np
 from cerg_gym.batch import BatchGovernor
 from cerg_gym.checks import check_action
 from cerg_gym.config import GovernorConfig
-from cerg_gym.errors import ConfigError, UnsafeStateError
+from cerg_gym.errors import ConfigError, InputError, UnsafeStateError
 from cerg_gym.info import stack_cerg
+from cerg_gym.observe import reference_observation_space
+from cerg_gym.wrapper import NONFINITE_POLICIES
 
 
 class CERGVectorWrapper(gym.vector.VectorWrapper):
@@ -27,23 +29,42 @@ class CERGVectorWrapper(gym.vector.VectorWrapper):
         mode: ``"cerg"``, ``"erg"`` or ``"erg-strict"``.
         config: governor parameters (``None``: the task's defaults).
         nthread: threads of the batched predictions (``None``: one per CPU).
+        nonfinite: as ``CERGWrapper``'s, row by row: ``"raise"`` an ``InputError`` naming the sub-envs whose
+            action has a NaN/inf (default), or ``"hold"`` their last certified ``v`` and flag their
+            ``info["cerg"]["nonfinite_action"]``.
+        observe_reference: append each sub-env's applied reference ``v`` to its observation, as
+            :class:`cerg_gym.observe.ObserveReference` does for one env.
     """
 
     def __init__(self, env: gym.vector.VectorEnv, mode: str = "cerg", config: GovernorConfig | None = None,
-                 nthread: int | None = None):
+                 nthread: int | None = None, nonfinite: str = "raise", observe_reference: bool = False):
         super().__init__(env)
         autoreset = env.metadata.get("autoreset_mode", gym.vector.AutoresetMode.NEXT_STEP)
         if autoreset != gym.vector.AutoresetMode.NEXT_STEP:
             raise ConfigError(f"CERGVectorWrapper needs next-step autoreset, got {autoreset}")
+        if nonfinite not in NONFINITE_POLICIES:
+            raise ConfigError(f"nonfinite must be one of {NONFINITE_POLICIES}, got {nonfinite!r}")
         spec = env.get_attr("safety_spec")[0]
         self.governor = BatchGovernor.from_spec(spec, env.num_envs, spec.governor_config(config, mode=mode),
                                                 nthread=nthread)
+        self.nonfinite = nonfinite
+        self.observe_reference = bool(observe_reference)
         self._n = spec.robot.n
         self._restarting = np.zeros(env.num_envs, dtype=bool)
+        if self.observe_reference:
+            self.single_observation_space = reference_observation_space(env.single_observation_space, spec.robot)
+            self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, env.num_envs)
 
     def _states(self) -> tuple[np.ndarray, np.ndarray]:
         states = self.env.call("measured_state")
         return np.array([s[0] for s in states]), np.array([s[1] for s in states])
+
+    def _observed(self, obs: np.ndarray) -> np.ndarray:
+        """``obs`` with each sub-env's applied reference appended, when asked for."""
+        if not self.observe_reference:
+            return obs
+        references = np.array(self.env.get_attr("applied_reference"), dtype=float)
+        return np.concatenate([obs, references], axis=1).astype(self.single_observation_space.dtype)
 
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
@@ -56,13 +77,19 @@ class CERGVectorWrapper(gym.vector.VectorWrapper):
             )
         self.governor.reset(*self._states())
         self._restarting[:] = False
-        return obs, info
+        return self._observed(obs), info
 
     def step(self, actions):
-        actions = check_action(actions, (self.num_envs, self._n))
+        actions = check_action(actions, (self.num_envs, self._n), require_finite=False)
+        nonfinite = ~np.all(np.isfinite(actions), axis=1)
+        if np.any(nonfinite) and self.nonfinite == "raise":
+            rows = np.flatnonzero(nonfinite)
+            raise InputError(f"actions of sub-envs {rows.tolist()} must be finite, got {actions[rows]}")
         qs, qds = self._states()
-        # a sub-env that ended last step restarts now and ignores its action: keep its governor still
-        references = np.where(self._restarting[:, None], self.governor.v, actions)
+        # a sub-env that ended last step restarts now and ignores its action: keep its governor still; a
+        # non-finite action held (nonfinite="hold") keeps its last certified v
+        still = self._restarting | nonfinite
+        references = np.where(still[:, None], self.governor.v, actions)
         results = self.governor.step(qs, qds, references)
         obs, rewards, terminated, truncated, info = self.env.step(np.stack([r.v for r in results]))
         if np.any(self._restarting):
@@ -71,8 +98,8 @@ class CERGVectorWrapper(gym.vector.VectorWrapper):
                 self.governor.reset_one(int(index), after_q[index], after_qd[index])
         self._restarting = np.logical_or(terminated, truncated)
         info = dict(info)
-        info["cerg"] = stack_cerg([r.as_info() for r in results])
-        return obs, rewards, terminated, truncated, info
+        info["cerg"] = stack_cerg([r.as_info(nonfinite_action=bool(flag)) for r, flag in zip(results, nonfinite)])
+        return self._observed(obs), rewards, terminated, truncated, info
 
     def close(self):
         self.governor.close()

@@ -1,7 +1,18 @@
 """MuJoCo contact tasks for the CERG filter, registered under the Gymnasium namespace ``cerg_gym/``.
 
-Registration runs through the ``gymnasium.envs`` entry point (``register_envs``), so
-``gymnasium.make("cerg_gym/TwoLinkWall-v0")`` works right after installing the package.
+Importing this package registers the tasks. Gymnasium 1.x no longer loads the ``gymnasium.envs`` entry-point
+plugins by itself (the package still declares one, for tools that do), so, the Gymnasium 1.x ways::
+
+    import gymnasium as gym
+    import cerg_gym.envs
+
+    gym.register_envs(cerg_gym.envs)          # says why the import is there; registration is the import
+    env = gym.make("cerg_gym/TwoLinkWall-v0")
+
+    env = gym.make("cerg_gym.envs:cerg_gym/TwoLinkWall-v0")   # or: Gymnasium imports the module itself
+
+``cerg_gym.make`` loads the tasks for you. A bare ``gym.make("cerg_gym/...")`` before the import raises
+Gymnasium's ``NamespaceNotFound``.
 """
 
 from __future__ import annotations

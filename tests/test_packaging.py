@@ -35,6 +35,24 @@ def test_a_directory_with_its_own_envs_and_training_packages(tmp_path):
     assert run.stdout.strip().endswith("ok")
 
 
+REGISTRATION = textwrap.dedent("""
+    import gymnasium as gym
+    env = gym.make("cerg_gym.envs:cerg_gym/TwoLinkWall-v0")  # Gymnasium imports the module named before ':'
+    assert env.spec.id == "cerg_gym/TwoLinkWall-v0"
+    import cerg_gym.envs
+    gym.register_envs(cerg_gym.envs)
+    assert gym.make("cerg_gym/PandaWallSlide-v0").spec.max_episode_steps == 1000
+    print("ok")
+""")
+
+
+def test_the_tasks_register_the_gymnasium_1_way(tmp_path):
+    run = subprocess.run([sys.executable, "-c", REGISTRATION], cwd=tmp_path, capture_output=True, text=True,
+                         timeout=300, env={"PATH": "/usr/bin:/bin"})
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert run.stdout.strip().endswith("ok")
+
+
 def test_every_package_folder_is_installed():
     """Each folder with an ``__init__.py`` under cerg_gym/, envs/ and training/ is listed in pyproject's
     packages (setuptools installs only those; an editable install would hide a missing one)."""

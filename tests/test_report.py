@@ -3,17 +3,25 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 
 import pytest
 
 from cerg_gym.training.evaluate import evaluate
-from cerg_gym.training.report import Run, table_one, write_report
+from cerg_gym.training.report import Run, table_one
 
 
 @pytest.fixture(scope="module")
 def quick_report(tmp_path_factory):
+    """``cerg-gym report --quick`` as a user on a headless machine runs it: no MUJOCO_GL, no display."""
     out = tmp_path_factory.mktemp("report")
-    write_report(out, quick=True, progress=lambda message: None)
+    environ = {key: value for key, value in os.environ.items() if key not in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY")}
+    done = subprocess.run([sys.executable, "-m", "cerg_gym.training.cli", "report", "--quick", "--out", str(out)],
+                          env=environ, capture_output=True, text=True, timeout=1200)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "rendering offscreen with MUJOCO_GL=egl" in done.stderr
     return out
 
 
@@ -47,3 +55,17 @@ def test_the_energy_cell_changes_with_e_max():
         cells[E_max] = next(r for r in rows if (r["task"], r["controller"]) == ("Pushing", "ERG"))["rates"][1]
     assert cells[0.03] == 0.0
     assert cells[100.0] == 1.0
+
+
+def test_the_backend_is_chosen_only_when_unset_and_headless():
+    from cerg_gym.rendering import choose_gl_backend
+
+    environ: dict = {}
+    assert "MUJOCO_GL=egl" in choose_gl_backend(environ, "linux", {})
+    assert environ == {"MUJOCO_GL": "egl"}
+    for environ, platform, imported in (({"MUJOCO_GL": "osmesa"}, "linux", {}), ({"DISPLAY": ":0"}, "linux", {}),
+                                        ({"WAYLAND_DISPLAY": "w"}, "linux", {}), ({}, "darwin", {}),
+                                        ({}, "linux", {"mujoco": object()})):
+        before = dict(environ)
+        assert choose_gl_backend(environ, platform, imported) is None
+        assert environ == before

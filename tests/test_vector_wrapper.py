@@ -37,3 +37,34 @@ def test_batched_vector_filtering_matches_one_wrapper_per_env(kind):
                 assert info["cerg"][key][i] == single["cerg"][key]
         assert np.all(info["safety"]["hard_violation"] == 0.0)
     vector.close()
+
+
+def test_the_vector_wrapper_observes_the_reference_and_holds_a_nonfinite_row():
+    from cerg_gym.errors import InputError
+
+    vector = CERGVectorWrapper(gym.vector.SyncVectorEnv([_bare, _bare]), nthread=1, nonfinite="hold",
+                               observe_reference=True)
+    single = cerg_gym.make("cerg_gym/PandaWallSlide-v0", filter="cerg", observe_reference=True)
+    assert vector.single_observation_space == single.observation_space
+    assert vector.observation_space.shape == (2, *single.observation_space.shape)
+    obs, _ = vector.reset(seed=[1, 2])
+    assert obs.shape == vector.observation_space.shape and vector.observation_space.contains(obs)
+    references = np.array(vector.env.get_attr("applied_reference"))
+    np.testing.assert_array_equal(obs[:, -7:], references)
+    target = np.array(vector.env.get_attr("task_reference"))
+    obs, _, _, _, info = vector.step(target)
+    before = info["cerg"]["v"].copy()
+    np.testing.assert_array_equal(obs[:, -7:], before)  # the v the plants tracked this step
+    actions = target.copy()
+    actions[1, 3] = np.nan
+    obs, _, _, _, info = vector.step(actions)
+    assert info["cerg"]["nonfinite_action"].tolist() == [False, True]
+    np.testing.assert_array_equal(info["cerg"]["v"][1], before[1])  # the held row keeps its certified v
+    assert not np.array_equal(info["cerg"]["v"][0], before[0])  # the other moves on
+    vector.close()
+
+    strict = CERGVectorWrapper(gym.vector.SyncVectorEnv([_bare, _bare]), nthread=1)
+    strict.reset(seed=[1, 2])
+    with pytest.raises(InputError, match=r"sub-envs \[1\]"):
+        strict.step(actions)
+    strict.close()

@@ -74,6 +74,10 @@ def _model_run_config(model: str) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    from cerg_gym import rendering
+
+    if rendering.BACKEND_NOTE:
+        print(f"cerg-gym: {rendering.BACKEND_NOTE}", file=sys.stderr)
     try:
         return _run(args)
     except (ConfigError, InputError) as error:  # a bad option value: say which, without a traceback
