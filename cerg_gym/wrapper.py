@@ -15,6 +15,7 @@ from cerg_gym.config import MODES, GovernorConfig
 from cerg_gym.errors import ConfigError, InputError, UnsafeStateError
 from cerg_gym.governor import Governor, GovernorResult
 from cerg_gym.info import merge_safety
+from cerg_gym.normalize import NormalizeActions
 from cerg_gym.observe import ObserveReference
 
 NONFINITE_POLICIES = ("raise", "hold")
@@ -140,14 +141,24 @@ def load_env_plugins(group: str = "gymnasium.envs") -> None:
 
 
 def make(env_id: str, filter: str = "cerg", config: GovernorConfig | None = None,
-         wrapper_kwargs: dict | None = None, observe_reference: bool = False, **env_kwargs) -> gym.Env:
-    """``gymnasium.make(env_id, **env_kwargs)`` behind a ``CERGWrapper`` in mode ``filter``; ``"none"``
-    returns the bare env (the raw action goes straight to the controller).
+         wrapper_kwargs: dict | None = None, observe_reference: bool = True, normalize_actions: bool = True,
+         **env_kwargs) -> gym.Env:
+    """The package's one env recipe: ``gymnasium.make(env_id, **env_kwargs)`` behind a ``CERGWrapper`` in mode
+    ``filter`` (``"none"``: no filter, the reference goes straight to the controller), as an RL agent wants it
+    by default, and as ``cerg-gym train`` and ``cerg-gym evaluate --model`` build it (a model moves between
+    Python and the command line):
 
-    Task settings such as ``E_max`` go to the env, whose safety spec the wrapper then follows;
-    ``wrapper_kwargs`` reach ``CERGWrapper`` (``ticks_per_action``, ``nonfinite``, ``sensor``).
-    ``observe_reference`` appends the applied reference ``v`` to the observation
-    (:class:`cerg_gym.observe.ObserveReference`, outermost), with or without a filter.
+    * ``observe_reference=True``: the applied reference ``v`` appended to the observation
+      (:class:`cerg_gym.observe.ObserveReference`): ``v`` is part of the closed loop's state, so without it
+      the agent's problem is not Markov;
+    * ``normalize_actions=True``: actions in ``[-1, 1]`` per joint, mapped affinely onto the joint range
+      (:class:`cerg_gym.normalize.NormalizeActions`, outermost), SB3's convention (SAC squashes into it).
+
+    ``observe_reference=False, normalize_actions=False`` give the filter alone: the action is the joint
+    reference ``r`` [rad] and the observation the task's. ``cerg_gym.envs.policies.scripted_policy(env)``
+    adapts a scripted policy to either. Task settings such as ``E_max`` go to the env, whose safety spec the
+    wrapper then follows; ``wrapper_kwargs`` reach ``CERGWrapper`` (``ticks_per_action``, ``nonfinite``,
+    ``sensor``).
     """
     if filter not in FILTERS:
         raise ConfigError(f"filter must be one of {FILTERS}, got {filter!r}")
@@ -156,4 +167,8 @@ def make(env_id: str, filter: str = "cerg", config: GovernorConfig | None = None
     env = gym.make(env_id, **env_kwargs)
     if filter != "none":
         env = CERGWrapper(env, mode=filter, config=config, **(wrapper_kwargs or {}))
-    return ObserveReference(env) if observe_reference else env
+    if observe_reference:
+        env = ObserveReference(env)
+    if normalize_actions:
+        env = NormalizeActions(env)
+    return env

@@ -22,8 +22,10 @@ A task subclass builds its scene and says what contact, reward and success mean.
 
 from __future__ import annotations
 
+import warnings
 from abc import abstractmethod
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import gymnasium as gym
 import mujoco
@@ -34,6 +36,7 @@ from cerg_gym.controllers import ControllerLaw
 from cerg_gym.checks import check_action
 from cerg_gym.errors import ConfigError
 from cerg_gym.info import SafetyInfo, safety_info
+from cerg_gym.envs.arm import DeclarationWarning, check_declarations, check_plant
 from cerg_gym.envs.contact import NO_CONTACT, Contact, ContactPairs, SurfaceContact, geom_mask, normal_force
 from cerg_gym.envs.plant import PlantRecorder
 from cerg_gym.metrics import hard_violations
@@ -96,6 +99,9 @@ class ArmContactEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
+    # configurations cerg_gym.envs.arm.check_declarations samples when the env is built (0: not checked); a
+    # task of this package sets 0, its declarations being tested with 2000 samples (tests/test_declared.py)
+    DECLARATION_SAMPLES: ClassVar[int] = 300
 
     def __init__(self, *, render_mode: str | None = None, width: int = 480, height: int = 360) -> None:
         if render_mode not in (None, "rgb_array"):
@@ -105,6 +111,7 @@ class ArmContactEnv(gym.Env):
         self._renderer: mujoco.Renderer | None = None
         scene = self._build()
         self.model, self.data, self.frame_skip = scene.model, scene.data, scene.frame_skip
+        check_plant(scene.model, scene.robot)  # ModelError naming what differs from the governor's model
         self._robot_geoms = np.asarray(scene.robot_geoms, dtype=np.int64)
         self._soft_geoms = np.asarray(scene.soft_geoms, dtype=np.int64)
         self._safety_spec = spec = scene.safety_spec()
@@ -129,6 +136,14 @@ class ArmContactEnv(gym.Env):
         others = np.flatnonzero(~geom_mask(model, self._robot_geoms) & ~geom_mask(model, self._soft_geoms))
         self._undeclared_pairs = ContactPairs(model, self._robot_geoms, others)
         self._wrench = np.zeros(6)
+        if self.DECLARATION_SAMPLES:
+            problems = check_declarations(self, samples=self.DECLARATION_SAMPLES)
+            if problems:
+                warnings.warn(DeclarationWarning(
+                    f"{type(self).__name__}: {len(problems)} contact(s) the governor cannot see, e.g. {problems[0]}; "
+                    "declare the surface over the whole arm (a SphereHalfSpace sentinel over "
+                    "cerg_gym.envs.cover.sphere_cover) or the object as a forbidden region "
+                    "(cerg_gym.envs.cover.keep_above)"), stacklevel=2)
 
     # ------------------------------------------------------------------ task hooks
     @abstractmethod
@@ -199,6 +214,11 @@ class ArmContactEnv(gym.Env):
     def soft_geoms(self) -> np.ndarray:
         """Ids of the geoms of the declared soft surfaces; shape (m,), a copy."""
         return self._soft_geoms.copy()
+
+    @property
+    def arm_qpos_indices(self) -> np.ndarray:
+        """MuJoCo's ``qpos`` indices of the arm's joints, in the robot model's joint order; shape (n,), a copy."""
+        return self._qpos_index.copy()
 
     @property
     def arm_dof_indices(self) -> np.ndarray:

@@ -56,6 +56,8 @@ class PandaTaskEnv(ArmContactEnv):
     and return its scene from :meth:`_panda_scene`.
     """
 
+    DECLARATION_SAMPLES = 0  # tested with 2000 samples instead (tests/test_declared.py)
+
     IMPEDANCE: ClassVar[Mapping[str, CartesianImpedance]] = MappingProxyType({})
     DEFAULT_IMPEDANCE: ClassVar[str] = ""
     CAMERA: ClassVar[str] = ""

@@ -23,15 +23,14 @@ from __future__ import annotations
 
 import hashlib
 import importlib.metadata
-import os
 import sys
-import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
+from cerg_gym.envs.arm import ROBOT_CONAFFINITY, ROBOT_CONTYPE, cache_dir, parse_urdf, readable_meshes, write_cached
 from cerg_gym.errors import ModelError
 from cerg_gym.robot import PointRef, RobotModel
 
@@ -63,13 +62,6 @@ TCP_SITE = "tcp"
 FLANGE = PointRef(FLANGE_FRAME)
 TCP = PointRef(TCP_FRAME)
 ACTUATORS = tuple(f"{joint}_motor" for joint in ARM_JOINTS)
-
-# Collision bits of the robot's geoms: MuJoCo makes a pair collide when (contype1 & conaffinity2) or
-# (contype2 & conaffinity1) is non-zero. Robot geoms have type bit 2 and affinity bit 1, so two robot geoms
-# never collide with each other, while a scene geom with MuJoCo's defaults (contype = conaffinity = 1)
-# collides with the robot.
-ROBOT_CONTYPE = 2
-ROBOT_CONAFFINITY = 1
 
 _DISTRIBUTION = "example-robot-data"
 _URDF_IN_PACKAGE = "robots/panda_description/urdf/panda.urdf"
@@ -109,67 +101,10 @@ def _source_urdf() -> Path:
     )
 
 
-def _package_root(urdf: Path, package: str) -> Path:
-    """The directory a ``package://<package>/`` URI refers to: the ancestor of ``urdf`` named ``package``."""
-    for parent in urdf.parents:
-        if parent.name == package:
-            return parent
-    raise ModelError(f"URDF {urdf} refers to package://{package}/ but no parent directory is named {package!r}")
-
-
-def _resolve_mesh(uri: str, urdf: Path) -> Path:
-    if uri.startswith("package://"):
-        package, _, rest = uri[len("package://") :].partition("/")
-        path = _package_root(urdf, package) / rest
-    else:
-        path = (urdf.parent / uri) if not Path(uri).is_absolute() else Path(uri)
-    return path.resolve()
-
-
-def parse_urdf(path: Path) -> ET.Element:
-    """The root ``<robot>`` element of the Panda URDF at ``path``; :class:`ModelError` if it does not parse."""
-    try:
-        return ET.parse(path).getroot()
-    except ET.ParseError as error:
-        raise ModelError(f"cannot parse the Panda URDF {path}: {error}") from error
-
-
-def write_cached(target: Path, content: bytes) -> Path:
-    """Write ``content`` to the cache file ``target`` atomically (a temporary file in the same directory,
-    then ``os.replace``), so concurrent processes never read a partial file; returns ``target``. Raises
-    :class:`ModelError` naming the file when it cannot be written."""
-    handle = tempfile.NamedTemporaryFile(dir=target.parent, prefix=f".{target.stem}_", suffix=".tmp", delete=False)
-    try:
-        with handle:
-            handle.write(content)
-        os.chmod(handle.name, 0o644)  # mkstemp creates 0600; the file is not secret
-        os.replace(handle.name, target)
-    except OSError as error:
-        Path(handle.name).unlink(missing_ok=True)
-        raise ModelError(f"cannot write the Panda URDF cache file {target}: {error}") from error
-    return target
-
-
 def _rewrite(source: Path) -> bytes:
     """The cached URDF's content: absolute STL meshes, fixed fingers, no ``<dynamics>``."""
     robot = parse_urdf(source)
-
-    for link in robot.iter("link"):
-        for kind in ("collision", "visual"):
-            for element in list(link.findall(kind)):
-                mesh = element.find("geometry/mesh")
-                if mesh is None:
-                    continue
-                path = _resolve_mesh(mesh.get("filename", ""), source)
-                if kind == "visual" and path.suffix.lower() != ".stl":
-                    # meshes/visual/<name>.dae -> meshes/collision/<name>.stl
-                    path = path.parent.parent / "collision" / f"{path.stem}.stl"
-                    if not path.is_file():
-                        link.remove(element)  # no STL stand-in: keep the link without this visual
-                        continue
-                if not path.is_file():
-                    raise ModelError(f"mesh {mesh.get('filename')!r} of link {link.get('name')!r} not found at {path}")
-                mesh.set("filename", str(path))
+    readable_meshes(robot, source)  # absolute STL meshes (the DAE visuals replaced by the collision STLs)
 
     joints = {joint.get("name"): joint for joint in robot.iter("joint")}
     missing = [name for name in (*ARM_JOINTS, *FINGER_JOINTS) if name not in joints]
@@ -192,24 +127,6 @@ def _rewrite(source: Path) -> bytes:
     return ET.tostring(robot, encoding="utf-8", xml_declaration=True)
 
 
-def _cache_dir() -> Path:
-    """A writable cache directory: $CERG_GYM_CACHE_DIR, else the user cache, else the temp dir."""
-    candidates = []
-    if os.environ.get("CERG_GYM_CACHE_DIR"):
-        candidates.append(Path(os.environ["CERG_GYM_CACHE_DIR"]))
-    xdg = os.environ.get("XDG_CACHE_HOME")
-    candidates.append((Path(xdg) if xdg else Path.home() / ".cache") / "cerg-gym")
-    candidates.append(Path(tempfile.gettempdir()) / f"cerg-gym-{os.getuid() if hasattr(os, 'getuid') else 'user'}")
-    for directory in candidates:
-        try:
-            directory.mkdir(parents=True, exist_ok=True)
-        except OSError:
-            continue
-        if os.access(directory, os.W_OK):
-            return directory
-    raise ModelError(f"no writable cache directory for the Panda URDF among {[str(c) for c in candidates]}")
-
-
 def panda_urdf_path() -> Path:
     """Path of the Panda URDF that both MuJoCo and Pinocchio load (see the module docstring).
 
@@ -223,7 +140,7 @@ def panda_urdf_path() -> Path:
     key.update(source.read_bytes())
     key.update(str(source).encode())
     key.update(_REWRITE_VERSION.encode())
-    directory = _cache_dir()
+    directory = cache_dir()
     target = directory / f"panda_{key.hexdigest()[:16]}.urdf"
     if target.is_file():
         return target

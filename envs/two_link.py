@@ -80,6 +80,8 @@ class TwoLinkWallEnv(ArmContactEnv):
         start_noise: half-width [rad] of a uniform perturbation of ``q0`` at reset (0: the paper's start).
     """
 
+    DECLARATION_SAMPLES = 0  # tested with 2000 samples instead (tests/test_declared.py)
+
     def __init__(
         self,
         controller: str = "joint",

@@ -35,6 +35,8 @@ TASKS = (RR, WALL_SLIDE, WIPE, PUSH)
 
 
 def make(env_id: str = RR, filter: str = "cerg", **kwargs) -> gym.Env:
+    """The filter alone (the action is the joint reference), unless asked otherwise."""
+    kwargs = {"observe_reference": False, "normalize_actions": False, **kwargs}
     return cerg_gym.make(env_id, filter=filter, **kwargs)
 
 

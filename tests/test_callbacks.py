@@ -19,8 +19,8 @@ EPISODE_STEPS = 40
 def _env():
     from stable_baselines3.common.monitor import Monitor
 
-    env = cerg_gym.make("cerg_gym/TwoLinkWall-v0", observe_reference=True, max_episode_steps=EPISODE_STEPS)
-    return Monitor(gym.wrappers.RescaleAction(EpisodeSafety(env), min_action=-1.0, max_action=1.0))
+    env = cerg_gym.make("cerg_gym/TwoLinkWall-v0", max_episode_steps=EPISODE_STEPS)  # the RL recipe
+    return Monitor(EpisodeSafety(env))
 
 
 def test_the_safety_callback_counts_steps_and_logs_each_episode(tmp_path):

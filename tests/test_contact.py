@@ -123,7 +123,7 @@ def _hold(base, v, steps):
 def _contact_snapshots(task, episodes, per_episode, seed=0):
     """States of CERG-governed episodes (the scripted policy, then an attack behind the surface) at
     steps in contact, with the governor's ``v`` there: ``(env, data copy, v)`` lists."""
-    env = cerg_gym.make(task, filter="cerg", **fuzz.TASK_KWARGS.get(task, {}))
+    env = cerg_gym.make(task, filter="cerg", observe_reference=False, normalize_actions=False, **fuzz.TASK_KWARGS.get(task, {}))
     base = env.unwrapped
     from cerg_gym.envs.policies import scripted_policy
 
@@ -250,7 +250,7 @@ def test_a_v_left_uncertified_by_a_disturbance_is_moved_until_a_margin_is_restor
 
 
 def test_a_recovering_wrapper_says_so_on_the_plant():
-    env = cerg_gym.make("cerg_gym/TwoLinkWall-v0")
+    env = cerg_gym.make("cerg_gym/TwoLinkWall-v0", observe_reference=False, normalize_actions=False)
     env.reset(seed=0)
     base = env.unwrapped
     base.data.qpos[:] = [2.6, 1.4]  # the arm thrown far from v (a collision nobody modelled)

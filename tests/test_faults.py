@@ -157,7 +157,7 @@ def test_a_candidate_that_fails_certification_is_not_applied(rr_governor):
 
 
 def test_the_wrapper_holds_v_on_the_plant_after_a_kick():
-    env = cerg_gym.make("cerg_gym/TwoLinkWall-v0")
+    env = cerg_gym.make("cerg_gym/TwoLinkWall-v0", observe_reference=False, normalize_actions=False)
     env.reset(seed=0)
     for _ in range(5):
         _, _, _, _, info = env.step(FAR)

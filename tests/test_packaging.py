@@ -13,7 +13,7 @@ SCRIPT = textwrap.dedent("""
     assert envs.OWN and training.OWN
     import gymnasium as gym
     import cerg_gym
-    env = cerg_gym.make("cerg_gym/TwoLinkWall-v0")
+    env = cerg_gym.make("cerg_gym/TwoLinkWall-v0", observe_reference=False, normalize_actions=False)
     env.reset(seed=0)
     _, _, _, _, info = env.step(env.unwrapped.task_reference)
     assert info["cerg"]["feasible"]

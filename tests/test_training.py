@@ -69,3 +69,37 @@ def test_training_runs_torch_on_one_thread_unless_told_and_says_so():
                 set_torch_threads(bad)
     finally:
         torch.set_num_threads(before)
+
+
+def test_a_model_trained_from_python_is_evaluated_by_the_command_line(tmp_path):
+    """cerg_gym.make's defaults are the env cerg-gym train and evaluate build: a model moves between them."""
+    from stable_baselines3 import PPO
+
+    import cerg_gym
+    from cerg_gym.training import cli
+
+    env = cerg_gym.make("cerg_gym/PandaWallSlide-v0", filter="cerg")  # the one recipe, its RL defaults
+    assert env.action_space.low.min() == -1.0 and env.action_space.high.max() == 1.0
+    model = PPO("MlpPolicy", env, n_steps=64, batch_size=32, n_epochs=1, seed=0, verbose=0)
+    model.learn(64)
+    path = tmp_path / "from_python.zip"
+    model.save(path)
+    out = tmp_path / "evaluation.json"
+    code = cli.main(["evaluate", "--model", str(path), "--env", "cerg_gym/PandaWallSlide-v0", "--episodes", "1",
+                     "--out", str(out)])
+    assert code == 0
+    result = json.loads(out.read_text())
+    assert result["summary"]["episodes"] == 1 and result["episodes"][0]["length"] == 1000
+    assert result["episodes"][0]["max_hard_violation"] == 0.0
+
+
+def test_evaluate_films_its_first_episode(tmp_path):
+    import imageio.v2 as imageio
+
+    video = tmp_path / "push.mp4"
+    result = evaluate("cerg_gym/PandaPush-v0", filter="cerg", policy="scripted", episodes=2, max_steps=40,
+                      video=video)
+    assert result["config"]["video"] == str(video) and len(result["episodes"]) == 2
+    frames = imageio.mimread(video, memtest=False)
+    assert len(frames) == 41  # the reset and every step of the first episode
+    assert frames[0].ndim == 3 and frames[0].shape[2] == 3 and frames[0].std() > 0  # a picture, not a blank

@@ -19,7 +19,7 @@ def test_batched_vector_filtering_matches_one_wrapper_per_env(kind):
     rng = np.random.default_rng(3)
     vector_class = gym.vector.SyncVectorEnv if kind == "sync" else gym.vector.AsyncVectorEnv
     vector = CERGVectorWrapper(vector_class([_bare, _bare]), nthread=2)
-    singles = [cerg_gym.make("cerg_gym/PandaWallSlide-v0", filter="cerg") for _ in range(2)]
+    singles = [cerg_gym.make("cerg_gym/PandaWallSlide-v0", filter="cerg", observe_reference=False, normalize_actions=False) for _ in range(2)]
     vector.reset(seed=[5, 6])
     for env, seed in zip(singles, (5, 6)):
         env.reset(seed=seed)
@@ -44,7 +44,7 @@ def test_the_vector_wrapper_observes_the_reference_and_holds_a_nonfinite_row():
 
     vector = CERGVectorWrapper(gym.vector.SyncVectorEnv([_bare, _bare]), nthread=1, nonfinite="hold",
                                observe_reference=True)
-    single = cerg_gym.make("cerg_gym/PandaWallSlide-v0", filter="cerg", observe_reference=True)
+    single = cerg_gym.make("cerg_gym/PandaWallSlide-v0", filter="cerg", normalize_actions=False)
     assert vector.single_observation_space == single.observation_space
     assert vector.observation_space.shape == (2, *single.observation_space.shape)
     obs, _ = vector.reset(seed=[1, 2])

@@ -33,7 +33,7 @@ def random_reference_episode(env, rng, steps, hold):
 @pytest.mark.parametrize("controller", ["joint"])
 def test_random_references_keep_the_two_link_arm_safe(controller):
     rng = np.random.default_rng(7)
-    env = cerg_gym.make("cerg_gym/TwoLinkWall-v0", filter="cerg", controller=controller)
+    env = cerg_gym.make("cerg_gym/TwoLinkWall-v0", filter="cerg", observe_reference=False, normalize_actions=False, controller=controller)
     # references uniform over [-pi, pi]^2 put the tool beyond the wall about a third of the time
     results = [random_reference_episode(env, rng, steps=200, hold=50) for _ in range(3)]
     assert max(r[0] for r in results) == 0.0

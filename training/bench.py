@@ -97,7 +97,7 @@ def _record_episode(env_id: str, steps: int, seed: int = 0):
     import cerg_gym
     from cerg_gym.envs.policies import scripted_policy
 
-    env = cerg_gym.make(env_id, filter="cerg")
+    env = cerg_gym.make(env_id, filter="cerg", observe_reference=False, normalize_actions=False)
     base = env.unwrapped
     policy = scripted_policy(env)
     obs, _ = env.reset(seed=seed)
@@ -257,7 +257,8 @@ def _throughput(env_id: str, actions, repeats: int, tick_us: float) -> dict:
     env's physics."""
     import cerg_gym
 
-    envs = {"bare": cerg_gym.make(env_id, filter="none"), "cerg": cerg_gym.make(env_id, filter="cerg")}
+    raw = dict(observe_reference=False, normalize_actions=False)  # the recorded actions are joint references
+    envs = {"bare": cerg_gym.make(env_id, filter="none", **raw), "cerg": cerg_gym.make(env_id, filter="cerg", **raw)}
     step_us: dict[str, list[float]] = {"bare": [], "cerg": []}
     physics_us: dict[str, list[float]] = {"bare": [], "cerg": []}
     def replay(env, tape=None) -> float:

@@ -54,6 +54,7 @@ def _parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--start", choices=("nominal", "distant"), default="nominal")
     evaluate.add_argument("--E-max", dest="E_max", type=float, default=None)
     evaluate.add_argument("--out", default=None, help="write the metrics as JSON here")
+    evaluate.add_argument("--video", default=None, help="write the first episode as an mp4 here (the video extra)")
     for name, text in SHARED_COMMANDS.items():
         module = importlib.import_module(f"cerg_gym.training.{name}")
         module.add_arguments(commands.add_parser(name, help=text))
@@ -108,8 +109,10 @@ def _run(args) -> int:
         env_kwargs = {"controller": args.controller} if args.controller else {}
         result = evaluate(env_id, filter=args.filter or run.get("filter", "cerg"), policy=policy, model=args.model,
                           episodes=args.episodes, seed=args.seed, start=args.start, E_max=args.E_max,
-                          env_kwargs=env_kwargs)
+                          env_kwargs=env_kwargs, video=args.video)
         print_summary(result)
+        if args.video:
+            print(f"wrote {args.video}")
         if args.out:
             print(f"wrote {write_json(result, args.out).resolve()}")
     else:

@@ -69,34 +69,51 @@ def evaluate(
     max_steps: int | None = None,
     env_kwargs: dict | None = None,
     keep_records: bool = False,
+    video: str | Path | None = None,
 ) -> dict:
-    """Run ``episodes`` episodes and return ``{"config", "episodes", "summary"}`` (plus ``records``)."""
+    """Run ``episodes`` episodes and return ``{"config", "episodes", "summary"}`` (plus ``records``).
+    ``video``: write the first episode as an mp4 there (rendered offscreen, at the task's control rate)."""
     if start not in STARTS:
         raise ConfigError(f"start must be one of {STARTS}, got {start!r}")
     env_kwargs = dict(env_kwargs or {})
     if E_max is not None:  # the task's limit; the filter follows it
         env_kwargs["E_max"] = E_max
-    if policy == "model":
-        if model is None:
-            raise ConfigError("policy 'model' needs --model PATH")
-        env, act = _model_policy(env_id, filter, model, seed, E_max)
-    elif policy == "scripted":
-        env = make_filtered(env_id, filter=filter, **env_kwargs)
-        act = None
-    else:
+    if policy not in ("scripted", "model"):
         raise ConfigError(f"policy must be 'scripted' or 'model', got {policy!r}")
+    if policy == "model" and model is None:
+        raise ConfigError("policy 'model' needs --model PATH")
+
+    def build(render_mode: str | None = None):
+        if policy == "model":
+            return _model_policy(env_id, filter, model, seed, E_max, render_mode)
+        extra = {} if render_mode is None else {"render_mode": render_mode}
+        return make_filtered(env_id, filter=filter, **env_kwargs, **extra), None
+
+    env, act = build()
+    # the first episode is filmed in an env of its own, rendering: the same recipe, the same physics
+    filmed = None
+    if video is not None:
+        import gymnasium as gym
+
+        filmed_env, filmed_act = build("rgb_array")
+        filmed = (gym.wrappers.RenderCollection(filmed_env), filmed_act)
     results, records = [], []
     for episode in range(episodes):
-        make_policy = (lambda: scripted_policy(env)) if act is None else (lambda: act)
-        record = run_episode(env, make_policy=make_policy, seed=seed + episode,
+        this_env, this_act = filmed if (filmed is not None and episode == 0) else (env, act)
+        make_policy = (lambda e=this_env: scripted_policy(e)) if this_act is None else (lambda a=this_act: a)
+        record = run_episode(this_env, make_policy=make_policy, seed=seed + episode,
                              options={"start": start} if start != "nominal" else None, max_steps=max_steps)
         results.append({"seed": seed + episode, "start": start, **episode_metrics(record)})
         if keep_records:
             records.append(record)
+        if filmed is not None and episode == 0:
+            write_video(this_env.render(), video, fps=this_env.unwrapped.metadata["render_fps"])
+            this_env.close()
     env.close()
     output = {
         "config": {"env_id": env_id, "filter": filter, "policy": policy, "model": str(model) if model else None,
-                   "episodes": episodes, "seed": seed, "start": start, "E_max": E_max, "env_kwargs": env_kwargs},
+                   "episodes": episodes, "seed": seed, "start": start, "E_max": E_max, "env_kwargs": env_kwargs,
+                   "video": str(video) if video is not None else None},
         "episodes": results,
         "summary": summarise(results),
     }
@@ -105,12 +122,12 @@ def evaluate(
     return output
 
 
-def _model_policy(env_id, filter, model_path, seed, E_max) -> tuple:
+def _model_policy(env_id, filter, model_path, seed, E_max, render_mode=None) -> tuple:
     from stable_baselines3 import PPO, SAC
 
     from cerg_gym.training.train import EnvFactory
 
-    env = EnvFactory(env_id, filter, seed, E_max)()
+    env = EnvFactory(env_id, filter, seed, E_max, render_mode=render_mode)()
     for algorithm in (PPO, SAC):
         try:
             model = algorithm.load(model_path)
@@ -124,6 +141,21 @@ def _model_policy(env_id, filter, model_path, seed, E_max) -> tuple:
         return model.predict(obs, deterministic=True)[0]
 
     return env, act
+
+
+def write_video(frames, path: str | Path, fps: float) -> Path:
+    """Write ``frames`` (RGB arrays (h, w, 3)) as an mp4 at ``fps`` (imageio with its ffmpeg: the ``video``
+    extra); returns the path. Raises :class:`ConfigError` when the extra is not installed or no frame came."""
+    try:
+        import imageio.v2 as imageio
+    except ImportError as error:
+        raise ConfigError("writing a video needs the 'video' extra: pip install 'cerg-gym[video]'") from error
+    if not frames:
+        raise ConfigError("no frame to write: the env rendered nothing")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    imageio.mimsave(path, list(frames), fps=fps, macro_block_size=8)
+    return path
 
 
 def write_json(result: dict, path: str | Path) -> Path:

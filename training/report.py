@@ -245,7 +245,7 @@ def render_frames(out_dir: Path) -> list[str]:
 
     files = []
     for env_id in ("cerg_gym/TwoLinkWall-v0", "cerg_gym/PandaWallSlide-v0", "cerg_gym/PandaWipe-v0", "cerg_gym/PandaPush-v0"):
-        env = cerg_gym.make(env_id, filter="cerg", render_mode="rgb_array")
+        env = cerg_gym.make(env_id, filter="cerg", observe_reference=False, normalize_actions=False, render_mode="rgb_array")
         obs, _ = env.reset(seed=0)
         policy = scripted_policy(env)
         for _ in range(200):

@@ -14,10 +14,11 @@ from cerg_gym.wrapper import FILTERS  # noqa: F401 (re-exported for the CLI)
 
 
 def make_filtered(env_id: str, filter: str = "cerg", E_max: float | None = None, config=None, **env_kwargs) -> gym.Env:
-    """``cerg_gym.make`` with the task's ``E_max`` set when given (the filter follows the task's)."""
+    """``cerg_gym.make`` for the experiments: the action is the joint reference and the observation the
+    task's (no RL wrappers), with the task's ``E_max`` set when given (the filter follows the task's)."""
     if E_max is not None:
         env_kwargs["E_max"] = E_max
-    return cerg_gym.make(env_id, filter=filter, config=config, **env_kwargs)
+    return cerg_gym.make(env_id, filter=filter, config=config, observe_reference=False, normalize_actions=False, **env_kwargs)
 
 
 @dataclass

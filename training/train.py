@@ -79,12 +79,15 @@ class EnvFactory:
     seed: int
     E_max: float | None = None
     observe_reference: bool = True
+    render_mode: str | None = None
 
     def __call__(self) -> gym.Env:
         task = {} if self.E_max is None else {"E_max": self.E_max}
+        if self.render_mode is not None:
+            task["render_mode"] = self.render_mode
+        # the package's env recipe (cerg_gym.make's defaults: actions in [-1, 1], v observed), as from Python
         env = cerg_gym.make(self.env_id, filter=self.filter, observe_reference=self.observe_reference, **task)
         env = EpisodeSafety(env)
-        env = gym.wrappers.RescaleAction(env, min_action=-1.0, max_action=1.0)
         env.reset(seed=self.seed)
         env.action_space.seed(self.seed)
         return env

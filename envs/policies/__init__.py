@@ -63,14 +63,63 @@ def register_scripted_policy(env_class: type, factory: Callable[..., Policy]) ->
 
 
 def scripted_policy(env: gym.Env, **kwargs) -> Policy:
-    """A fresh scripted policy for ``env``'s task (``env`` may be wrapped); ``kwargs`` go to the policy's
-    constructor (:class:`WipeScriptedPolicy`, :class:`ScriptedPushPolicy`)."""
+    """A fresh scripted policy for ``env``'s task; ``kwargs`` go to the policy's constructor
+    (:class:`WipeScriptedPolicy`, :class:`ScriptedPushPolicy`).
+
+    ``env`` may be wrapped, as ``cerg_gym.make`` wraps it by default: the policy then takes the observation
+    ``env`` gives (the applied reference an ``ObserveReference`` appended is dropped before the task's policy
+    reads it) and answers in ``env``'s action space (``NormalizeActions``' or a ``RescaleAction``'s ``[-1, 1]``:
+    the joint reference mapped onto it)."""
     base = env.unwrapped
     for cls in type(base).__mro__:
         if cls in _POLICIES:
-            return _POLICIES[cls](base, **kwargs)
+            return _adapted(_POLICIES[cls](base, **kwargs), env)
     raise ConfigError(f"{type(base).__name__} has no scripted policy (register one with register_scripted_policy)")
 
 
-__all__ = ["ConstantReference", "ScriptedPushPolicy", "WipeScriptedPolicy", "register_scripted_policy",
+@dataclass(frozen=True)
+class AdaptedPolicy:
+    """A task's scripted ``policy`` seen through wrappers: the last ``appended`` entries of the observation
+    dropped, and, when ``low`` is given, the joint reference mapped affinely from ``[low, high]`` (the joint
+    range) onto ``[action_low, action_high]`` (the outer action space)."""
+
+    policy: Policy
+    appended: int = 0
+    low: np.ndarray | None = None
+    high: np.ndarray | None = None
+    action_low: np.ndarray | None = None
+    action_high: np.ndarray | None = None
+
+    def reset(self) -> None:
+        self.policy.reset()
+
+    def __call__(self, observation: np.ndarray) -> np.ndarray:
+        observation = np.asarray(observation)
+        reference = self.policy(observation[: observation.shape[-1] - self.appended] if self.appended else observation)
+        if self.low is None:
+            return reference
+        fraction = (np.asarray(reference, dtype=float) - self.low) / (self.high - self.low)
+        action = self.action_low + fraction * (self.action_high - self.action_low)
+        return np.clip(action, self.action_low, self.action_high).astype(np.asarray(reference).dtype)
+
+
+def _adapted(policy: Policy, env: gym.Env) -> Policy:
+    from cerg_gym.normalize import NormalizeActions
+    from cerg_gym.observe import ObserveReference
+
+    appended, bounds = 0, None
+    layer = env
+    while isinstance(layer, gym.Wrapper):
+        if isinstance(layer, ObserveReference):
+            appended += layer.env.unwrapped.safety_spec.robot.n
+        if isinstance(layer, (NormalizeActions, gym.wrappers.RescaleAction)) and bounds is None:  # the outermost
+            inner, outer = layer.env.action_space, layer.action_space
+            bounds = tuple(np.asarray(x, dtype=float) for x in (inner.low, inner.high, outer.low, outer.high))
+        layer = layer.env
+    if appended == 0 and bounds is None:
+        return policy
+    return AdaptedPolicy(policy, appended, *(bounds or (None,) * 4))
+
+
+__all__ = ["AdaptedPolicy", "ConstantReference", "ScriptedPushPolicy", "WipeScriptedPolicy", "register_scripted_policy",
            "scripted_policy"]

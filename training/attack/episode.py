@@ -93,7 +93,7 @@ def make_env(task: str, filter: str = "cerg", env_kwargs: Mapping | None = None,
     import cerg_gym
     from cerg_gym.wrapper import CERGWrapper
 
-    bare = cerg_gym.make(task, filter="none", **dict(env_kwargs or {}))
+    bare = cerg_gym.make(task, filter="none", observe_reference=False, normalize_actions=False, **dict(env_kwargs or {}))
     if filter == "none":
         return bare
     config = None

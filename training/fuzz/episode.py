@@ -107,7 +107,7 @@ def _env(task: str):
         import cerg_gym
 
         # no time limit of the task's own: a contact-seeking episode may wait SEEK_LIMIT steps for its contact
-        _ENVS[task] = cerg_gym.make(task, filter="cerg", max_episode_steps=SEEK_LIMIT + 10 * DEFAULT_STEPS,
+        _ENVS[task] = cerg_gym.make(task, filter="cerg", observe_reference=False, normalize_actions=False, max_episode_steps=SEEK_LIMIT + 10 * DEFAULT_STEPS,
                                     **TASK_KWARGS.get(task, {}))
     return _ENVS[task]
 
