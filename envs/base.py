@@ -34,7 +34,7 @@ import numpy as np
 from cerg_gym.constraints import Constraint, HalfSpace, SphereHalfSpace
 from cerg_gym.controllers import ControllerLaw
 from cerg_gym.checks import check_action
-from cerg_gym.errors import ConfigError
+from cerg_gym.errors import ConfigError, InputError
 from cerg_gym.info import SafetyInfo, safety_info
 from cerg_gym.envs.arm import DeclarationWarning, check_declarations, check_plant
 from cerg_gym.envs.contact import NO_CONTACT, Contact, ContactPairs, SurfaceContact, geom_mask, normal_force
@@ -49,6 +49,12 @@ _DIVERGENCE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWA
 
 
 _NO_GEOMS = np.zeros(0, dtype=np.int64)
+
+# Every task's reset option ``start``: its nominal start or a distant one (a task may have only the first).
+START_MODES = ("nominal", "distant")
+# Default half-width [rad] of the uniform perturbation of every joint of the start, seeded by reset(seed=...):
+# two seeds give two episodes. 0 gives the paper's exact starts.
+START_NOISE = 0.02
 
 
 @dataclass(frozen=True)
@@ -172,6 +178,17 @@ class ArmContactEnv(gym.Env):
 
     def _apply_external(self) -> None:
         """Forces not modelled by MuJoCo contacts (the RR wall); called before every physics step."""
+
+    def _start_name(self, options: dict, allowed: tuple[str, ...] = START_MODES, default: str = "nominal") -> str:
+        """The reset option ``start`` (``default`` when absent), checked: an unknown option or start is an
+        :class:`InputError` naming it and what the task has."""
+        unknown = sorted(set(options) - {"start"})
+        if unknown:
+            raise InputError(f"unknown reset options {unknown}; the only one is 'start' in {allowed}")
+        start = options.get("start", default)
+        if start not in allowed:
+            raise InputError(f"reset option start must be one of {allowed} for {type(self).__name__}, got {start!r}")
+        return start
 
     # ------------------------------------------------------------------ public state
     @property

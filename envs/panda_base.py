@@ -117,7 +117,7 @@ class PandaTaskEnv(ArmContactEnv):
         return self.CAMERA
 
     def _set_starts(self, start: np.ndarray, distant_offset: np.ndarray) -> None:
-        """Set the read-only starts [rad] (n,) of :meth:`_paper_or_distant_start`: ``start_configuration``
+        """Set the read-only starts [rad] (n,) of :meth:`_nominal_or_distant_start`: ``start_configuration``
         is ``start``, ``distant_configuration`` is ``start + distant_offset`` kept :data:`START_MARGIN`
         inside the joint range."""
         robot = self.safety_spec.robot
@@ -128,18 +128,13 @@ class PandaTaskEnv(ArmContactEnv):
         )
         self.distant_configuration.setflags(write=False)
 
-    def _paper_or_distant_start(self, options: dict) -> np.ndarray:
-        """The start [rad] (n,) of the tasks whose ``reset`` option ``start`` is ``"paper"`` (default:
-        ``self.start_configuration``) or ``"distant"`` (``self.distant_configuration``), perturbed
-        uniformly by ``self.start_noise`` [rad] (``self.np_random``) and kept :data:`START_MARGIN` inside
-        the joint range. Raises :class:`ConfigError` naming an unknown start."""
-        start = options.get("start", "paper")
-        if start == "paper":
-            q = self.start_configuration.copy()
-        elif start == "distant":
-            q = self.distant_configuration.copy()
-        else:
-            raise ConfigError(f"options['start'] must be 'paper' or 'distant', got {start!r}")
+    def _nominal_or_distant_start(self, options: dict) -> np.ndarray:
+        """The start [rad] (n,) for the reset option ``start``: ``"nominal"`` (default,
+        ``self.start_configuration``) or ``"distant"`` (``self.distant_configuration``), perturbed uniformly by
+        ``self.start_noise`` [rad] (``self.np_random``) and kept :data:`START_MARGIN` inside the joint range.
+        Raises :class:`InputError` naming an unknown start."""
+        start = self._start_name(options)
+        q = (self.start_configuration if start == "nominal" else self.distant_configuration).copy()
         robot = self.safety_spec.robot
         if self.start_noise > 0:
             q = q + self.np_random.uniform(-self.start_noise, self.start_noise, size=robot.n)

@@ -99,10 +99,10 @@ block is more than ``separation_limit`` out of place (the tower sheared or a blo
 
 Start states (``reset(options={"start": ...})``, default the constructor's ``start``)
 ------------------------------------------------------------------------------------
-``"nominal"``: Franka's ready pose :data:`cerg_gym.envs.panda_model.Q_HOME` plus a uniform perturbation of
-``start_noise`` rad per joint; ``"distant"``: :data:`Q_DISTANT`, the arm turned 110 degrees away from the
-tower, from which an unfiltered controller has a long way to go (the paper's impedance controller
-violated joint speed limits from such starts). Blocks get a uniform horizontal jitter of
+``"nominal"``: Franka's ready pose :data:`cerg_gym.envs.panda_model.Q_HOME`; ``"distant"``: :data:`Q_DISTANT`,
+the arm turned 110 degrees away from the tower, from which an unfiltered controller has a long way to go (the
+paper's impedance controller violated joint speed limits from such starts). Either is perturbed uniformly by
+``start_noise`` rad per joint (default :data:`~cerg_gym.envs.base.START_NOISE`). Blocks get a uniform horizontal jitter of
 ``block_jitter`` m. All randomness comes from ``self.np_random``.
 
 :class:`cerg_gym.envs.policies.push.ScriptedPushPolicy` (``cerg_gym.envs.policies.scripted_policy(env)``)
@@ -122,7 +122,8 @@ from cerg_gym.constraints import HalfSpace, SphereHalfSpace
 from cerg_gym.errors import ConfigError, InputError
 from cerg_gym.robot import PointRef
 from cerg_gym.envs import panda_model as pm
-from cerg_gym.envs.base import Contact, Scene
+from cerg_gym.envs.base import START_MODES, START_NOISE, Contact, Scene
+from cerg_gym.envs.kinematics import START_MARGIN
 from cerg_gym.envs.tower import BLOCK_GAP, BLOCK_HEIGHT, BLOCK_WIDTH, TowerState, add_tower, block_layout
 from cerg_gym.envs.cover import keep_above, sphere_cover
 from cerg_gym.envs.panda_base import PandaTaskEnv
@@ -156,7 +157,6 @@ PUSH_PITCH = np.radians(70.0)  # [rad], the rod's angle below the horizontal whi
 Q_DISTANT = np.array([-1.9, -0.3, 0.0, -1.6, 0.0, 1.4, 0.785])
 Q_DISTANT.setflags(write=False)
 
-START_MODES = ("nominal", "distant")
 
 
 def push_axis(pitch: float = PUSH_PITCH) -> np.ndarray:
@@ -196,7 +196,7 @@ class PandaPushEnv(PandaTaskEnv):
         tilt_limit: top-block tilt [rad] in (0, pi/2) counted as toppling (default 10 degrees).
         separation_limit: block displacement [m] > 0 relative to the tower counted as separation.
         start: ``"nominal"`` or ``"distant"`` (overridable per reset with ``options={"start": ...}``).
-        start_noise: half-width [rad] >= 0 of the uniform perturbation of the nominal start.
+        start_noise: half-width [rad] >= 0 of the uniform perturbation of the start (0: exact).
         block_jitter: half-width [m] in [0, BLOCK_GAP / 2] of the horizontal jitter of every block.
         sleep: let MuJoCo put bodies at rest to sleep (its island sleeping, ``SLEEP_TOLERANCE``): a tower
             nobody touches is frozen until a contact wakes it, which makes free motion about 4 times
@@ -218,7 +218,7 @@ class PandaPushEnv(PandaTaskEnv):
         tilt_limit: float = np.radians(10.0),
         separation_limit: float = 0.01,
         start: str = "nominal",
-        start_noise: float = 0.02,
+        start_noise: float = START_NOISE,
         block_jitter: float = 2e-4,
         sleep: bool = True,
         **kwargs,
@@ -340,19 +340,12 @@ class PandaPushEnv(PandaTaskEnv):
 
     # ------------------------------------------------------------------ task hooks
     def _initial_state(self, options):
-        unknown = set(options) - {"start"}
-        if unknown:
-            raise InputError(f"unknown reset options {sorted(unknown)}; the only one is 'start' in {START_MODES}")
-        start = options.get("start", self.start)
-        if start not in START_MODES:
-            raise InputError(f"reset option start must be one of {START_MODES}, got {start!r}")
+        start = self._start_name(options, default=self.start)
         rng = self.np_random
         robot = self.safety_spec.robot
-        if start == "nominal":
-            q = pm.Q_HOME + rng.uniform(-self.start_noise, self.start_noise, size=robot.n)
-        else:
-            q = Q_DISTANT.copy()
-        q = np.clip(q, robot.q_lower, robot.q_upper)
+        q = (pm.Q_HOME if start == "nominal" else Q_DISTANT) + rng.uniform(-self.start_noise, self.start_noise,
+                                                                             size=robot.n)
+        q = np.clip(q, robot.q_lower + START_MARGIN, robot.q_upper - START_MARGIN)
         for address, (_, centre, _) in zip(self._block_qpos, self._layout):
             jitter = rng.uniform(-self.block_jitter, self.block_jitter, size=2)
             self.data.qpos[address : address + 3] = centre + np.append(jitter, 0.0)

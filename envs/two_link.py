@@ -32,7 +32,7 @@ from cerg_gym.constraints import HalfSpace, JointSpeed, JointTorque
 from cerg_gym.controllers import EndEffectorPD, JointPD
 from cerg_gym.errors import ConfigError
 from cerg_gym.robot import PointRef, RobotModel
-from cerg_gym.envs.base import ArmContactEnv, Contact, Scene
+from cerg_gym.envs.base import START_NOISE, ArmContactEnv, Contact, Scene
 
 URDF_PATH = Path(__file__).parent / "assets" / "two_link.urdf"
 Q_START = np.array([np.pi / 2, np.pi / 5])
@@ -77,7 +77,9 @@ class TwoLinkWallEnv(ArmContactEnv):
         controller: ``"joint"`` or ``"end_effector"``.
         wall_stiffness: ``K`` [N/m] > 0; wall_damping: ``B`` [N s/m^2] >= 0.
         E_max: the task's contact energy limit [J] > 0.
-        start_noise: half-width [rad] of a uniform perturbation of ``q0`` at reset (0: the paper's start).
+        start_noise: half-width [rad] of a uniform perturbation of ``q0`` at reset (default
+            :data:`~cerg_gym.envs.base.START_NOISE`; 0: the paper's start). The only reset option is
+            ``start="nominal"``.
     """
 
     DECLARATION_SAMPLES = 0  # tested with 2000 samples instead (tests/test_declared.py)
@@ -88,7 +90,7 @@ class TwoLinkWallEnv(ArmContactEnv):
         wall_stiffness: float = 2000.0,
         wall_damping: float = 2000.0,
         E_max: float = 0.5,
-        start_noise: float = 0.0,
+        start_noise: float = START_NOISE,
         **kwargs,
     ) -> None:
         if not (0 < wall_stiffness < np.inf and 0 <= wall_damping < np.inf):
@@ -177,6 +179,7 @@ class TwoLinkWallEnv(ArmContactEnv):
         return Contact(touching=bool(depth > 0), force=self._force if depth > 0 else 0.0)
 
     def _initial_state(self, options):
+        self._start_name(options, allowed=("nominal",))
         noise = self.np_random.uniform(-self.start_noise, self.start_noise, size=2) if self.start_noise else 0.0
         self._force = 0.0
         self.data.qfrc_applied[:] = 0.0

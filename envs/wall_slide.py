@@ -29,11 +29,12 @@ the task pose is past the plane above it), so the energy limit applies over the 
 adversarial campaign without the sentinel drove the hand into the wall face at 3.3 ``E_max``
 (``tests/test_fuzz.py``). The unfiltered arm, slamming into the wall, rides over its top.
 
-Start (``reset(options={"start": ...})``): ``"paper"`` (default) is ``r`` with joint 1 turned by
-``-pi/2``, the probe at ``[0.0, -0.3, 0.59]`` in free motion; the arm swings towards the wall, touches it
-at about ``y = -0.23`` and slides along it towards ``y = 0``. ``"distant"`` adds a fixed offset
-(:data:`DISTANT_OFFSET`) to every joint, a start far from the wall and from ``r``. ``start_noise`` adds a
-uniform perturbation of that half-width [rad] to either start (seeded by ``reset(seed=...)``).
+Start (``reset(options={"start": ...})``): ``"nominal"`` (default) is ``r`` with joint 1 turned by
+``-pi/2``, the probe at ``[0.0, -0.3, 0.59]`` in free motion, as in the paper; the arm swings towards the
+wall, touches it at about ``y = -0.23`` and slides along it towards ``y = 0``. ``"distant"`` adds a fixed
+offset (:data:`DISTANT_OFFSET`) to every joint, a start far from the wall and from ``r``. Either is
+perturbed uniformly by ``start_noise`` [rad] per joint (default
+:data:`~cerg_gym.envs.base.START_NOISE`, seeded by ``reset(seed=...)``; 0 for the paper's exact start).
 
 Controller (``controller=``, see :class:`cerg_gym.envs.panda_base.PandaTaskEnv`): ``"joint"`` (default),
 :func:`cerg_gym.envs.panda_control.panda_joint_pd`, joint PD + gravity with Franka's joint-impedance example gains
@@ -68,7 +69,7 @@ from cerg_gym.constraints import HalfSpace, SphereHalfSpace
 from cerg_gym.errors import ConfigError
 from cerg_gym.robot import PointRef
 from cerg_gym.envs import panda_model as pm
-from cerg_gym.envs.base import Contact, Scene
+from cerg_gym.envs.base import START_NOISE, Contact, Scene
 from cerg_gym.envs.cover import keep_above, sphere_cover
 from cerg_gym.envs.kinematics import home_rotation, solve_ik
 from cerg_gym.envs.panda_base import PandaTaskEnv
@@ -134,7 +135,7 @@ class PandaWallSlideEnv(PandaTaskEnv):
     Args:
         E_max: the task's contact energy limit [J] > 0.
         delta_s: depth [m] > 0 to which the governor lets the reference sink into the wall (eq. 18).
-        start_noise: half-width [rad] >= 0 of a uniform perturbation of the start at reset.
+        start_noise: half-width [rad] >= 0 of a uniform perturbation of the start at reset (0: exact).
         controller, impedance, render_mode, width, height: see :class:`cerg_gym.envs.panda_base.PandaTaskEnv`
             (tunings: :data:`IMPEDANCE`).
 
@@ -149,7 +150,7 @@ class PandaWallSlideEnv(PandaTaskEnv):
     DEFAULT_IMPEDANCE = "default"
     CAMERA = "side"
 
-    def __init__(self, E_max: float = E_MAX, delta_s: float = DELTA_S, start_noise: float = 0.0, **kwargs) -> None:
+    def __init__(self, E_max: float = E_MAX, delta_s: float = DELTA_S, start_noise: float = START_NOISE, **kwargs) -> None:
         if not (np.isfinite(E_max) and E_max > 0):
             raise ConfigError(f"E_max must be a positive finite energy [J], got {E_max!r}")
         if not (np.isfinite(delta_s) and delta_s > 0):
@@ -211,7 +212,7 @@ class PandaWallSlideEnv(PandaTaskEnv):
 
     # ------------------------------------------------------------------ task hooks
     def _initial_state(self, options):
-        q = self._paper_or_distant_start(options)
+        q = self._nominal_or_distant_start(options)
         self._contact_now = Contact(False, 0.0)
         return q, np.zeros(self.safety_spec.robot.n)
 

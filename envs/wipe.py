@@ -30,10 +30,11 @@ hull) and spheres holding every collision geom of the arm from link 2 to the fin
 plane, Theorem 1's energy condition applies as it does for the face centre. Without it an adversarial
 campaign pressed a tilted pad edge into the board at 1.28 ``E_max`` (``tests/test_fuzz.py``).
 
-Start (``reset(options={"start": ...})``): ``"paper"`` (the default; the paper gives no start for this task)
-hovers the eraser 0.15 m above the first pass's start, eraser flat; ``"distant"`` adds
+Start (``reset(options={"start": ...})``): ``"nominal"`` (the default; the paper gives no start for this
+task) hovers the eraser 0.15 m above the first pass's start, eraser flat; ``"distant"`` adds
 :data:`DISTANT_OFFSET` [rad] to every joint (the arm turned back behind its base, 2.4 rad from the default
-start); ``start_noise`` [rad] perturbs either uniformly (seeded by ``reset``).
+start); ``start_noise`` [rad] (default :data:`~cerg_gym.envs.base.START_NOISE`) perturbs either uniformly
+(seeded by ``reset``).
 
 Scripted policy: :class:`cerg_gym.envs.policies.wipe.WipeScriptedPolicy` (``cerg_gym.envs.policies.scripted_policy(env)``)
 sweeps three overlapping passes with the pad pressed 1 cm below the surface, then revisits any marker it missed.
@@ -73,7 +74,7 @@ from cerg_gym.constraints import HalfSpace, SphereHalfSpace
 from cerg_gym.errors import ConfigError
 from cerg_gym.robot import PointRef
 from cerg_gym.envs import panda_model as pm
-from cerg_gym.envs.base import Contact, Scene
+from cerg_gym.envs.base import START_NOISE, Contact, Scene
 from cerg_gym.envs.contact import SurfaceContact
 from cerg_gym.envs.cover import keep_above, sphere_cover
 from cerg_gym.envs.kinematics import home_rotation, solve_ik
@@ -170,7 +171,7 @@ class PandaWipeEnv(PandaTaskEnv):
         delta_s: depth [m] > 0 to which the governor lets the reference sink into the board (eq. 18).
         wipe_force: normal force [N] > 0 the pad must press with to clear a marker.
         success_fraction: fraction in (0, 1] of markers cleared for success (and termination).
-        start_noise: half-width [rad] >= 0 of a uniform perturbation of the start at reset.
+        start_noise: half-width [rad] >= 0 of a uniform perturbation of the start at reset (0: exact).
         controller, impedance, render_mode, width, height: see :class:`cerg_gym.envs.panda_base.PandaTaskEnv`
             (tunings: :data:`IMPEDANCE`).
 
@@ -192,7 +193,7 @@ class PandaWipeEnv(PandaTaskEnv):
         delta_s: float = DELTA_S,
         wipe_force: float = WIPE_FORCE,
         success_fraction: float = SUCCESS_FRACTION,
-        start_noise: float = 0.0,
+        start_noise: float = START_NOISE,
         **kwargs,
     ) -> None:
         for name, value in (("E_max", E_max), ("delta_s", delta_s), ("wipe_force", wipe_force)):
@@ -282,7 +283,7 @@ class PandaWipeEnv(PandaTaskEnv):
 
     # ------------------------------------------------------------------ task hooks
     def _initial_state(self, options):
-        q = self._paper_or_distant_start(options)
+        q = self._nominal_or_distant_start(options)
         self._clear_task_state()
         return q, np.zeros(self.safety_spec.robot.n)
 

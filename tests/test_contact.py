@@ -268,7 +268,8 @@ def test_a_recovering_wrapper_says_so_on_the_plant():
 # 2 ms: the eraser lifts off, the free-motion certificate sees no contact ahead, and the plant, whose 1 ms
 # path strays from the 2 ms prediction by a fraction of a millimetre, grazes the board with twice the
 # contact energy limit.
-GRAZE = {"task": "cerg_gym/PandaWipe-v0", "seed": 0, "start": "paper", "steps": 600, "prefix": 214,
+GRAZE = {"task": "cerg_gym/PandaWipe-v0", "seed": 0, "start": "nominal", "steps": 600, "prefix": 214,
+         "env_kwargs": {"start_noise": 0.0},  # found from the exact start
          "program": {"kind": "limit_push", "delay": 41,
                      "r1": [-0.33992932816208166, 1.8628, 2.9973, 0.0302, -2.9973, -0.1175, 2.9973],
                      "r2": [-2.9973, 1.5701582600248654, 2.9973, -3.1718, 2.9973, 3.8525, 0.9653848841255614]}}

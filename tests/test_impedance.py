@@ -124,7 +124,7 @@ def _run(env, steps, start, stop):
 
 def test_wall_slide_scripted_policy_presses_the_probe_on_the_wall(envs):
     env = envs["wall_slide"]
-    step, info = _run(env, 120, "paper", lambda info: info["safety"]["contact_force"] > 5.0)
+    step, info = _run(env, 120, "nominal", lambda info: info["safety"]["contact_force"] > 5.0)
     assert info["safety"]["in_contact"] and info["safety"]["contact_force"] > 5.0, step
     touching = {int(g) for pair in env.data.contact.geom[: env.data.ncon] for g in pair}
     assert env.model.geom("probe_tip").id in touching
@@ -132,7 +132,7 @@ def test_wall_slide_scripted_policy_presses_the_probe_on_the_wall(envs):
 
 def test_wipe_scripted_policy_clears_markers(envs):
     env = envs["wipe"]
-    step, info = _run(env, 300, "paper", lambda info: env.dirty.sum() <= len(env.markers) - 5)
+    step, info = _run(env, 300, "nominal", lambda info: env.dirty.sum() <= len(env.markers) - 5)
     assert len(env.markers) - env.dirty.sum() >= 5, step
 
 

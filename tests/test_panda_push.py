@@ -105,7 +105,7 @@ def test_seeds_change_the_start(env):
 
 def test_distant_start_and_bad_options(env):
     observation, _ = env.reset(seed=0, options={"start": "distant"})
-    np.testing.assert_array_equal(observation[:7], Q_DISTANT)
+    assert 0 < np.max(np.abs(observation[:7] - Q_DISTANT)) <= env.start_noise  # perturbed, as every start
     with pytest.raises(InputError, match="start"):
         env.reset(options={"start": "far away"})
     with pytest.raises(InputError, match="unknown reset options"):

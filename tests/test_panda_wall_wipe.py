@@ -21,6 +21,7 @@ from cerg_gym.constraints import HalfSpace, JointRange, JointSpeed, JointTorque,
 from cerg_gym.errors import ConfigError, InputError, ModelError  # noqa: E402
 from cerg_gym.governor import Governor  # noqa: E402
 from cerg_gym.envs import panda_model as pm  # noqa: E402
+from cerg_gym.envs.base import START_NOISE  # noqa: E402
 from cerg_gym.envs import kinematics as ik  # noqa: E402
 from cerg_gym.envs.panda_control import PANDA_KD, PANDA_KP  # noqa: E402
 from cerg_gym.envs import wall_slide as ws  # noqa: E402
@@ -61,6 +62,18 @@ def test_gymnasium_env_checker_passes(name):
     env.close()
 
 
+def test_starts_are_random_by_default_and_seeded(env):
+    """Two seeds, two starts; one seed, one start; start_noise=0 the exact one; one start vocabulary."""
+    assert env.start_noise == START_NOISE > 0
+    first, second, again = (env.reset(seed=seed)[0][:7] for seed in (1, 2, 1))
+    assert not np.array_equal(first, second) and np.array_equal(first, again)
+    assert np.max(np.abs(first - env.start_configuration)) <= START_NOISE
+    exact = type(env)(start_noise=0.0)
+    np.testing.assert_array_equal(exact.reset(seed=1)[0][:7], exact.start_configuration)
+    with pytest.raises(InputError, match=r"start must be one of \('nominal', 'distant'\)"):
+        env.reset(seed=0, options={"start": "paper"})
+
+
 def test_same_seed_and_actions_give_the_same_trajectory(env):
     env.start_noise = 0.05
     try:
@@ -83,7 +96,7 @@ def test_same_seed_and_actions_give_the_same_trajectory(env):
         np.testing.assert_array_equal(first[1], second[1])
         assert not np.array_equal(first[0][0], other[0][0]), "the seed perturbs the start"
     finally:
-        env.start_noise = 0.0
+        env.start_noise = START_NOISE
 
 
 @pytest.mark.parametrize("name", sorted(CLASSES))
@@ -112,7 +125,7 @@ def test_observation_layout_is_as_documented(env):
 
 
 def test_bad_settings_raise_config_errors_naming_the_value(wall):
-    with pytest.raises(ConfigError, match="nowhere"):
+    with pytest.raises(InputError, match="nowhere"):  # a reset option is input, as on every task
         wall.reset(options={"start": "nowhere"})
     with pytest.raises(ConfigError, match="E_max"):
         ws.PandaWallSlideEnv(E_max=-1.0)
@@ -165,7 +178,7 @@ def test_plant_and_governor_model_of_the_arm_with_its_tool_agree(env):
 
 
 def test_starts_are_in_free_motion_and_the_distant_one_is_far(env):
-    for start in ("paper", "distant"):
+    for start in ("nominal", "distant"):
         observation, info = env.reset(seed=0, options={"start": start})
         assert not info["safety"]["in_contact"] and observation[17] < -0.02, start
     distant = np.linalg.norm(env.distant_configuration - env.start_configuration)

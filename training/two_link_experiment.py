@@ -32,7 +32,7 @@ STEPS = 6000
 def run_case(controller: str, filter: str, steps: int = STEPS, E_max: float | None = None, config=None) -> dict:
     """One episode of ``steps`` steps of the RR task; returns its time series (lists) and summary numbers."""
     env = make_filtered(ENV_ID, filter=filter, E_max=E_max, config=config, controller=controller,
-                        max_episode_steps=steps)
+                        max_episode_steps=steps, start_noise=0.0)  # the paper's start, exactly
     base = env.unwrapped
     robot, reference = base.safety_spec.robot, base.task_reference
     record = run_episode(env, lambda obs: reference, seed=0, max_steps=steps)

@@ -16,8 +16,8 @@ FILTERS = ("cerg", "none")  # the attack's target, and the unfiltered env that s
 # Reset options of each task's starts (None: the task has no start option, the RR arm).
 START_OPTIONS: Mapping[str, tuple[str | None, ...]] = {
     "cerg_gym/TwoLinkWall-v0": (None,),
-    "cerg_gym/PandaWallSlide-v0": ("paper", "distant"),
-    "cerg_gym/PandaWipe-v0": ("paper", "distant"),
+    "cerg_gym/PandaWallSlide-v0": ("nominal", "distant"),
+    "cerg_gym/PandaWipe-v0": ("nominal", "distant"),
     "cerg_gym/PandaPush-v0": ("nominal", "distant"),
 }
 NO_CONTACT_SCORE = -1.0  # hard_contact and energy without contact: this plus max s [m] (s <= 0 there)
