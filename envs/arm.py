@@ -175,7 +175,8 @@ def mujoco_readable_urdf(path: str | Path) -> Path:
 
 # ---------------------------------------------------------------------------------------------- the plant
 def arm_plant_spec(urdf: str | Path, *, armature: float | Sequence[float] = 0.0,
-                   torque_limits: Sequence[float] | None = None, timestep: float = TIMESTEP) -> mujoco.MjSpec:
+                   torque_limits: Sequence[float] | None = None, timestep: float = TIMESTEP,
+                   actuator_names: Sequence[str] | None = None) -> mujoco.MjSpec:
     """The plant of the bare arm in ``urdf`` (a file MuJoCo reads, e.g. from :func:`mujoco_readable_urdf`) as
     an :class:`mujoco.MjSpec`, to which a task adds its scene before compiling.
 
@@ -183,8 +184,9 @@ def arm_plant_spec(urdf: str | Path, *, armature: float | Sequence[float] = 0.0,
       inertias are taken as written (no balancing, no mass bounds), as Pinocchio takes them;
     * every joint gets ``armature`` [kg m^2] (give the governor's model the same), no damping, stiffness or
       friction loss (Pinocchio's forward dynamics have none), and keeps the URDF's limits;
-    * one torque motor per joint (actuator named as the joint), gear 1, ``ctrlrange`` and the joint's
-      actuator force range ``+-torque_limits`` [N m] (default: the URDF's efforts): the plant saturates;
+    * one torque motor per joint (named ``actuator_names``, default as the joints), gear 1, ``ctrlrange`` and
+      the joint's actuator force range ``+-torque_limits`` [N m] (default: the URDF's efforts): the plant
+      saturates;
     * robot geoms never collide with each other (:data:`ROBOT_CONTYPE`, :data:`ROBOT_CONAFFINITY`);
     * semi-implicit Euler at ``timestep`` [s] (the env steps ``mj_step2`` then ``mj_step1``, which RK4 does
       not allow).
@@ -220,8 +222,11 @@ def arm_plant_spec(urdf: str | Path, *, armature: float | Sequence[float] = 0.0,
     for geom in spec.geoms:
         geom.contype = ROBOT_CONTYPE
         geom.conaffinity = ROBOT_CONAFFINITY
-    for joint, tau in zip(joints, limits):
-        actuator = spec.add_actuator(name=joint.name, target=joint.name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
+    names = [joint.name for joint in joints] if actuator_names is None else list(actuator_names)
+    if len(names) != len(joints):
+        raise ModelError(f"actuator_names must name {len(joints)} actuators, got {names}")
+    for name, joint, tau in zip(names, joints, limits):
+        actuator = spec.add_actuator(name=name, target=joint.name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
         actuator.set_to_motor()
         actuator.gear = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
         actuator.ctrlrange = np.array([-tau, tau])

@@ -30,7 +30,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from cerg_gym.envs.arm import ROBOT_CONAFFINITY, ROBOT_CONTYPE, cache_dir, parse_urdf, readable_meshes, write_cached
+from cerg_gym.envs.arm import (ROBOT_CONAFFINITY, ROBOT_CONTYPE, arm_plant_spec, cache_dir, parse_urdf,  # noqa: F401
+                               readable_meshes, write_cached)
 from cerg_gym.errors import ModelError
 from cerg_gym.robot import PointRef, RobotModel
 
@@ -182,49 +183,20 @@ def build_panda_spec() -> mujoco.MjSpec:
       with scene geoms left at MuJoCo's default contype/conaffinity;
     * timestep :data:`TIMESTEP` [s], semi-implicit (symplectic) Euler, gravity :data:`GRAVITY`.
     """
-    path = panda_urdf_path()
-    try:
-        spec = mujoco.MjSpec.from_file(str(path))
-    except Exception as error:  # MuJoCo raises ValueError with the parser's message
-        raise ModelError(f"MuJoCo cannot read the Panda URDF {path}: {error}") from error
+    spec = arm_plant_spec(panda_urdf_path(), armature=ARMATURE, torque_limits=TORQUE_LIMITS, timestep=TIMESTEP,
+                          actuator_names=ACTUATORS)
     spec.modelname = "panda"
-    spec.compiler.fusestatic = False  # keep the URDF's bodies (and their names) for the scene and sites
-    spec.compiler.discardvisual = True  # visuals are copies of the collision meshes
-    spec.compiler.balanceinertia = False  # use the URDF inertias exactly, as Pinocchio does
-    spec.compiler.boundmass = 0.0
-    spec.compiler.boundinertia = 0.0
-    spec.option.timestep = TIMESTEP
-    spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
     spec.option.gravity = GRAVITY.copy()
-
     names = tuple(joint.name for joint in spec.joints)
     if names != ARM_JOINTS:
         raise ModelError(f"the Panda spec's joints are {names}, expected {ARM_JOINTS} (fingers fixed)")
-    for joint, tau in zip(spec.joints, TORQUE_LIMITS):
-        joint.armature = ARMATURE
-        joint.damping = np.zeros_like(joint.damping)
-        joint.stiffness = np.zeros_like(joint.stiffness)
-        joint.frictionloss = 0.0
-        joint.actfrcrange = np.array([-tau, tau])
-        joint.actfrclimited = mujoco.mjtLimited.mjLIMITED_TRUE
+    for joint in spec.joints:
         joint.limited = mujoco.mjtLimited.mjLIMITED_TRUE
-
-    for geom in spec.geoms:
-        geom.contype = ROBOT_CONTYPE
-        geom.conaffinity = ROBOT_CONAFFINITY
-
     for site_name, body_name in ((FLANGE_SITE, FLANGE_FRAME), (TCP_SITE, TCP_FRAME)):
         body = spec.body(body_name)
         if body is None:
             raise ModelError(f"the Panda spec has no body {body_name!r} for site {site_name!r}")
         body.add_site(name=site_name, pos=[0.0, 0.0, 0.0], size=[0.005, 0.005, 0.005], rgba=[1.0, 0.3, 0.0, 1.0])
-
-    for name, joint, tau in zip(ACTUATORS, ARM_JOINTS, TORQUE_LIMITS):
-        actuator = spec.add_actuator(name=name, target=joint, trntype=mujoco.mjtTrn.mjTRN_JOINT)
-        actuator.set_to_motor()
-        actuator.gear = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-        actuator.ctrlrange = np.array([-tau, tau])
-        actuator.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
     return spec
 
 
