@@ -32,8 +32,3 @@ class NormalizeActions(gym.ActionWrapper):
     def action(self, action):
         normalised = check_action(action, self.action_space.shape, require_finite=False)
         return self.low + (normalised + 1.0) * (self.high - self.low) / 2.0
-
-    def normalised(self, reference: np.ndarray) -> np.ndarray:
-        """The action that maps to the joint ``reference`` [rad]; shape (n,), in the action space's dtype."""
-        value = 2.0 * (np.asarray(reference, dtype=float) - self.low) / (self.high - self.low) - 1.0
-        return value.astype(self.action_space.dtype)
