@@ -9,6 +9,8 @@ safety spec); the vector env must use Gymnasium's default next-step autoreset.
 
 from __future__ import annotations
 
+import copy
+
 import gymnasium as gym
 import numpy as np
 
@@ -34,10 +36,19 @@ class CERGVectorWrapper(gym.vector.VectorWrapper):
             ``info["cerg"]["nonfinite_action"]``.
         observe_reference: append each sub-env's applied reference ``v`` to its observation, as
             :class:`cerg_gym.observe.ObserveReference` does for one env.
+        E_max: contact energy limit [J]; ``None`` takes the task's (or ``config``'s, when given).
+        sensor: what each sub-env's governor measures through, as ``CERGWrapper``'s: one callable ``(q, qd)
+            -> (q, qd)``, copied for every sub-env (copies of a seeded sensor draw the same noise: give a
+            sequence for independent ones), or a sequence of one per sub-env; each ``reset()``, if any, runs
+            when its sub-env starts an episode. ``info["safety"]`` always measures the plant.
+
+    One governor tick per env step: ``CERGWrapper``'s ``ticks_per_action`` has no vector form here, because
+    a sub-env that ends in the middle of an action restarts at the vector env's next step, not the tick's.
     """
 
     def __init__(self, env: gym.vector.VectorEnv, mode: str = "cerg", config: GovernorConfig | None = None,
-                 nthread: int | None = None, nonfinite: str = "raise", observe_reference: bool = False):
+                 nthread: int | None = None, nonfinite: str = "raise", observe_reference: bool = False,
+                 E_max: float | None = None, sensor=None):
         super().__init__(env)
         autoreset = env.metadata.get("autoreset_mode", gym.vector.AutoresetMode.NEXT_STEP)
         if autoreset != gym.vector.AutoresetMode.NEXT_STEP:
@@ -45,8 +56,9 @@ class CERGVectorWrapper(gym.vector.VectorWrapper):
         if nonfinite not in NONFINITE_POLICIES:
             raise ConfigError(f"nonfinite must be one of {NONFINITE_POLICIES}, got {nonfinite!r}")
         spec = env.get_attr("safety_spec")[0]
-        self.governor = BatchGovernor.from_spec(spec, env.num_envs, spec.governor_config(config, mode=mode),
-                                                nthread=nthread)
+        self.governor = BatchGovernor.from_spec(spec, env.num_envs,
+                                                spec.governor_config(config, mode=mode, E_max=E_max), nthread=nthread)
+        self._sensors = _one_per_env(sensor, env.num_envs)
         self.nonfinite = nonfinite
         self.observe_reference = bool(observe_reference)
         self._n = spec.robot.n
@@ -56,8 +68,18 @@ class CERGVectorWrapper(gym.vector.VectorWrapper):
             self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, env.num_envs)
 
     def _states(self) -> tuple[np.ndarray, np.ndarray]:
+        """The sub-envs' joint states as their governors see them (through ``sensor``); shapes (B, n)."""
         states = self.env.call("measured_state")
-        return np.array([s[0] for s in states]), np.array([s[1] for s in states])
+        qs, qds = np.array([s[0] for s in states]), np.array([s[1] for s in states])
+        if self._sensors is not None:
+            for index, sensor in enumerate(self._sensors):
+                qs[index], qds[index] = sensor(qs[index], qds[index])
+        return qs, qds
+
+    def _reset_sensors(self, indices) -> None:
+        for index in indices if self._sensors is not None else ():
+            if hasattr(self._sensors[index], "reset"):
+                self._sensors[index].reset()
 
     def _observed(self, obs: np.ndarray) -> np.ndarray:
         """``obs`` with each sub-env's applied reference appended, when asked for."""
@@ -75,6 +97,7 @@ class CERGVectorWrapper(gym.vector.VectorWrapper):
                 f"the start states of sub-envs {unsafe.tolist()} already violate a hard constraint "
                 f"(by {hard[unsafe].round(4).tolist()} of its limit): no reference can certify them"
             )
+        self._reset_sensors(range(self.num_envs))
         self.governor.reset(*self._states())
         self._restarting[:] = False
         return self._observed(obs), info
@@ -93,6 +116,7 @@ class CERGVectorWrapper(gym.vector.VectorWrapper):
         results = self.governor.step(qs, qds, references)
         obs, rewards, terminated, truncated, info = self.env.step(np.stack([r.v for r in results]))
         if np.any(self._restarting):
+            self._reset_sensors(np.flatnonzero(self._restarting))
             after_q, after_qd = self._states()
             for index in np.flatnonzero(self._restarting):
                 self.governor.reset_one(int(index), after_q[index], after_qd[index])
@@ -104,3 +128,16 @@ class CERGVectorWrapper(gym.vector.VectorWrapper):
     def close(self):
         self.governor.close()
         return super().close()
+
+
+def _one_per_env(sensor, count: int) -> list | None:
+    """``sensor`` as one callable per sub-env (copies of a single one), or ``None``."""
+    if sensor is None:
+        return None
+    if callable(sensor):
+        return [copy.deepcopy(sensor) for _ in range(count)]
+    sensors = list(sensor) if isinstance(sensor, (list, tuple)) else None
+    if sensors is None or len(sensors) != count or not all(callable(s) for s in sensors):
+        raise ConfigError(f"sensor must be a callable (q, qd) -> (q, qd), or {count} of them (one per sub-env), "
+                          f"or None; got {sensor!r}")
+    return sensors

@@ -1,4 +1,4 @@
-"""Bring your own arm: any URDF arm as a MuJoCo plant and a Pinocchio model that describe one robot.
+"""Bring your own arm: any URDF (or MJCF) arm as a MuJoCo plant and a Pinocchio model that describe one robot.
 
 What the Panda tasks do for the Panda, for an arm of yours (README, "Bring your own arm"):
 
@@ -177,8 +177,9 @@ def mujoco_readable_urdf(path: str | Path) -> Path:
 def arm_plant_spec(urdf: str | Path, *, armature: float | Sequence[float] = 0.0,
                    torque_limits: Sequence[float] | None = None, timestep: float = TIMESTEP,
                    actuator_names: Sequence[str] | None = None) -> mujoco.MjSpec:
-    """The plant of the bare arm in ``urdf`` (a file MuJoCo reads, e.g. from :func:`mujoco_readable_urdf`) as
-    an :class:`mujoco.MjSpec`, to which a task adds its scene before compiling.
+    """The plant of the bare arm in ``urdf`` (a URDF MuJoCo reads, e.g. from :func:`mujoco_readable_urdf`, or an
+    MJCF arm without actuators of its own; its model is then ``RobotModel.from_mjcf``) as an
+    :class:`mujoco.MjSpec`, to which a task adds its scene before compiling.
 
     * static bodies are not fused: every URDF link is a body of its name (the governor's frame names), and
       inertias are taken as written (no balancing, no mass bounds), as Pinocchio takes them;

@@ -89,3 +89,20 @@ def test_a_urdf_mujoco_cannot_read_is_made_readable():
     assert model.njnt == 6 and np.all(model.geom_type[model.geom_type == mujoco.mjtGeom.mjGEOM_MESH] >= 0)
     with pytest.raises(ModelError, match="ships no file"):
         package_file("example-robot-data", "robots/no_such_robot.urdf")
+
+
+def test_an_mjcf_arm_goes_the_same_way(tmp_path):
+    """The same helpers take an MJCF arm: the plant from arm_plant_spec, the model from RobotModel.from_mjcf."""
+    urdf = mujoco_readable_urdf(package_file("example-robot-data", "robots/ur_description/urdf/ur5_robot.urdf"))
+    spec = mujoco.MjSpec.from_file(str(urdf))
+    spec.compiler.fusestatic = False
+    spec.compiler.balanceinertia = False
+    mjcf = tmp_path / "ur5.xml"
+    mjcf.write_text(spec.to_xml())
+    robot = RobotModel.from_mjcf(mjcf, armature=0.1)
+    plant = arm_plant_spec(mjcf, armature=0.1, torque_limits=robot.tau_max).compile()
+    assert plant.nu == 6 and robot.n == 6
+    check_plant(plant, robot)
+    unlike = arm_plant_spec(mjcf, armature=0.0, torque_limits=robot.tau_max).compile()
+    with pytest.raises(ModelError, match="armature"):
+        check_plant(unlike, robot)

@@ -68,3 +68,27 @@ def test_the_vector_wrapper_observes_the_reference_and_holds_a_nonfinite_row():
     with pytest.raises(InputError, match=r"sub-envs \[1\]"):
         strict.step(actions)
     strict.close()
+
+
+def test_the_vector_wrapper_takes_e_max_and_a_sensor_as_the_single_one_does():
+    from cerg_gym.errors import ConfigError
+    from cerg_gym.sensing import NoisyDelayedSensor
+
+    sensor = NoisyDelayedSensor(noise_q=0.002, noise_qd=0.02, delay_ticks=1, seed=4)
+    vector = CERGVectorWrapper(gym.vector.SyncVectorEnv([_bare, _bare]), nthread=1, E_max=0.4, sensor=sensor)
+    singles = [cerg_gym.make("cerg_gym/PandaWallSlide-v0", filter="cerg", observe_reference=False,
+                             normalize_actions=False, wrapper_kwargs={"sensor": NoisyDelayedSensor(0.002, 0.02, 1, 4)},
+                             E_max=0.4) for _ in range(2)]
+    assert vector.governor.config.E_max == singles[0].governor.config.E_max == 0.4
+    vector.reset(seed=[5, 6])
+    for env, seed in zip(singles, (5, 6)):
+        env.reset(seed=seed)
+    target = np.array(vector.env.get_attr("task_reference"))
+    for _ in range(10):
+        _, _, _, _, info = vector.step(target)
+        for i, env in enumerate(singles):
+            _, _, _, _, single = env.step(target[i])
+            np.testing.assert_array_equal(info["cerg"]["v"][i], single["cerg"]["v"])
+    vector.close()
+    with pytest.raises(ConfigError, match="one per sub-env"):
+        CERGVectorWrapper(gym.vector.SyncVectorEnv([_bare, _bare]), sensor=[sensor])
