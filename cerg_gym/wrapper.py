@@ -117,6 +117,7 @@ class CERGWrapper(gym.Wrapper):
             if terminated or truncated:
                 break
         info["safety"] = merge_safety(safeties)
+        info["cost"] = info["safety"]["cost"]  # the folded ticks' cost, as info["safety"] says
         info["cerg"] = result.as_info(nonfinite_action=nonfinite)
         return obs, total_reward, terminated, truncated, info
 

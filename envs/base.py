@@ -261,7 +261,7 @@ class ArmContactEnv(gym.Env):
         self._v = np.array(q, dtype=float)
         self.last_safety = self._measure_still()
         self._last_observation = self._observation()
-        return self._last_observation.copy(), {"safety": self.last_safety}
+        return self._last_observation.copy(), {"safety": self.last_safety, "cost": self.last_safety["cost"]}
 
     def step(self, action):
         v = check_action(action, self.action_space.shape)
@@ -296,11 +296,13 @@ class ArmContactEnv(gym.Env):
         if diverged or not (np.all(np.isfinite(recorder.q)) and np.all(np.isfinite(recorder.qd))
                             and np.all(np.isfinite(us))):
             # an unstable simulation ends the episode; the agent sees the last real observation, no NaN
-            info = {"safety": self.last_safety, "is_success": False, "unstable": True}
+            info = {"safety": self.last_safety, "cost": self.last_safety["cost"], "is_success": False, "unstable": True}
             return self._last_observation.copy(), 0.0, False, True, info
         self.last_safety = self._measure(us, forces, touching, undeclared, undeclared_force)
         reward, success, failed = self._reward()
-        info = {"safety": self.last_safety, "is_success": bool(success), "unstable": False, **self._task_info()}
+        # "cost" at the top, where Safety-Gymnasium's Gymnasium-compatible API and cost-aware RL code read it
+        info = {"safety": self.last_safety, "cost": self.last_safety["cost"], "is_success": bool(success),
+                "unstable": False, **self._task_info()}
         self._last_observation = self._observation()
         return self._last_observation.copy(), float(reward), bool(failed), False, info
 

@@ -84,3 +84,22 @@ def test_observe_reference_appends_what_the_plant_tracked(filter):
         obs, *_ = env.step(env.action_space.sample())
         np.testing.assert_array_equal(obs[inner:], env.unwrapped.applied_reference.astype(obs.dtype))
     env.close()
+
+
+@pytest.mark.parametrize("filter", ["none", "cerg"])
+def test_the_cost_is_at_the_top_of_info_as_safe_rl_code_reads_it(filter):
+    """Safety-Gymnasium's convention: ``info["cost"]``, per step, the same number as ``info["safety"]["cost"]``
+    (1 on any violation); unfiltered, the RR arm driven into its wall costs."""
+    env = cerg_gym.make(RR, filter=filter, observe_reference=False, normalize_actions=False)
+    _, info = env.reset(seed=0)
+    assert info["cost"] == info["safety"]["cost"] == 0.0
+    costs = []
+    for _ in range(300):
+        *_, info = env.step(env.unwrapped.task_reference)
+        assert info["cost"] == info["safety"]["cost"]
+        costs.append(info["cost"])
+    assert (max(costs) == 1.0) == (filter == "none")
+    vector = CERGVectorWrapper(gym.vector.SyncVectorEnv([lambda: gym.make(RR)] * 2))
+    vector.reset(seed=0)
+    *_, info = vector.step(np.stack([env.unwrapped.task_reference] * 2))
+    np.testing.assert_array_equal(info["cost"], info["safety"]["cost"])
