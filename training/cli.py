@@ -40,6 +40,11 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--resume", action="store_true", help="continue from the run's latest checkpoint")
     train.add_argument("--E-max", dest="E_max", type=float, default=None, help="contact energy limit [J]")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
+    train.add_argument("--cost-budget", type=float, default=None,
+                       help="a cost-constrained baseline: learn the reward's cost multiplier against this expected "
+                            "episode cost (PPO-Lagrangian with --algo ppo; use --filter none)")
+    train.add_argument("--cost-penalty", type=float, default=None,
+                       help="a fixed cost multiplier: reward - penalty * cost (use --filter none)")
     train.add_argument("--torch-threads", type=int, default=None,
                        help="torch's intra-op threads (default 1: SB3's small networks run fastest on one)")
 
@@ -96,7 +101,8 @@ def _run(args) -> int:
 
         train(args.env, filter=args.filter, algo=args.algo, steps=args.steps, seed=args.seed, n_envs=args.n_envs,
               vec=args.vec, out=args.out, checkpoint_every=args.checkpoint_every, resume=args.resume,
-              progress_bar=not args.no_progress, E_max=args.E_max, torch_threads=args.torch_threads)
+              progress_bar=not args.no_progress, E_max=args.E_max, torch_threads=args.torch_threads,
+              cost_budget=args.cost_budget, cost_penalty=args.cost_penalty)
     elif args.command == "evaluate":
         from cerg_gym.training.evaluate import evaluate, print_summary, write_json
 

@@ -119,15 +119,25 @@ def train(
     E_max: float | None = None,
     algo_kwargs: dict | None = None,
     torch_threads: int | None = None,
+    cost_budget: float | None = None,
+    cost_penalty: float | None = None,
+    lagrangian_rate: float = 0.05,
 ) -> Path:
     """Train ``algo`` on ``env_id`` behind ``filter``; returns the run directory. ``torch_threads``: torch's
-    intra-op threads (default :data:`DEFAULT_TORCH_THREADS`, said on stdout)."""
+    intra-op threads (default :data:`DEFAULT_TORCH_THREADS`, said on stdout).
+
+    Cost-constrained baselines (:mod:`cerg_gym.training.lagrangian`), usually with ``filter="none"``:
+    ``cost_budget`` learns the reward's cost multiplier from the episodes' costs against that budget
+    (PPO-Lagrangian with ``algo="ppo"``; step ``lagrangian_rate``); ``cost_penalty`` fixes it. The run's
+    name then says ``<algo>-lagrangian`` or ``<algo>-penalty<value>``, and ``summary.json`` the multiplier.
+    """
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.callbacks import CallbackList
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     from cerg_gym.training.callbacks import SafetyCallback, SafetyCheckpoint, restore_totals
+    from cerg_gym.training.lagrangian import CostPenalty, LagrangianMultiplier, checked_multiplier
 
     if filter not in FILTERS:
         raise ConfigError(f"filter must be one of {FILTERS}, got {filter!r}")
@@ -135,14 +145,22 @@ def train(
         raise ConfigError(f"algo must be one of {ALGORITHMS}, got {algo!r}")
     if not (isinstance(steps, int) and steps > 0) or not (isinstance(n_envs, int) and n_envs > 0):
         raise ConfigError(f"steps and n_envs must be positive integers, got {steps!r}, {n_envs!r}")
+    if cost_budget is not None and cost_penalty is not None:
+        raise ConfigError("give cost_budget (a learned multiplier) or cost_penalty (a fixed one), not both")
+    lagrangian = None if cost_budget is None else LagrangianMultiplier(cost_budget, rate=lagrangian_rate)
+    penalty = None if cost_penalty is None else checked_multiplier(cost_penalty)
     _, threads_note = set_torch_threads(torch_threads)
     print(threads_note)
-    run_dir = run_directory(out, env_id, filter, algo, seed)
+    label = algo + ("-lagrangian" if lagrangian is not None else f"-penalty{penalty:g}" if penalty is not None else "")
+    run_dir = run_directory(out, env_id, filter, label, seed)
     (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
     factories = [EnvFactory(env_id, filter, seed + rank, E_max) for rank in range(n_envs)]
 
     def monitored(factory):
-        return lambda: Monitor(factory(), info_keywords=())
+        # the penalty outside Monitor: the episode returns logged are the task's, the agent learns the penalised
+        if lagrangian is None and penalty is None:
+            return lambda: Monitor(factory(), info_keywords=())
+        return lambda: CostPenalty(Monitor(factory(), info_keywords=()), penalty or 0.0)
 
     vec_class = {"dummy": DummyVecEnv, "subproc": SubprocVecEnv}[vec]
     env = vec_class([monitored(f) for f in factories])
@@ -163,12 +181,18 @@ def train(
     checkpoints = SafetyCheckpoint(safety, max(checkpoint_every // n_envs, 1), run_dir / "checkpoints",
                                    replay_buffer=algo == "sac")
     remaining = max(steps - model.num_timesteps, 0)
-    model.learn(remaining, callback=CallbackList([safety, checkpoints]), progress_bar=progress_bar,
+    callbacks = [safety, checkpoints] + ([lagrangian] if lagrangian is not None else [])
+    model.learn(remaining, callback=CallbackList(callbacks), progress_bar=progress_bar,
                 reset_num_timesteps=checkpoint is None, tb_log_name="run")
     model.save(run_dir / "final_model")
     env.close()
     summary = {"env_id": env_id, "filter": filter, "algo": algo, "seed": seed, "timesteps": int(model.num_timesteps),
                "resumed_from": str(checkpoint) if checkpoint else None, **safety.totals}
+    if lagrangian is not None:
+        summary["lagrangian"] = {"budget": lagrangian.budget, "rate": lagrangian.rate,
+                                 "multiplier": lagrangian.multiplier, "history": lagrangian.history}
+    if penalty is not None:
+        summary["cost_penalty"] = penalty
     previous = run_dir / "summary.json"
     if checkpoint is not None and previous.exists() and not restored:  # a run checkpointed without totals
         before = json.loads(previous.read_text())
