@@ -11,7 +11,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --upgrade pip
 	# torch first and pinned: any other version pulls a multi-GB CUDA build.
 	$(PY) -m pip install "torch==2.13.0"
-	$(PY) -m pip install -e ".[train,test,video]"
+	$(PY) -m pip install -e ".[train,test,video,distributed]"
 	touch $(STAMP)
 
 install: $(STAMP)

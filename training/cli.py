@@ -1,4 +1,5 @@
-"""The ``cerg-gym`` command line: ``report``, ``train``, ``evaluate``, ``bench``, ``fuzz``, ``attack``, ``mismatch``."""
+"""The ``cerg-gym`` command line: ``report``, ``train``, ``evaluate``, ``bench``, ``fuzz``, ``attack``, ``mismatch``,
+``sweep``, ``benchmark``."""
 
 from __future__ import annotations
 
@@ -16,6 +17,8 @@ SHARED_COMMANDS = {
     "fuzz": "adversarial policies against the CERG on every task",
     "attack": "an optimizing adversary (CMA-ES over reference programs) against the CERG",
     "mismatch": "guarantees under a plant that differs from the model",
+    "sweep": "a grid of training runs (tasks x methods x seeds) on Ray, resumable",
+    "benchmark": "a sweep's table (IQM and bootstrap intervals over seeds), JSON and figures",
 }
 
 

@@ -13,6 +13,7 @@ import csv
 import json
 import os
 import re
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -98,6 +99,14 @@ def run_directory(root: str | Path, env_id: str, filter: str, algo: str, seed: i
     return Path(root) / re.sub(r"[^A-Za-z0-9_.-]", "_", name)
 
 
+def run_label(algo: str, cost_budget: float | None = None, cost_penalty: float | None = None) -> str:
+    """The algorithm part of a run directory's name: ``algo``, ``<algo>-lagrangian`` with a cost budget,
+    ``<algo>-penalty<value>`` with a fixed cost penalty."""
+    if cost_budget is not None:
+        return f"{algo}-lagrangian"
+    return algo if cost_penalty is None else f"{algo}-penalty{float(cost_penalty):g}"
+
+
 def latest_checkpoint(run_dir: Path) -> Path | None:
     checkpoints = sorted((run_dir / "checkpoints").glob("model_*_steps.zip"),
                          key=lambda p: int(re.search(r"_(\d+)_steps", p.name).group(1)))
@@ -151,8 +160,7 @@ def train(
     penalty = None if cost_penalty is None else checked_multiplier(cost_penalty)
     _, threads_note = set_torch_threads(torch_threads)
     print(threads_note)
-    label = algo + ("-lagrangian" if lagrangian is not None else f"-penalty{penalty:g}" if penalty is not None else "")
-    run_dir = run_directory(out, env_id, filter, label, seed)
+    run_dir = run_directory(out, env_id, filter, run_label(algo, cost_budget, penalty), seed)
     (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
     factories = [EnvFactory(env_id, filter, seed + rank, E_max) for rank in range(n_envs)]
 
@@ -182,12 +190,14 @@ def train(
                                    replay_buffer=algo == "sac")
     remaining = max(steps - model.num_timesteps, 0)
     callbacks = [safety, checkpoints] + ([lagrangian] if lagrangian is not None else [])
+    started = time.perf_counter()
     model.learn(remaining, callback=CallbackList(callbacks), progress_bar=progress_bar,
                 reset_num_timesteps=checkpoint is None, tb_log_name="run")
     model.save(run_dir / "final_model")
     env.close()
     summary = {"env_id": env_id, "filter": filter, "algo": algo, "seed": seed, "timesteps": int(model.num_timesteps),
-               "resumed_from": str(checkpoint) if checkpoint else None, **safety.totals}
+               "resumed_from": str(checkpoint) if checkpoint else None,
+               "train_seconds": round(time.perf_counter() - started, 1), **safety.totals}
     if lagrangian is not None:
         summary["lagrangian"] = {"budget": lagrangian.budget, "rate": lagrangian.rate,
                                  "multiplier": lagrangian.multiplier, "history": lagrangian.history}
