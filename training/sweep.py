@@ -13,7 +13,8 @@ The trials run as Ray tasks, one CPU each: a local Ray on this machine's cores b
 ``summary.json`` of at least ``--steps`` steps is skipped, so a sweep that was stopped resumes where it was.
 A trial that fails (an exception, or its worker process dying) is retried once, then recorded as failed
 with the error, never dropped. Progress is printed as trials end; ``sweep.json`` in ``--out`` lists every
-trial's status, attempts, seconds and run directory, rewritten after each one.
+trial's status, attempts, seconds (of its last attempt, not of its wait in the queue) and run directory,
+rewritten after each one.
 """
 
 from __future__ import annotations
@@ -153,16 +154,15 @@ def run_sweep(
         for trial in todo:
             (out / ".attempts" / _key(asdict(trial))).unlink(missing_ok=True)  # this sweep's attempts, counted anew
             entries[trial]["status"] = "running"
-            launched[remote.remote(trial_fn, asdict(trial), str(out), cost_budget, cost_penalty)] = (trial, time.time())
+            launched[remote.remote(trial_fn, asdict(trial), str(out), cost_budget, cost_penalty)] = trial
         done_count = 0
         while launched:
             ready, _ = ray.wait(list(launched), num_returns=1)
-            trial, began = launched.pop(ready[0])
+            trial = launched.pop(ready[0])
             entry = entries[trial]
-            entry["seconds"] = round(time.time() - began, 1)
             try:
                 result = ray.get(ready[0])
-                entry.update(status="done", attempts=result["attempt"], error=None)
+                entry.update(status="done", attempts=result["attempt"], error=None, seconds=result["seconds"])
                 summary = result["summary"]
                 detail = (f"{summary.get('hard_violation_steps', 0)} hard-violation steps, "
                           f"{summary.get('contact_steps_over_limit', 0)} contact steps over E_max")
@@ -185,7 +185,9 @@ def _attempt(trial_fn, trial: dict, out: str, cost_budget: float, cost_penalty: 
     marker.parent.mkdir(parents=True, exist_ok=True)
     attempt = int(marker.read_text()) + 1 if marker.exists() else 1
     marker.write_text(str(attempt))
-    return {"summary": trial_fn(trial, out, cost_budget, cost_penalty), "attempt": attempt}
+    began = time.perf_counter()
+    summary = trial_fn(trial, out, cost_budget, cost_penalty)
+    return {"summary": summary, "attempt": attempt, "seconds": round(time.perf_counter() - began, 1)}
 
 
 def _key(trial: dict) -> str:
