@@ -8,6 +8,7 @@ import importlib
 import sys
 
 from cerg_gym.errors import ConfigError, InputError
+from cerg_gym.training.distributed import add_ray_arguments
 from cerg_gym.wrapper import FILTERS
 
 # commands whose module owns its options (add_arguments) and their use (run_from_arguments), so that
@@ -29,6 +30,7 @@ def _parser() -> argparse.ArgumentParser:
     report = commands.add_parser("report", help="run the paper's experiments and write the safety report")
     report.add_argument("--quick", action="store_true", help="fewer and shorter episodes (about 2 minutes)")
     report.add_argument("--out", default="reports", help="output directory (default: reports)")
+    add_ray_arguments(report)
 
     train = commands.add_parser("train", help="train a PPO or SAC agent on a (filtered) task")
     train.add_argument("--env", required=True, help="a registered id, e.g. cerg_gym/PandaWallSlide-v0")
@@ -98,7 +100,7 @@ def _run(args) -> int:
     if args.command == "report":
         from cerg_gym.training.report import write_report
 
-        write_report(args.out, quick=args.quick)
+        write_report(args.out, quick=args.quick, use_ray=args.ray, ray_address=args.address)
     elif args.command == "train":
         from cerg_gym.training.train import train
 

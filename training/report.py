@@ -70,17 +70,27 @@ def suite() -> list[Run]:
     return runs
 
 
-def run_suite(runs: list[Run], episodes: int, progress) -> dict:
-    """Evaluate every run from each of its starts; returns ``{key: {start: evaluate(...)}}``."""
-    results = {}
-    for run in runs:
-        results[run.key] = {}
-        for start in run.starts:
+def _evaluate_job(job: tuple) -> dict:
+    """One run from one start (a picklable job for a process or a Ray task)."""
+    env_id, filter, episodes, start, env_kwargs = job
+    return evaluate(env_id, filter=filter, policy="scripted", episodes=episodes, seed=0, start=start,
+                    env_kwargs=env_kwargs, keep_records=True)
+
+
+def run_suite(runs: list[Run], episodes: int, progress, pool=None) -> dict:
+    """Evaluate every run from each of its starts; returns ``{key: {start: evaluate(...)}}``. With ``pool``
+    (a :class:`cerg_gym.training.distributed.RayPool`) the evaluations run as its tasks, the same results."""
+    jobs = [(run, start) for run in runs for start in run.starts]
+    results = {run.key: {} for run in runs}
+    if pool is None:
+        for run, start in jobs:
             progress(f"{run.key} ({start})")
-            results[run.key][start] = evaluate(
-                run.env_id, filter=run.filter, policy="scripted", episodes=episodes, seed=0, start=start,
-                env_kwargs=run.env_kwargs, keep_records=True,
-            )
+            results[run.key][start] = _evaluate_job((run.env_id, run.filter, episodes, start, run.env_kwargs))
+        return results
+    outcomes = pool.map(_evaluate_job, [(run.env_id, run.filter, episodes, start, run.env_kwargs) for run, start in jobs])
+    for (run, start), outcome in zip(jobs, outcomes):
+        progress(f"{run.key} ({start})")
+        results[run.key][start] = outcome
     return results
 
 
@@ -312,8 +322,10 @@ def table_notes(rows: list[dict]) -> str:
     return "\n".join(notes) if notes else "Every cell agrees with the paper."
 
 
-def write_report(out_dir: str | Path = "reports", quick: bool = False, progress=None) -> Path:
-    """Run the suite and write the report into ``out_dir``; returns the path of ``report.md``."""
+def write_report(out_dir: str | Path = "reports", quick: bool = False, progress=None, use_ray: bool = False,
+                 ray_address: str | None = None) -> Path:
+    """Run the suite and write the report into ``out_dir``; returns the path of ``report.md``. ``use_ray``: the
+    Panda runs as Ray tasks (a local Ray, or the cluster at ``ray_address``)."""
     from tqdm import tqdm
 
     out_dir = Path(out_dir)
@@ -335,7 +347,13 @@ def write_report(out_dir: str | Path = "reports", quick: bool = False, progress=
         two_link = two_link_experiment.run_all(steps=1500 if quick else two_link_experiment.STEPS,
                                                progress=lambda n: step(f"two-link {n}"))
         two_link_experiment.plot(two_link, staging)
-        panda = run_suite(runs, episodes, step)
+        if use_ray:
+            from cerg_gym.training.distributed import RayPool
+
+            with RayPool(ray_address) as pool:
+                panda = run_suite(runs, episodes, step, pool)
+        else:
+            panda = run_suite(runs, episodes, step)
         step("figures")
         figures = plot_panda(panda, runs, staging) + [plot_paths(panda, runs, staging)] + render_frames(staging)
         table, rows = table_one(panda, runs)

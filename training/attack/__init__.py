@@ -74,6 +74,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from cerg_gym.errors import ConfigError
+from cerg_gym.training.distributed import add_ray_arguments
 from cerg_gym.training.attack.campaign import (
     _compact,
     aggregate,
@@ -125,6 +126,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--task", action="append", default=None, help="an env id (repeatable); default all four")
     parser.add_argument("--budget", type=int, default=2000, help="episodes per task (default 2000)")
     parser.add_argument("--workers", type=int, default=1, help="processes evaluating a CMA population (1: this one)")
+    add_ray_arguments(parser)
     parser.add_argument("--json", default=None, help="also write everything as JSON here (atomically)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--objective", action="append", choices=OBJECTIVES, default=None,
@@ -176,6 +178,7 @@ def run_from_arguments(args) -> int:
     prefix = AttackConfig.max_prefix if args.max_prefix is None else args.max_prefix
     limits = {"steps": args.steps, "max_prefix": min(prefix, args.steps - 1), "popsize": args.popsize}
     run_attack(tasks=args.task, budget=args.budget, workers=args.workers, seed=args.seed, objectives=args.objective,
+               use_ray=args.ray, ray_address=args.address,
                kinds=args.kind, json_path=args.json, noise_q=args.noise_q, noise_qd=args.noise_qd,
                delay_ticks=args.delay, config=AttackConfig(**limits), filter=args.filter,
                governor=_governor_overrides(args.governor), starts=args.start)

@@ -216,6 +216,8 @@ def run_attack(
     governor: Mapping | None = None,
     starts: Sequence[str] | None = None,
     progress: Callable[[str], None] | None = print,
+    use_ray: bool = False,
+    ray_address: str | None = None,
 ) -> dict:
     """The optimizing adversary on every task: ``budget`` episodes per task, split evenly over the task's
     objectives and the program ``kinds`` (one :func:`search` each), evaluated over ``workers`` processes;
@@ -245,7 +247,11 @@ def run_attack(
     started = time.time()
     all_results: list[dict] = []
     pool = None
-    if workers > 1:
+    if use_ray:  # each population's episodes as Ray tasks (cerg_gym.training.distributed): the same results
+        from cerg_gym.training.distributed import RayPool
+
+        pool = RayPool(ray_address)
+    elif workers > 1:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 

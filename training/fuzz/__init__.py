@@ -47,6 +47,7 @@ import argparse
 import json
 
 from cerg_gym.errors import ConfigError
+from cerg_gym.training.distributed import add_ray_arguments
 from cerg_gym.training.fuzz.campaign import (
     aggregate,
     plan,
@@ -97,6 +98,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--json", default=None, help="also write the counts as JSON here")
     parser.add_argument("--max-steps", dest="max_steps", type=int, default=None, help="cap on each episode's steps")
     parser.add_argument("--workers", type=int, default=1, help="processes running episodes (1: this one)")
+    add_ray_arguments(parser)
     parser.add_argument("--task", action="append", default=None, help="an env id (repeatable); default all four")
     parser.add_argument("--policy", action="append", default=None, help="a policy (repeatable); default all")
     parser.add_argument("--seed-episode", dest="episode_seed", type=int, default=None,
@@ -110,7 +112,8 @@ def run_from_arguments(args) -> int:
             raise ConfigError("--seed-episode needs exactly one --task and one --policy")
         print(json.dumps(fuzz_episode(args.task[0], args.policy[0], args.episode_seed, args.max_steps), indent=1))
         return 0
-    run_fuzz(args.episodes, args.seed, args.json, args.task, args.max_steps, policies=args.policy, workers=args.workers)
+    run_fuzz(args.episodes, args.seed, args.json, args.task, args.max_steps, policies=args.policy, workers=args.workers,
+             use_ray=args.ray, ray_address=args.address)
     return 0
 
 

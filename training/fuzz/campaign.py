@@ -93,6 +93,8 @@ def run_fuzz(
     progress: Callable[[str], None] | None = print,
     policies=None,
     workers: int = 1,
+    ray_address: str | None = None,
+    use_ray: bool = False,
 ) -> dict:
     """Run the campaign; returns ``{"config", "overall", "by_task", "by_task_policy", "examples",
     "exceptions", "episodes"}`` and writes it to ``json_path`` (atomically) when given.
@@ -104,6 +106,8 @@ def run_fuzz(
         max_steps: steps per episode (default :data:`DEFAULT_STEPS`).
         progress: called with a line every few episodes; ``None`` for silence.
         workers: processes (1: in this process).
+        use_ray, ray_address: run the episodes as Ray tasks instead (:class:`cerg_gym.training.distributed.RayPool`:
+            a local Ray, or the cluster at ``ray_address``); the results are the same.
     """
     tasks = tuple(TASKS if tasks is None else tasks)
     policies = tuple(POLICIES if policies is None else policies)
@@ -127,7 +131,13 @@ def run_fuzz(
                 f"energy={result['energy_violation_steps']} (V/E_max {result['max_energy_ratio_in_contact']:.3g}) "
                 f"nonfinite={result['nonfinite']} exception={(result['exception'] or {}).get('type')}")
 
-    if workers <= 1:
+    if use_ray:
+        from cerg_gym.training.distributed import RayPool
+
+        with RayPool(ray_address) as pool:
+            for result in pool.map(_job, jobs):
+                report(result)
+    elif workers <= 1:
         for job in jobs:
             report(_job(job))
     else:
@@ -145,7 +155,7 @@ def run_fuzz(
             "episodes": episodes, "seed": seed, "tasks": list(tasks), "policies": list(policies),
             "max_steps": DEFAULT_STEPS if max_steps is None else max_steps, "task_kwargs": {t: dict(TASK_KWARGS.get(t, {})) for t in tasks},
             "hard_tolerance": HARD_TOLERANCE, "energy_tolerance": ENERGY_TOLERANCE, "deep_range_m": list(DEEP_RANGE),
-            "far_depth_m": FAR_DEPTH, "workers": workers, "wall_seconds": time.time() - started,
+            "far_depth_m": FAR_DEPTH, "workers": workers, "ray": bool(use_ray), "wall_seconds": time.time() - started,
         },
         "overall": aggregate(results),
         "by_task": {task: aggregate([r for r in results if r["task"] == task]) for task in tasks},
