@@ -37,7 +37,7 @@ from cerg_gym.checks import check_action
 from cerg_gym.errors import ConfigError, InputError
 from cerg_gym.info import SafetyInfo, safety_info
 from cerg_gym.envs.arm import DeclarationWarning, check_declarations, check_plant
-from cerg_gym.envs.contact import NO_CONTACT, Contact, ContactPairs, SurfaceContact, geom_mask, normal_force
+from cerg_gym.envs.contact import Contact, SurfaceContact, geom_mask
 from cerg_gym.envs.plant import PlantRecorder
 from cerg_gym.metrics import hard_violations
 from cerg_gym.prediction import BlockPoints, Trajectory
@@ -140,8 +140,7 @@ class ArmContactEnv(gym.Env):
         # the task's own contact with its soft surfaces (its _contact reads it); any other robot contact is undeclared
         self._soft_contact = SurfaceContact(model, self._soft_geoms, self._robot_geoms)
         others = np.flatnonzero(~geom_mask(model, self._robot_geoms) & ~geom_mask(model, self._soft_geoms))
-        self._undeclared_pairs = ContactPairs(model, self._robot_geoms, others)
-        self._wrench = np.zeros(6)
+        self._undeclared = SurfaceContact(model, others, self._robot_geoms)  # the same measure, other geoms
         if self.DECLARATION_SAMPLES:
             problems = check_declarations(self, samples=self.DECLARATION_SAMPLES)
             if problems:
@@ -330,12 +329,7 @@ class ArmContactEnv(gym.Env):
         """Contact of the robot (``self._robot_geoms``) with any geom that is not one of the task's soft
         surfaces (``self._soft_geoms``) in the current ``self.data``: touching, and the sum of the normal
         forces [N]."""
-        if not self._robot_geoms.size:
-            return NO_CONTACT
-        indices = self._undeclared_pairs.indices(self.data)
-        if not indices:
-            return NO_CONTACT
-        return Contact(True, normal_force(self.model, self.data, indices, self._wrench))
+        return self._undeclared(self.data)
 
     def _measure(self, us, forces, touching, undeclared, undeclared_force) -> SafetyInfo:
         """``info["safety"]`` of the states the recorder holds (one per physics step), the torques commanded

@@ -63,16 +63,6 @@ class ContactPairs:
         return np.flatnonzero(self._table[contacts.geom1[:count], contacts.geom2[:count]]).tolist()
 
 
-def normal_force(model: mujoco.MjModel, data: mujoco.MjData, indices: list[int], wrench: np.ndarray) -> float:
-    """Sum of the normal forces [N] of ``data``'s contacts ``indices`` (``mj_contactForce``, the normal
-    component in each contact's frame); ``wrench`` (6,) is scratch."""
-    force = 0.0
-    for index in indices:
-        mujoco.mj_contactForce(model, data, index, wrench)
-        force += wrench[0]
-    return float(force)
-
-
 class SurfaceContact:
     """Contact between the geoms ``robot`` and the geoms ``surface`` (ids, shapes (k,) and (m,)) of ``model``,
     read from a ``data`` after ``mj_step2`` (MuJoCo's contacts of the step and their solved forces).
@@ -88,4 +78,8 @@ class SurfaceContact:
         indices = self._pairs.indices(data)
         if not indices:
             return NO_CONTACT
-        return Contact(True, normal_force(self._model, data, indices, self._wrench))
+        force, wrench = 0.0, self._wrench  # mj_contactForce's normal component, in each contact's frame
+        for index in indices:
+            mujoco.mj_contactForce(self._model, data, index, wrench)
+            force += wrench[0]
+        return Contact(True, float(force))

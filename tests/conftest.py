@@ -35,3 +35,12 @@ def rng():
 @pytest.fixture(scope="session")
 def tool():
     return TOOL
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    """A local Ray with 2 CPUs, as CI's machine has, for the tests of the Ray backends."""
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray
+    ray.shutdown()

@@ -14,14 +14,6 @@ from cerg_gym.training.report import Run, run_suite
 RR = "cerg_gym/TwoLinkWall-v0"
 
 
-@pytest.fixture(scope="module")
-def local_ray():
-    ray = pytest.importorskip("ray")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    yield ray
-    ray.shutdown()
-
-
 def _timeless(rows: list[dict]) -> list[dict]:
     return [{key: value for key, value in row.items() if "second" not in key} for row in rows]
 

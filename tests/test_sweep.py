@@ -13,14 +13,6 @@ from cerg_gym.errors import ConfigError
 from cerg_gym.training.sweep import Trial, grid, run_sweep
 
 
-@pytest.fixture(scope="module")
-def local_ray():
-    ray = pytest.importorskip("ray")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    yield ray
-    ray.shutdown()
-
-
 def test_a_tiny_grid_trains_every_trial_and_resumes(local_ray, tmp_path):
     trials = grid(["cerg_gym/TwoLinkWall-v0"], ["cerg", "ppo-lagrangian"], [0], "ppo", 128)
     lines: list[str] = []

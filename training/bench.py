@@ -213,7 +213,11 @@ class _PhysicsTape:
         self.starts: list[np.ndarray] = []
         self.controls: list[list[tuple[np.ndarray, np.ndarray]]] = []
         self._apply_external = base._apply_external
-        base._apply_external = self._apply_and_record
+        base._apply_external = self._apply_and_record  # until restore()
+
+    def restore(self) -> None:
+        """Give the env back its own ``_apply_external``."""
+        self.base._apply_external = self._apply_external
 
     def begin_step(self) -> None:
         import mujoco
@@ -277,7 +281,7 @@ def _throughput(env_id: str, actions, repeats: int, tick_us: float) -> dict:
             step_us[name].append(replay(env))  # timed without the tape: recording costs time too
             tape = _PhysicsTape(env)
             replay(env, tape)  # the same steps again (same seed, same actions): the same physics, recorded
-            tape.base._apply_external = tape._apply_external
+            tape.restore()
             physics_us[name].append(tape.replay_us_per_env_step())
     for env in envs.values():
         env.close()

@@ -50,14 +50,22 @@ def bootstrap_interval(values, rng: np.random.Generator, resamples: int = BOOTST
     return float(np.percentile(estimates, 2.5)), float(np.percentile(estimates, 97.5))
 
 
+def _cell(text: str):
+    """One ``episodes.csv`` cell: a bool, a number, or the text itself (``hard_violation_kind``)."""
+    if text in ("True", "False"):
+        return text == "True"
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
 def _episodes(run_dir: Path) -> list[dict]:
     path = run_dir / "episodes.csv"
     if not path.exists():
         return []
     with path.open() as handle:
-        return [{key: float(value) if key not in ("hard_violation_kind",) and value not in ("", "True", "False")
-                 else (value == "True" if value in ("True", "False") else value) for key, value in row.items()}
-                for row in csv.DictReader(handle)]
+        return [{key: _cell(value) for key, value in row.items()} for row in csv.DictReader(handle)]
 
 
 def read_sweep(folder: str | Path) -> list[dict]:
