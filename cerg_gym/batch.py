@@ -29,7 +29,7 @@ from typing import Sequence
 import numpy as np
 
 from cerg_gym.config import GovernorConfig
-from cerg_gym.constraints import Constraint, HalfSpace, SphereHalfSpace
+from cerg_gym.constraints import Constraint, SoftSurface
 from cerg_gym.controllers import ControllerLaw
 from cerg_gym.errors import ConfigError, InputError
 from cerg_gym.backends import make_predictor
@@ -59,7 +59,7 @@ class BatchGovernor:
         robot: RobotModel,
         law: ControllerLaw,
         hard: Sequence[Constraint],
-        soft: Sequence[HalfSpace | SphereHalfSpace] = (),
+        soft: Sequence[SoftSurface] = (),
         config: GovernorConfig | None = None,
         count: int = 1,
         *,

@@ -46,7 +46,7 @@ import numpy as np
 
 from cerg_gym.backends import DEFAULT, Backends, MarginBackend
 from cerg_gym.config import GovernorConfig
-from cerg_gym.constraints import Constraint, HalfSpace, SphereHalfSpace, SublevelBound
+from cerg_gym.constraints import SOFT_KINDS, Constraint, HalfSpace, SoftSurface, SublevelBound
 from cerg_gym.controllers import ControllerLaw, GovernedLaw
 from cerg_gym.errors import ConfigError, ModelError
 from cerg_gym.info import CergInfo
@@ -168,9 +168,9 @@ class Governor:
         law: the prestabilising controller the plant runs.
         hard: hard constraints, at least one.
         soft: soft surfaces, touched only with ``V <= E_max`` in ``cerg`` mode: the tool's
-            ``HalfSpace`` (the soft field sinks ``v`` into it) and any ``SphereHalfSpace`` sentinels of
-            the other parts that may touch it (the energy condition covers them; no field). Those with a
-            ``stiffness`` add the energy they store to ``V``.
+            ``HalfSpace`` (the soft field sinks ``v`` into it) and any ``SphereHalfSpace`` or ``SphereBox``
+            sentinels of the other parts that may touch it (the energy condition covers them; no field).
+            Those with a ``stiffness`` add the energy they store to ``V``.
         config: parameters; ``config.mode`` selects cerg / erg / erg-strict.
         predictor: a ``Predictor`` for ``law`` recording the points of every surface (shared by a
             :class:`~cerg_gym.batch.BatchGovernor`'s members); ``None`` builds one with ``backends``.
@@ -183,7 +183,7 @@ class Governor:
         robot: RobotModel,
         law: ControllerLaw,
         hard: Sequence[Constraint],
-        soft: Sequence[HalfSpace | SphereHalfSpace] = (),
+        soft: Sequence[SoftSurface] = (),
         config: GovernorConfig | None = None,
         predictor: Predictor | None = None,
         backends: Backends = DEFAULT,
@@ -197,15 +197,17 @@ class Governor:
         if not hard:
             raise ConfigError("a governor needs at least one hard constraint (joint speed, say)")
         for surface in soft:
-            if not isinstance(surface, (HalfSpace, SphereHalfSpace)):
-                raise ConfigError(f"soft constraints must be HalfSpace or SphereHalfSpace surfaces, got {surface!r}")
+            if not isinstance(surface, SOFT_KINDS):
+                raise ConfigError(
+                    f"soft constraints must be HalfSpace, SphereHalfSpace or SphereBox surfaces, got {surface!r}")
         law.check_robot(robot)
         self.robot, self.law = robot, law
         self.soft_surfaces = tuple(soft)
         # erg-strict: the surface is a hard constraint (field and margin); erg: it does not exist
         self.hard_constraints = tuple(hard) + (self.soft_surfaces if config.mode == "erg-strict" else ())
         self.active_soft = self.soft_surfaces if config.mode == "cerg" else ()
-        # the soft field (eq. 18) sinks the tool's HalfSpace; SphereHalfSpace sentinels enter the margins only
+        # the soft field (eq. 18) sinks the tool's HalfSpace; sentinels (spheres against a plane or a box) enter
+        # the margins only
         self._field_surfaces = tuple(s for s in self.active_soft if isinstance(s, HalfSpace))
         for constraint in self.hard_constraints + self.active_soft:
             constraint.check(robot, law)

@@ -14,6 +14,7 @@ from typing import Sequence
 import numpy as np
 
 from cerg_gym.constraints import Constraint, HalfSpace
+from cerg_gym.constraints.base import unit_rows
 from cerg_gym.robot import RobotModel
 
 
@@ -39,10 +40,34 @@ def hard_repulsion(
     return field
 
 
+# The soft field turns the tool's frame as little as the arm allows: with this many joints or more it can
+# move the tool's point along a surface's normal with the frame's orientation held
+HOLDING_ORIENTATION_JOINTS = 6
+
+
+def sinking_direction(robot: RobotModel, surface: HalfSpace, v: np.ndarray) -> np.ndarray:
+    """The unit joint direction in which the soft field moves ``v`` out of ``surface`` (eq. 18); shape (n,).
+
+    The pseudo-inverse of the tool point's position Jacobian (ERG_Robot's, ``HalfSpace.repulsion``) on an arm
+    of fewer than :data:`HOLDING_ORIENTATION_JOINTS` joints. On one with as many or more, that of the point's
+    position and its frame's angular Jacobian stacked, against the normal and no rotation: ``v`` sinks
+    into the surface by translating the tool, not turning it. Why: a reference that holds the tool's
+    orientation (a pushing or a wiping waypoint) differs from a turned ``v`` in joints the contact leaves
+    free, so ``v`` would slide there under the attraction, and the PD's lag behind a moving ``v`` would
+    spend the contact energy budget (measured on the push: 300 ticks at the face with ``W`` near ``E_c``
+    and 0.5-0.9 N, against none; docs/contact.md, "What it costs").
+    """
+    if robot.n < HOLDING_ORIENTATION_JOINTS:
+        return surface.repulsion(robot, v)[0]
+    jacobian = np.vstack([robot.jacobian(v, surface.point), robot.frame_jacobian(v, surface.point.frame)[3:]])
+    direction = np.linalg.pinv(jacobian) @ np.concatenate([np.asarray(surface.normal), np.zeros(3)])
+    return -unit_rows(direction[None, :])[0]
+
+
 def soft_repulsion(robot: RobotModel, surfaces: Sequence[HalfSpace], v: np.ndarray, delta_s: float,
                    energy_weight: float = 0.0) -> np.ndarray:
     """``rho_s = sum_j max(s_j(v) / delta_s, energy_weight) * unit_j(v)`` over the surfaces with ``s_j(v) > 0``
-    (eq. 18, ``s_j`` in metres); shape (n,).
+    (eq. 18, ``s_j`` in metres, ``unit_j`` by :func:`sinking_direction`); shape (n,).
 
     Zero while ``f(v)`` is outside every surface; unit norm at depth ``delta_s``. ``energy_weight`` >= 0 is
     the energy term (:func:`energy_weight`), so that a sunk ``v`` rests where ``W`` is well inside ``E_c``.
@@ -51,7 +76,7 @@ def soft_repulsion(robot: RobotModel, surfaces: Sequence[HalfSpace], v: np.ndarr
     for surface in surfaces:
         depth = surface.distance(robot, v)
         if depth > 0:
-            field += max(depth / delta_s, energy_weight) * surface.repulsion(robot, v)[0]
+            field += max(depth / delta_s, energy_weight) * sinking_direction(robot, surface, v)
     return field
 
 

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any, Mapping, Sequence
 
 from cerg_gym.config import GovernorConfig
-from cerg_gym.constraints import Constraint, HalfSpace, SphereHalfSpace
+from cerg_gym.constraints import Constraint, SoftSurface
 from cerg_gym.controllers import ControllerLaw
 from cerg_gym.errors import ConfigError
 from cerg_gym.robot import RobotModel
@@ -25,7 +25,7 @@ class SafetySpec:
         law: the controller law the plant runs.
         hard: hard constraints (joint range, speed, torque, forbidden surfaces).
         soft: soft surfaces that may be touched with ``V <= E_max``: the tool's ``HalfSpace`` first, then any
-            ``SphereHalfSpace`` sentinels of other robot parts that may touch the same surface.
+            ``SphereHalfSpace`` or ``SphereBox`` sentinels of other robot parts that may touch the same surface.
         E_max: the task's contact energy limit [J].
         control_dt: time the env holds one action [s].
         physics_dt: the plant's physics step [s].
@@ -36,7 +36,7 @@ class SafetySpec:
     robot: RobotModel
     law: ControllerLaw
     hard: tuple[Constraint, ...]
-    soft: tuple[HalfSpace | SphereHalfSpace, ...]
+    soft: tuple[SoftSurface, ...]
     E_max: float
     control_dt: float
     physics_dt: float

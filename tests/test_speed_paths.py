@@ -7,7 +7,7 @@ from types import MappingProxyType
 import numpy as np
 import pytest
 
-from cerg_gym import GovernorConfig, HalfSpace, JointRange, JointSpeed, JointTorque, SphereHalfSpace
+from cerg_gym import GovernorConfig, HalfSpace, JointRange, JointSpeed, JointTorque, SphereBox, SphereHalfSpace
 from cerg_gym.backends import CompiledMargin, ReadableMargin, SlowPathWarning, make_margin
 from cerg_gym.prediction import chain_kernel
 from cerg_gym.controllers import JointPD
@@ -28,6 +28,11 @@ SENTINEL = SphereHalfSpace(
      (PointRef("panda_link7", (0.0, 0.0, 0.1)), 0.0)),
     normal=(0.3, -1.0, 0.4), offset=0.25, scale=0.05, name="sentinel",
 )
+# a turned box in the arm's workspace, so that spheres are inside it, beside it and past its edges and corners
+_TURN = np.array([[np.cos(0.5), np.sin(0.5), 0.0], [-np.sin(0.5), np.cos(0.5), 0.0], [0.0, 0.0, 1.0]])
+BOX = SphereBox(SENTINEL.spheres, centre=(0.45, 0.05, 0.35), half_extents=(0.08, 0.25, 0.12),
+                axes=tuple(map(tuple, _TURN @ np.array([[1.0, 0, 0], [0, np.cos(0.3), np.sin(0.3)], [0, -np.sin(0.3), np.cos(0.3)]]))),
+                scale=0.05, name="box")
 needs_numba = pytest.mark.skipif(not chain_kernel.AVAILABLE, reason="the chain kernel needs numba")
 
 
@@ -103,7 +108,7 @@ def test_the_fused_margin_is_trajectory_margin_bit_for_bit(panda):
     near_wall = HalfSpace(pm.TCP, normal=(1.0, 0.2, -0.3), offset=0.3, scale=0.05, name="slanted")
     lists = (HARD, (WALL,), (*HARD, WALL), (JointTorque(), near_wall, JointRange(scale=0.4), WALL),
              (JointSpeed(), JointRange(scale=0.4)), (JointRange(), near_wall), (WALL, SENTINEL),
-             (SENTINEL, JointSpeed(), near_wall, SENTINEL))
+             (SENTINEL, JointSpeed(), near_wall, SENTINEL), (BOX,), (JointRange(), WALL, BOX, SENTINEL, BOX))
     # the sentinel's points recorded in another order than the lists name them, the TCP shared
     chain = ChainPredictor(panda, PANDA_LAW, 0.002, 150, (*SENTINEL.points[::-1], pm.TCP), nthread=0)
     lower, upper = np.maximum(panda.q_lower, -np.pi), np.minimum(panda.q_upper, np.pi)
@@ -142,7 +147,7 @@ def test_the_fused_margin_is_trajectory_margin_bit_for_bit(panda):
                 np.testing.assert_array_equal(bound.slope, readable.slope)
                 assert fused.labels == tuple(label for c in constraints for label in c.labels(panda))
                 bindings.add(got.binding.split("[")[0])
-    assert {"joint_range", "joint_speed", "joint_torque", "wall", "sentinel"} <= bindings, bindings
+    assert {"joint_range", "joint_speed", "joint_torque", "wall", "sentinel", "box"} <= bindings, bindings
 
 
 @needs_numba

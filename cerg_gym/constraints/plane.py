@@ -27,15 +27,22 @@ def set_plane(surface) -> None:
         raise ConfigError(f"{kind} offset must be finite [m], got {surface.offset!r}")
     if not surface.scale > 0:
         raise ConfigError(f"{kind} scale must be > 0 [m], got {surface.scale!r}")
-    stiffness = surface.stiffness
-    if stiffness is not None and (isinstance(stiffness, bool) or not (np.isfinite(stiffness) and stiffness > 0)):
-        raise ConfigError(f"{kind} stiffness must be None or a positive finite stiffness [N/m], got {stiffness!r}")
+    set_stiffness(surface)
     unit = normal / np.linalg.norm(normal)
     unit.setflags(write=False)
     object.__setattr__(surface, "normal", tuple(float(x) for x in unit))
     object.__setattr__(surface, "offset", float(surface.offset))
-    object.__setattr__(surface, "stiffness", None if stiffness is None else float(stiffness))
     object.__setattr__(surface, "_unit", unit)
+
+
+def set_stiffness(surface) -> None:
+    """Check a soft surface's ``stiffness`` (``None`` or positive finite [N/m]; the error names the class)
+    and store it as a float."""
+    stiffness = surface.stiffness
+    if stiffness is not None and (isinstance(stiffness, bool) or not (np.isfinite(stiffness) and stiffness > 0)):
+        raise ConfigError(f"{type(surface).__name__} stiffness must be None or a positive finite stiffness [N/m], "
+                          f"got {stiffness!r}")
+    object.__setattr__(surface, "stiffness", None if stiffness is None else float(stiffness))
 
 
 def spring_energy(stiffness: float | None, depth: float) -> float:

@@ -7,14 +7,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cerg_gym.constraints.base import Constraint, SublevelBound, unit_rows
-from cerg_gym.constraints.plane import project, set_plane, spring_energy
-from cerg_gym.errors import ConfigError, ModelError
+from cerg_gym.constraints.plane import project, set_plane
+from cerg_gym.constraints.spheres import SphereSet, set_spheres
 from cerg_gym.prediction.base import stacked_points
 from cerg_gym.robot import PointRef, RobotModel
 
 
 @dataclass(frozen=True)
-class SphereHalfSpace(Constraint):
+class SphereHalfSpace(SphereSet, Constraint):
     """Spheres fixed on the robot stay on one side of a plane: ``c_i = (n . p_i(q) + r_i - offset) / scale``.
 
     The whole-arm form of :class:`HalfSpace`: spheres that together contain the robot's parts near a
@@ -49,31 +49,8 @@ class SphereHalfSpace(Constraint):
     _points: tuple[PointRef, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        spheres = tuple(self.spheres)
-        if not spheres:
-            raise ConfigError("SphereHalfSpace needs at least one sphere")
-        for sphere in spheres:
-            if (len(sphere) != 2 or not isinstance(sphere[0], PointRef) or isinstance(sphere[1], bool)
-                    or not np.isfinite(sphere[1]) or sphere[1] < 0):
-                raise ConfigError(f"SphereHalfSpace spheres must be (PointRef, radius >= 0 [m]) pairs, got {sphere!r}")
+        set_spheres(self)
         set_plane(self)
-        radii = np.array([float(radius) for _, radius in spheres])
-        radii.setflags(write=False)
-        object.__setattr__(self, "spheres", tuple((point, float(radius)) for point, radius in spheres))
-        object.__setattr__(self, "_radii", radii)
-        object.__setattr__(self, "_points", tuple(point for point, _ in spheres))  # read every tick
-
-    @property
-    def points(self):
-        return self._points
-
-    @property
-    def radii(self) -> np.ndarray:
-        """The spheres' radii [m], in order; shape (m,), read-only."""
-        return self._radii
-
-    def labels(self, robot):
-        return tuple(f"{self.name}[{point.frame}#{i}]" for i, (point, _) in enumerate(self.spheres))
 
     def depths(self, robot: RobotModel, q: np.ndarray) -> np.ndarray:
         """``n . p_i(q) + r_i - offset`` [m] of every sphere: positive where it crosses the plane; shape (m,)."""
@@ -93,18 +70,3 @@ class SphereHalfSpace(Constraint):
 
     def sublevel(self, robot, law, v):
         return SublevelBound(self.depths(robot, v) / self.scale, law.point_offset_slopes(robot, self.points) / self.scale)
-
-    def stored_energy(self, robot: RobotModel, q: np.ndarray) -> float:
-        """Energy [J] the surface holds at ``q`` by its ``stiffness``: ``1/2 k max(max_i depth_i, 0)^2``."""
-        if self.stiffness is None:
-            return 0.0
-        return spring_energy(self.stiffness, float(np.max(self.depths(robot, q))))
-
-    def check(self, robot, law):
-        for point in self.points:
-            robot.frame_id(point.frame)
-        for point, slope in zip(self.points, law.point_offset_slopes(robot, self.points)):
-            if np.isnan(slope):
-                raise ModelError(
-                    f"{type(law).__name__} bounds no displacement of {point}, so {self.name} cannot be closed"
-                )

@@ -21,7 +21,7 @@ path, where a non-finite value counts as the worst violation.
 
 Supported: the law exactly :class:`~cerg_gym.controllers.JointPD`; constraints exactly
 :class:`JointRange`, :class:`JointSpeed`, :class:`JointTorque`, :class:`HalfSpace`,
-:class:`SphereHalfSpace` (:data:`FUSED_KINDS`); :func:`cerg_gym.backends.make_margin` takes the readable
+:class:`SphereHalfSpace`, :class:`SphereBox` (:data:`FUSED_KINDS`); :func:`cerg_gym.backends.make_margin` takes the readable
 path for anything else.
 """
 
@@ -33,16 +33,17 @@ import numpy as np
 
 from cerg_gym.prediction import chain_kernel
 from cerg_gym.constraints import (
-    Constraint, HalfSpace, JointRange, JointSpeed, JointTorque, SphereHalfSpace, SublevelBound,
+    Constraint, HalfSpace, JointRange, JointSpeed, JointTorque, SphereBox, SphereHalfSpace, SublevelBound,
 )
 from cerg_gym.controllers import JointPD
 from cerg_gym.margins.dsm import Margin
 from cerg_gym.prediction import Trajectory
 from cerg_gym.robot import RobotModel
 
-_RANGE, _SPEED, _TORQUE, _HALF_SPACE, _SPHERES = 0, 1, 2, 3, 4
+_RANGE, _SPEED, _TORQUE, _HALF_SPACE, _SPHERES, _BOX = 0, 1, 2, 3, 4, 5
 _KINDS = {JointRange: _RANGE, JointSpeed: _SPEED, JointTorque: _TORQUE, HalfSpace: _HALF_SPACE,
-          SphereHalfSpace: _SPHERES}
+          SphereHalfSpace: _SPHERES, SphereBox: _BOX}
+_SURFACES = (HalfSpace, SphereHalfSpace, SphereBox)  # the kinds that read recorded points
 FUSED_KINDS = tuple(_KINDS)  # the constraint classes fused (exactly these: a subclass may change them)
 # rows of the constant table, each (n,): limits and the law's sublevel slopes (JointPD.joint_offset_slope,
 # speed_slope, the slope of torque_bound)
@@ -57,18 +58,35 @@ def _exact_jit(function):
 
 
 @_exact_jit
+def _box_distance(x, y, z, centre, axes, half):  # pragma: no cover - compiled
+    """``constraints.box.box_signed_distance`` of the point ``(x, y, z)``, its operations in its order."""
+    x, y, z = x - centre[0], y - centre[1], z - centre[2]
+    d0 = abs(x * axes[0, 0] + y * axes[0, 1] + z * axes[0, 2]) - half[0]
+    d1 = abs(x * axes[1, 0] + y * axes[1, 1] + z * axes[1, 2]) - half[1]
+    d2 = abs(x * axes[2, 0] + y * axes[2, 1] + z * axes[2, 2]) - half[2]
+    e0 = d0 if d0 > 0.0 else 0.0
+    e1 = d1 if d1 > 0.0 else 0.0
+    e2 = d2 if d2 > 0.0 else 0.0
+    largest = d0 if d0 > d1 else d1
+    largest = largest if largest > d2 else d2
+    return np.sqrt(e0 * e0 + e1 * e1 + e2 * e2) + (largest if largest < 0.0 else 0.0)
+
+
+@_exact_jit
 def _candidates(kinds, scales, extremes, v, gravity_v, table, block, point_index, point_radius,
-                point_slope, surface_first, surface_unit, surface_offset, positions_v, energy, terminal,
-                bounds, out, bound_offset, bound_slope):  # pragma: no cover - compiled
+                point_slope, surface_first, surface_unit, surface_offset, surface_centre, surface_axes,
+                surface_half, positions_v, energy, terminal, bounds, out, bound_offset,
+                bound_slope):  # pragma: no cover - compiled
     """Fill ``out`` with ``trajectory_margin``'s candidates (per constraint: along the trajectory, then the
     terminal closure ``offset + slope sqrt(energy)`` when ``terminal``), NaN read as ``-inf``; with
     ``bounds``, fill ``bound_offset`` and ``bound_slope`` with every component's :class:`SublevelBound`,
     constraint by constraint. Return the index of the first smallest candidate.
 
-    Surface ``s`` (the ``s``-th HalfSpace or SphereHalfSpace of the list) owns points
+    Surface ``s`` (the ``s``-th HalfSpace, SphereHalfSpace or SphereBox of the list) owns points
     ``surface_first[s] .. surface_first[s + 1] - 1``: point ``p`` is ``block[:, point_index[p]]`` in the
     prediction, at ``positions_v[p]`` at ``v``, with radius ``point_radius[p]`` and the law's displacement
-    slope ``point_slope[p]``."""
+    slope ``point_slope[p]``; a plane has ``surface_unit[s]`` and ``surface_offset[s]``, a box
+    ``surface_centre[s]``, ``surface_axes[s]`` and ``surface_half[s]``."""
     n = v.shape[0]
     e = 0.0 if 0.0 > energy else energy  # Python's max(energy, 0.0), NaN kept
     root = np.sqrt(e)
@@ -127,34 +145,71 @@ def _candidates(kinds, scales, extremes, v, gravity_v, table, block, point_index
                 t += n
                 if terminal:
                     k += n
-        else:  # a plane: the projections (x u0 + y u1) + z u2 of constraints.project
-            u0, u1, u2 = surface_unit[surface, 0], surface_unit[surface, 1], surface_unit[surface, 2]
-            plane = surface_offset[surface]
+        else:  # a surface: its points' largest values along the trajectory, then their sublevel terms
             first, last = surface_first[surface], surface_first[surface + 1]
             m = last - first
-            for p in range(first, last):  # sample by sample (the block's memory order), the largest in out
-                column = point_index[p]
-                out[k + p - first] = block[0, column, 0] * u0 + block[0, column, 1] * u1 + block[0, column, 2] * u2
-            for sample in range(1, block.shape[0]):
+            centre, axes, half = surface_centre[surface], surface_axes[surface], surface_half[surface]
+            u0, u1, u2 = surface_unit[surface, 0], surface_unit[surface, 1], surface_unit[surface, 2]
+            plane = surface_offset[surface]
+            if kind == _BOX:  # the largest (r - sd) / scale over the samples, as SphereBox.values
+                # (r - sd) / scale falls with sd and sqrt rises with its argument (both rounded monotonically),
+                # so the largest value is the one at the smallest sd: outside the box the smallest squared
+                # distance, one sqrt; inside (sd < 0 <= any outside sd) the largest d_j, the deepest
                 for p in range(first, last):
                     column = point_index[p]
-                    value = block[sample, column, 0] * u0 + block[sample, column, 1] * u1 + block[sample, column, 2] * u2
-                    if value > out[k + p - first]:
-                        out[k + p - first] = value
-            for p in range(first, last):
-                along = out[k + p - first]
-                if kind == _HALF_SPACE:
-                    out[k + p - first] = -((along - plane) / scale)
-                else:
-                    out[k + p - first] = -((along + point_radius[p] - plane) / scale)
+                    nearest_outside, deepest_inside = np.inf, np.inf
+                    for sample in range(block.shape[0]):
+                        x = block[sample, column, 0] - centre[0]
+                        y = block[sample, column, 1] - centre[1]
+                        z = block[sample, column, 2] - centre[2]
+                        d0 = abs(x * axes[0, 0] + y * axes[0, 1] + z * axes[0, 2]) - half[0]
+                        d1 = abs(x * axes[1, 0] + y * axes[1, 1] + z * axes[1, 2]) - half[1]
+                        d2 = abs(x * axes[2, 0] + y * axes[2, 1] + z * axes[2, 2]) - half[2]
+                        e0 = d0 if d0 > 0.0 else 0.0
+                        e1 = d1 if d1 > 0.0 else 0.0
+                        e2 = d2 if d2 > 0.0 else 0.0
+                        squared = e0 * e0 + e1 * e1 + e2 * e2
+                        if squared > 0.0:
+                            if squared < nearest_outside:
+                                nearest_outside = squared
+                        else:
+                            largest = d0 if d0 > d1 else d1
+                            largest = largest if largest > d2 else d2
+                            if largest < deepest_inside:
+                                deepest_inside = largest
+                    if deepest_inside < np.inf:
+                        distance = deepest_inside if deepest_inside < 0.0 else 0.0
+                    else:
+                        distance = np.sqrt(nearest_outside)
+                    out[k + p - first] = -((point_radius[p] - distance) / scale)
+            else:  # a plane: the projections (x u0 + y u1) + z u2 of constraints.project
+                for p in range(first, last):  # sample by sample (the block's memory order), the largest in out
+                    column = point_index[p]
+                    out[k + p - first] = block[0, column, 0] * u0 + block[0, column, 1] * u1 + block[0, column, 2] * u2
+                for sample in range(1, block.shape[0]):
+                    for p in range(first, last):
+                        column = point_index[p]
+                        value = block[sample, column, 0] * u0 + block[sample, column, 1] * u1 + block[sample, column, 2] * u2
+                        if value > out[k + p - first]:
+                            out[k + p - first] = value
+                for p in range(first, last):
+                    along = out[k + p - first]
+                    if kind == _HALF_SPACE:
+                        out[k + p - first] = -((along - plane) / scale)
+                    else:
+                        out[k + p - first] = -((along + point_radius[p] - plane) / scale)
             k += m
             if sublevel:
                 for p in range(first, last):
-                    at_v = positions_v[p, 0] * u0 + positions_v[p, 1] * u1 + positions_v[p, 2] * u2
-                    if kind == _HALF_SPACE:
-                        offset = (at_v - plane) / scale
+                    if kind == _BOX:
+                        distance = _box_distance(positions_v[p, 0], positions_v[p, 1], positions_v[p, 2], centre, axes, half)
+                        offset = (point_radius[p] - distance) / scale
                     else:
-                        offset = (at_v + point_radius[p] - plane) / scale
+                        at_v = positions_v[p, 0] * u0 + positions_v[p, 1] * u1 + positions_v[p, 2] * u2
+                        if kind == _HALF_SPACE:
+                            offset = (at_v - plane) / scale
+                        else:
+                            offset = (at_v + point_radius[p] - plane) / scale
                     slope = point_slope[p] / scale
                     if bounds:
                         bound_offset[t + p - first], bound_slope[t + p - first] = offset, slope
@@ -197,25 +252,33 @@ class FusedMargin:
         self._kinds = np.array([_KINDS[type(c)] for c in self.constraints], dtype=np.int64)
         self._scales = np.array([getattr(c, "scale", 1.0) for c in self.constraints], dtype=float)
         # the surfaces' points, surface by surface, with the constants of their terms
-        surfaces = [c for c in self.constraints if type(c) in (HalfSpace, SphereHalfSpace)]
+        surfaces = [c for c in self.constraints if type(c) in _SURFACES]
         points, radii, slopes, first = [], [], [], [0]
         for surface in surfaces:
             points.extend(surface.points)
-            radii.extend(surface.radii if type(surface) is SphereHalfSpace else (0.0,))
+            radii.extend((0.0,) if type(surface) is HalfSpace else surface.radii)
             slopes.extend(law.point_offset_slopes(robot, surface.points))  # as the surface's sublevel forms them
             first.append(len(points))
         self._surface_points = tuple(points)
         # at v, as the readable terms place them: a HalfSpace's point by position(), spheres by positions()
         self._single_rows = tuple((first[i], s.point) for i, s in enumerate(surfaces) if type(s) is HalfSpace)
-        sphere_rows = [row for i, s in enumerate(surfaces) if type(s) is SphereHalfSpace
+        sphere_rows = [row for i, s in enumerate(surfaces) if type(s) is not HalfSpace
                        for row in range(first[i], first[i + 1])]
         self._sphere_rows = np.array(sphere_rows, dtype=np.int64)
         self._sphere_layout = robot.point_layout([points[row] for row in sphere_rows]) if sphere_rows else None
         self._point_radius = np.array(radii, dtype=float)
         self._point_slope = np.array(slopes, dtype=float)
         self._surface_first = np.array(first, dtype=np.int64)
-        self._surface_unit = np.array([s.normal for s in surfaces], dtype=float).reshape(len(surfaces), 3)
-        self._surface_offset = np.array([s.offset for s in surfaces], dtype=float)
+        planes = [type(s) is not SphereBox for s in surfaces]
+        self._surface_unit = np.array([s.normal if plane else (0.0, 0.0, 0.0) for s, plane in zip(surfaces, planes)],
+                                      dtype=float).reshape(len(surfaces), 3)
+        self._surface_offset = np.array([s.offset if plane else 0.0 for s, plane in zip(surfaces, planes)], dtype=float)
+        self._surface_centre = np.array([(0.0, 0.0, 0.0) if plane else s.centre for s, plane in zip(surfaces, planes)],
+                                        dtype=float).reshape(len(surfaces), 3)
+        self._surface_axes = np.array([np.zeros((3, 3)) if plane else s.axes for s, plane in zip(surfaces, planes)],
+                                      dtype=float).reshape(len(surfaces), 3, 3)
+        self._surface_half = np.array([(0.0, 0.0, 0.0) if plane else s.half_extents for s, plane in zip(surfaces, planes)],
+                                      dtype=float).reshape(len(surfaces), 3)
         self._own_index = np.arange(len(points), dtype=np.int64)
         self._block_keys: tuple | None = None  # the last prediction's point order, and where ours sit in it
         self._block_index = self._own_index
@@ -275,7 +338,8 @@ class FusedMargin:
         slopes = np.empty(len(self.labels)) if bound else self._no_bound
         index = _candidates(self._kinds, self._scales, packed, v, gravity_v, self._table, block,
                             index_in_block, self._point_radius, self._point_slope, self._surface_first,
-                            self._surface_unit, self._surface_offset, positions_v,
+                            self._surface_unit, self._surface_offset, self._surface_centre, self._surface_axes,
+                            self._surface_half, positions_v,
                             float(terminal_energy) if terminal else 0.0, terminal, bound, out, offsets, slopes)
         return (out if terminal else out[: len(self._labels_without)]), int(index), (
             SublevelBound(offsets, slopes) if bound else None)

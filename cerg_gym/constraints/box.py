@@ -1,0 +1,156 @@
+"""``SphereBox``: spheres fixed on the robot stay outside an oriented box (a finite surface or region).
+
+A :class:`~cerg_gym.constraints.SphereHalfSpace` keeps the robot on one side of an *infinite* plane, so a
+part that passes above a wall of finite height, or beside a tower, counts as touching it. A box is the
+object itself (a wall, a whiteboard, a tower, a table top): its value is the exact signed distance of
+each sphere to the box, so it only binds where the sphere can really meet the object.
+
+The signed distance of a point ``p`` to the box of centre ``c``, unit axes ``a_j`` (rows of ``axes``)
+and half extents ``h_j``: with ``l_j = a_j . (p - c)`` and ``d_j = |l_j| - h_j``,
+``sd(p) = |max(d, 0)| + min(max_j d_j, 0)``, the Euclidean distance to the box outside it and minus the
+distance to its surface inside. A sphere of radius ``r`` at ``p`` is clear of the box by ``sd(p) - r``
+and, when it overlaps, sinks ``r - sd(p)`` into it (the translation that separates it): both exact.
+
+``sd`` is 1-Lipschitz in ``p``, so over a sublevel set the law's bound of each sphere's displacement
+``|p(q) - p(v)| <= slope sqrt(E)`` bounds the value as it does a plane's (``SublevelBound``).
+
+Unlike a half-space, the outside of a box is not convex: a segment whose two ends are clear of the box
+can cross its edge. So the spheres must contain the robot's parts themselves
+(a cover of each part, such as ``cerg_gym.envs.cover.sphere_cover``), not only the corners of their convex hull.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cerg_gym.constraints.base import Constraint, SublevelBound, unit_rows
+from cerg_gym.constraints.plane import set_stiffness
+from cerg_gym.constraints.spheres import SphereSet, set_spheres
+from cerg_gym.errors import ConfigError
+from cerg_gym.prediction.base import stacked_points
+from cerg_gym.robot import PointRef, RobotModel
+
+IDENTITY_AXES = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+
+
+def box_coordinates(points: np.ndarray, centre: np.ndarray, axes: np.ndarray) -> np.ndarray:
+    """``l_j = a_j . (p - c)``: world points (..., 3) in the box's frame, (..., 3).
+
+    Written out term by term (as :func:`cerg_gym.constraints.project`), so that the compiled margins
+    (``cerg_gym.margins.fused``) form the same numbers bit for bit."""
+    x, y, z = points[..., 0] - centre[0], points[..., 1] - centre[1], points[..., 2] - centre[2]
+    return np.stack([x * axes[j, 0] + y * axes[j, 1] + z * axes[j, 2] for j in range(3)], axis=-1)
+
+
+def box_signed_distance(points: np.ndarray, centre: np.ndarray, axes: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """Signed distance [m] of world points (..., 3) to the box: positive outside (the Euclidean
+    distance), negative inside (minus the distance to the nearest face); shape (...)."""
+    local = box_coordinates(points, centre, axes)
+    d0, d1, d2 = (np.abs(local[..., j]) - half[j] for j in range(3))
+    e0, e1, e2 = np.maximum(d0, 0.0), np.maximum(d1, 0.0), np.maximum(d2, 0.0)
+    outside = np.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+    inside = np.minimum(np.maximum(np.maximum(d0, d1), d2), 0.0)
+    return outside + inside
+
+
+def box_outward(points: np.ndarray, centre: np.ndarray, axes: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """The gradient of :func:`box_signed_distance` (unit, world frame; (..., 3)): from the nearest point of
+    the box towards ``p`` outside it, along the nearest face's normal inside (on an edge or at the
+    centre, one of the nearest faces)."""
+    local = box_coordinates(points, centre, axes)
+    d = np.abs(local) - half
+    sign = np.where(local < 0.0, -1.0, 1.0)
+    excess = np.maximum(d, 0.0) * sign
+    outside = np.any(d > 0.0, axis=-1, keepdims=True)
+    nearest = np.eye(3)[np.argmax(d, axis=-1)] * sign
+    gradient_local = np.where(outside, unit_rows(excess), nearest)
+    return gradient_local @ axes
+
+
+@dataclass(frozen=True)
+class SphereBox(SphereSet, Constraint):
+    """Spheres fixed on the robot stay outside an oriented box: ``c_i = (r_i - sd(p_i(q))) / scale``.
+
+    The finite form of :class:`~cerg_gym.constraints.SphereHalfSpace`, with all it has: as a hard
+    constraint a forbidden region (a table top of finite size), as a soft one a contact *sentinel* of a
+    finite surface (a wall, a board, a tower): the energy condition applies only where a sphere can meet
+    the box. A sphere of radius 0 is a point.
+
+    Args:
+        spheres: ``(point, radius [m])`` pairs, radius >= 0; at least one.
+        centre: the box's centre [m], world frame, shape (3,).
+        half_extents: its half sizes [m] > 0 along its axes, shape (3,).
+        axes: its axes in the world frame, the rows of a rotation matrix (3, 3), orthonormal to 1e-9 (so
+            that ``sd`` is 1-Lipschitz to that precision).
+        scale: length [m] > 0 that makes the components dimensionless.
+        name: shown in diagnostics; component ``i`` is ``name[frame#i]``.
+        stiffness: as a soft surface, an upper bound [N/m] of the box's stiffness: pressed ``r_i - sd_i``
+            in (the deepest sphere), it stores at most ``1/2 stiffness depth^2``. ``None`` counts nothing
+            (say why where you declare it).
+    """
+
+    spheres: tuple[tuple[PointRef, float], ...]
+    centre: tuple[float, float, float]
+    half_extents: tuple[float, float, float]
+    axes: tuple[tuple[float, float, float], ...] = IDENTITY_AXES
+    scale: float = 0.1
+    name: str = "sphere_box"
+    stiffness: float | None = None
+    _centre: np.ndarray = field(init=False, repr=False, compare=False)
+    _half: np.ndarray = field(init=False, repr=False, compare=False)
+    _axes: np.ndarray = field(init=False, repr=False, compare=False)
+    _radii: np.ndarray = field(init=False, repr=False, compare=False)
+    _points: tuple[PointRef, ...] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        set_spheres(self)
+        set_stiffness(self)
+        centre = np.asarray(self.centre, dtype=float)
+        if centre.shape != (3,) or not np.all(np.isfinite(centre)):
+            raise ConfigError(f"SphereBox centre must be a finite 3-vector [m], got {self.centre!r}")
+        half = np.asarray(self.half_extents, dtype=float)
+        if half.shape != (3,) or not np.all(np.isfinite(half)) or not np.all(half > 0):
+            raise ConfigError(f"SphereBox half_extents must be three positive finite lengths [m], got {self.half_extents!r}")
+        axes = np.asarray(self.axes, dtype=float)
+        if axes.shape != (3, 3) or not np.all(np.isfinite(axes)) or np.max(np.abs(axes @ axes.T - np.eye(3))) > 1e-9:
+            raise ConfigError(f"SphereBox axes must be the rows of a rotation matrix, got {self.axes!r}")
+        if np.linalg.det(axes) < 0:
+            raise ConfigError(f"SphereBox axes must be right-handed (det > 0), got {self.axes!r}")
+        if not self.scale > 0:
+            raise ConfigError(f"SphereBox scale must be > 0 [m], got {self.scale!r}")
+        for array in (centre, half, axes):
+            array.setflags(write=False)
+        object.__setattr__(self, "centre", tuple(float(x) for x in centre))
+        object.__setattr__(self, "half_extents", tuple(float(x) for x in half))
+        object.__setattr__(self, "axes", tuple(tuple(float(x) for x in row) for row in axes))
+        object.__setattr__(self, "_centre", centre)
+        object.__setattr__(self, "_half", half)
+        object.__setattr__(self, "_axes", axes)
+
+    def signed_distance_of_points(self, points: np.ndarray) -> np.ndarray:
+        """Signed distance [m] of world points (..., 3) to the box (positive outside); shape (...)."""
+        return box_signed_distance(points, self._centre, self._axes, self._half)
+
+    def depths(self, robot: RobotModel, q: np.ndarray) -> np.ndarray:
+        """``r_i - sd(p_i(q))`` [m] of every sphere: positive where it overlaps the box; shape (m,)."""
+        return self._radii - self.signed_distance_of_points(robot.positions(q, self.points))
+
+    def values(self, robot, trajectory):
+        distance = self.signed_distance_of_points(stacked_points(trajectory, self._points))  # (N + 1, m)
+        return (self._radii - distance) / self.scale
+
+    def steady_state(self, robot, v):
+        return self.depths(robot, v) / self.scale
+
+    def repulsion(self, robot, v):
+        # as SphereHalfSpace, sphere by sphere, with the box's outward direction at the sphere's centre
+        outward = box_outward(robot.positions(v, self.points), self._centre, self._axes, self._half)
+        rows = np.stack([np.linalg.pinv(robot.jacobian(v, point)) @ direction
+                         for point, direction in zip(self.points, outward)])
+        return unit_rows(rows)
+
+    def sublevel(self, robot, law, v):
+        # sd is 1-Lipschitz: over the set, each value exceeds its value at v by at most the displacement's bound
+        return SublevelBound(self.depths(robot, v) / self.scale, law.point_offset_slopes(robot, self.points) / self.scale)
