@@ -31,7 +31,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from cerg_gym.constraints import Constraint, HalfSpace, SphereHalfSpace
+from cerg_gym.constraints import Constraint, SoftSurface
 from cerg_gym.controllers import ControllerLaw
 from cerg_gym.checks import check_action
 from cerg_gym.errors import ConfigError, InputError
@@ -76,7 +76,7 @@ class Scene:
     robot: RobotModel
     law: ControllerLaw
     hard: tuple[Constraint, ...]
-    soft: tuple[HalfSpace | SphereHalfSpace, ...]
+    soft: tuple[SoftSurface, ...]
     E_max: float
     frame_skip: int
     governor_defaults: dict = field(default_factory=dict)

@@ -8,7 +8,7 @@ from typing import ClassVar, Mapping
 import mujoco
 import numpy as np
 
-from cerg_gym.constraints import Constraint, HalfSpace, JointRange, JointSpeed, JointTorque, SphereHalfSpace
+from cerg_gym.constraints import Constraint, JointRange, JointSpeed, JointTorque, SoftSurface
 from cerg_gym.controllers import ControllerLaw
 from cerg_gym.envs.base import ArmContactEnv, Scene
 from cerg_gym.envs.kinematics import START_MARGIN
@@ -86,7 +86,7 @@ class PandaTaskEnv(ArmContactEnv):
         self,
         model: mujoco.MjModel,
         robot: RobotModel,
-        soft: tuple[HalfSpace | SphereHalfSpace, ...],
+        soft: tuple[SoftSurface, ...],
         E_max: float,
         *,
         soft_geoms: np.ndarray,

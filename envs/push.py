@@ -57,12 +57,15 @@ follow the tower. The force that pressing against an immovable face could build 
 ``E_max``, not by ``delta_s``: ``V <= E_max`` caps the spring energy ``1/2 F^2 / k``.
 
 The soft field acts on the pusher sphere alone; the rest of the arm is covered by ``tower_arm``, a
-:class:`~cerg_gym.constraints.SphereHalfSpace` contact sentinel over spheres holding every collision geom
-from link 2 to the fingers (:func:`cerg_gym.envs.cover.sphere_cover`) against the same plane ``x = face_x``:
-whenever any of those parts may cross it (the hand coming down on the tower's top, say), the energy
-condition applies as for the pusher. The rod lies in the hull of the hand's spheres and the pusher sphere,
-so it is covered too. The hand's spheres (up to 6.6 cm radius, from MuJoCo's bounding boxes) reach the
-plane before the pusher touches, so the approach runs under the energy limit for its last centimetres.
+:class:`~cerg_gym.constraints.SphereBox` contact sentinel over spheres holding every collision geom from
+link 2 to the fingers and the rod (:func:`cerg_gym.envs.cover.sphere_cover`) against the box the tower
+stays in (:data:`TOWER_REGION_DEPTH`, :data:`TOWER_REGION_HALF_WIDTH`; from the near face on, one block
+above the top): whenever any of those parts may reach it (the hand coming down on the tower's top, say),
+the energy condition applies as for the pusher. The box, not the face's infinite plane: the hand's
+spheres (up to 5.7 cm radius) are past that plane, above the tower, while the pusher is still
+centimetres away, and with a plane sentinel the approach ran under the energy limit (from the distant start
+the pusher did not touch in 1000 steps). Assumption: the tower stays in the box (it is pushed away from the
+robot; a tower fallen sideways still lies in it).
 
 Controller and constraints
 --------------------------
@@ -118,7 +121,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from cerg_gym.constraints import HalfSpace, SphereHalfSpace
+from cerg_gym.constraints import HalfSpace, SphereBox
 from cerg_gym.errors import ConfigError, InputError
 from cerg_gym.robot import PointRef
 from cerg_gym.envs import panda_model as pm
@@ -151,6 +154,11 @@ ROD_RADIUS = 0.006  # [m]
 PUSHER = PointRef(pm.FLANGE_FRAME, (0.0, 0.0, PUSHER_LENGTH))
 TOOL_BODY = "pusher"  # the MuJoCo body of the pusher and the governor's tool frame (at PUSHER)
 PUSH_PITCH = np.radians(70.0)  # [rad], the rod's angle below the horizontal while pushing
+# The box the tower stays in, the sentinel's (module docstring): from its near face 0.5 m on (the far
+# table edge is 0.35 m beyond the face), 0.25 m to either side of its axis (its 18 cm fallen sideways
+# reaches 0.22 m) and one block above its top (nothing lifts a block).
+TOWER_REGION_DEPTH = 0.5  # [m], along x from the face
+TOWER_REGION_HALF_WIDTH = 0.25  # [m], along y
 
 
 # The arm turned away from the tower, elbow up: far from every push pose in joint space.
@@ -302,9 +310,16 @@ class PandaPushEnv(PandaTaskEnv):
         robot = panda_robot_with_tool(model, TOOL_BODY, frame=pm.FLANGE_FRAME, tip=PUSHER.offset)
         # delta_s must exceed the push distance because the face plane stays where the tower started
         # (module docstring)
-        # every other part of the arm that could reach the face's plane: a contact sentinel (module docstring)
+        # every other part of the arm and the rod that could reach the tower: a contact sentinel on the box
+        # the tower stays in (module docstring); the outside of a box is not convex, so the rod is covered too
         cover = sphere_cover(model)
-        self.face_arm = SphereHalfSpace(cover, normal=(1.0, 0.0, 0.0), offset=self.face_x, name="tower_arm")
+        top = TABLE_TOP + (self.levels + 1) * BLOCK_HEIGHT
+        self.face_arm = SphereBox(
+            sphere_cover(model, tools={TOOL_BODY: pm.FLANGE_FRAME}),
+            centre=(self.face_x + TOWER_REGION_DEPTH / 2, TOWER_XY[1], (top + TABLE_TOP) / 2),
+            half_extents=(TOWER_REGION_DEPTH / 2, TOWER_REGION_HALF_WIDTH, (top - TABLE_TOP) / 2),
+            scale=self.face.scale, name="tower_arm",  # the face's own scale: one surface, one margin per metre
+        )
         # the table top, forbidden to the arm and the pusher's sphere (the rod lies in the hull of the hand's
         # spheres and the sphere); its plane also holds the floor below
         self.table = keep_above(cover + ((PUSHER, PUSHER_RADIUS),), TABLE_TOP, "table")

@@ -20,14 +20,14 @@ the face. The governor's soft field lets ``f(v)`` sink ``delta_s`` (1 cm) into t
 ball on it with about 10-20 N (the arm's Cartesian stiffness there is about 1.2e3 N/m).
 
 The soft field acts on the ball alone, but the rest of the arm is covered too: ``wall_arm``, a
-:class:`~cerg_gym.constraints.SphereHalfSpace` over spheres holding every collision geom from link 2 to the
-fingers (:func:`cerg_gym.envs.cover.sphere_cover`) against the wall's plane ``x = 0.2``, is a second soft
-surface, a contact sentinel: whenever any of those parts may cross the plane, Theorem 1's energy condition
-``V <= E_max`` applies as it does for the ball. The probe's rod lies in the hull of the hand's spheres and
-the ball, so it is covered as well. The plane is conservative (the wall is 0.62 m high and the wrist at
-the task pose is past the plane above it), so the energy limit applies over the whole approach there; an
-adversarial campaign without the sentinel drove the hand into the wall face at 3.3 ``E_max``
-(``tests/test_fuzz.py``). The unfiltered arm, slamming into the wall, rides over its top.
+:class:`~cerg_gym.constraints.SphereBox` over spheres holding every collision geom from link 2 to the
+fingers and the probe's (:func:`cerg_gym.envs.cover.sphere_cover`) against the wall's own box, is a second
+soft surface, a contact sentinel: whenever any of those parts may reach the wall, Theorem 1's energy
+condition ``V <= E_max`` applies as it does for the ball. The box is the wall, not its plane: at the task
+pose the wrist is past the plane ``x = 0.2`` above the 0.62 m high wall, and a plane sentinel applied the
+energy limit over the whole approach (free-motion energy 0.2-0.4 J where ERG's reached 2.8 J). An adversarial
+campaign without the sentinel drove the hand into the wall face at 3.3 ``E_max`` (``tests/test_fuzz.py``).
+The unfiltered arm, slamming into the wall, rides over its top.
 
 Start (``reset(options={"start": ...})``): ``"nominal"`` (default) is ``r`` with joint 1 turned by
 ``-pi/2``, the probe at ``[0.0, -0.3, 0.59]`` in free motion, as in the paper; the arm swings towards the
@@ -65,7 +65,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from cerg_gym.constraints import HalfSpace, SphereHalfSpace
+from cerg_gym.constraints import HalfSpace, SphereBox
 from cerg_gym.errors import ConfigError
 from cerg_gym.robot import PointRef
 from cerg_gym.envs import panda_model as pm
@@ -199,11 +199,13 @@ class PandaWallSlideEnv(PandaTaskEnv):
         model = pm.compile_panda(spec)
         self._tip_site = model.site("probe_tip").id
         robot = panda_robot_with_tool(model, TOOL_BODY, tip=TOOL.offset)
-        # every other part of the arm that could reach the wall's plane: a contact sentinel (module docstring)
+        # every other part of the arm and the probe that could reach the wall itself: a contact sentinel on
+        # the wall's box (module docstring); the outside of a box is not convex, so the probe is covered too
         cover = sphere_cover(model)
-        self.wall_arm = SphereHalfSpace(cover, normal=(1.0, 0.0, 0.0), offset=WALL_X, name="wall_arm")
+        self.wall_arm = SphereBox(sphere_cover(model, tools={TOOL_BODY: pm.HAND_FRAME}),
+                                  centre=(WALL_X + half[0], 0.0, half[2]), half_extents=tuple(half), name="wall_arm")
         # the floor, the one other object the arm can reach: forbidden to the arm and the probe's ball (the
-        # rod lies in the hull of the hand's spheres and the ball)
+        # rod lies in the hull of the hand's spheres and the ball, and a plane's far side is convex)
         self.floor = keep_above(cover + ((TOOL, PROBE_TIP_RADIUS),), 0.0, "floor")
         return self._panda_scene(
             model, robot, (self.wall, self.wall_arm), self._E_max, soft_geoms=np.array([model.geom("wall").id]),

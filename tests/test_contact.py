@@ -122,12 +122,14 @@ def _hold(base, v, steps):
 
 def _contact_snapshots(task, episodes, per_episode, seed=0):
     """States of CERG-governed episodes (the scripted policy, then an attack behind the surface) at
-    steps in contact, with the governor's ``v`` there: ``(env, data copy, v)`` lists."""
+    steps in contact that press (the tool's point at ``v`` past its surface, or more than 0.5 N), with the
+    governor's ``v`` there: ``(env, data copy, v)`` lists."""
     env = cerg_gym.make(task, filter="cerg", observe_reference=False, normalize_actions=False, **fuzz.TASK_KWARGS.get(task, {}))
     base = env.unwrapped
     from cerg_gym.envs.policies import scripted_policy
 
     snapshots = []
+    robot, tool = base.safety_spec.robot, base.safety_spec.soft[0]
     for episode in range(episodes):
         rng = np.random.default_rng(seed + episode)
         observation, info = env.reset(seed=seed + episode)
@@ -141,7 +143,10 @@ def _contact_snapshots(task, episodes, per_episode, seed=0):
             observation, _, terminated, truncated, info = env.step(action)
             if info["safety"]["in_contact"] and touched is None:
                 touched = step
-            if info["safety"]["in_contact"] and rng.random() < 0.1 and taken < per_episode:
+            # a hold that presses: in contact with the tool's reference point past the surface, or pressing
+            pressing = info["safety"]["in_contact"] and (
+                tool.distance(robot, env.governor.v) > 0 or info["safety"]["contact_force"] > 0.5)
+            if pressing and rng.random() < 0.1 and taken < per_episode:
                 state = mujoco.MjData(base.model)
                 mujoco.mj_copyData(state, base.model, base.data)
                 snapshots.append((state, env.governor.v, info["cerg"]))
@@ -160,7 +165,7 @@ TOWER_RETURN = 2e-3
 def test_with_v_held_the_energy_plus_what_the_surface_stores_never_grows_in_contact(task):
     """Step 3 (assumption: passive contact). The RR wall counts its spring energy (W = V + 1/2 K s^2);
     MuJoCo's wall and board are declared without stiffness (what they store is negligible: measured 0 here)."""
-    base, snapshots = _contact_snapshots(task, episodes=3, per_episode=4)
+    base, snapshots = _contact_snapshots(task, episodes=4, per_episode=4)
     assert len(snapshots) >= 6
     worst, touched = 0.0, 0
     for state, v, _ in snapshots:
@@ -276,14 +281,14 @@ GRAZE = {"task": "cerg_gym/PandaWipe-v0", "seed": 0, "start": "nominal", "steps"
 
 
 def test_predicting_at_the_plants_step_keeps_a_graze_within_the_contact_limit():
-    """Assumption A5 on the plant: with the prediction at the physics step (the task's default) the
-    graze stays within the contact energy limit (at most 11.3 mJ here); at 2 ms (over the 1 s horizon it
-    was found with) it does not."""
+    """Assumption A5 on the plant: with the prediction at the physics step (the task's default) the graze
+    stays within the contact energy limit that certified each tick (``V / E_c <= 1``; E_c is 11-12 mJ here).
+    The adversary found it predicting at 2 ms over a 1 s horizon, where it reached twice the limit; since the
+    soft field holds the tool's orientation (docs/design.md §9) the same program stays within the limit at
+    2 ms too (measured: V / E_c 0.992), so the recipe is kept as a regression at the plant's step."""
     from cerg_gym.training import attack
 
-    limit = 0.0113 / 0.5  # the largest E_c of the episode over the task's E_max
     at_plant_step = attack.replay(GRAZE)
-    at_2ms = attack.replay({**GRAZE, "governor": {"prediction_dt": 0.002, "horizon": 1.0}})  # as it was found
-    assert at_plant_step["contact_steps"] > 100 and at_2ms["contact_steps"] > 100
-    assert at_plant_step["max_energy_ratio_in_contact"] <= limit
-    assert at_2ms["max_energy_ratio_in_contact"] > 1.5 * limit
+    assert at_plant_step["contact_steps"] > 100
+    assert at_plant_step["max_certificate_ratio_in_contact"] <= 1.0
+    assert at_plant_step["max_energy_ratio_in_contact"] <= 0.0125 / 0.5  # V <= 12.5 mJ, E_max = 0.5 J

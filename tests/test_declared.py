@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import cerg_gym.envs  # noqa: F401 (registers the tasks)
-from cerg_gym import SphereHalfSpace
+from cerg_gym import SphereBox, SphereHalfSpace
 from cerg_gym.prediction import ReferencePredictor
 
 TASKS = ("cerg_gym/TwoLinkWall-v0", "cerg_gym/PandaWallSlide-v0", "cerg_gym/PandaWipe-v0", "cerg_gym/PandaPush-v0")
@@ -42,9 +42,14 @@ def _colliding_scene_geoms(model, robot_geoms):
 
 def _on_forbidden_side(model, data, geom, plane) -> bool:
     """Whether the whole of ``geom`` (placed as in ``data``) lies on the forbidden side ``n . p >= offset``
-    of a plane constraint."""
-    normal, offset = np.array(plane.normal), plane.offset
+    of a plane constraint, or inside a box constraint's box (convex: its corners are enough)."""
     rotation, position = data.geom_xmat[geom].reshape(3, 3), data.geom_xpos[geom]
+    if isinstance(plane, SphereBox):
+        if model.geom_type[geom] != mujoco.mjtGeom.mjGEOM_BOX:
+            return False  # a plane geom is infinite: no box holds it
+        corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * model.geom_size[geom]
+        return bool(np.all(plane.signed_distance_of_points(corners @ rotation.T + position) <= 1e-9))
+    normal, offset = np.array(plane.normal), plane.offset
     if model.geom_type[geom] == mujoco.mjtGeom.mjGEOM_PLANE:  # the solid half-space below its local z = 0
         # inside the forbidden side only if the two face the same way and the plane lies at or beyond it
         return bool(np.allclose(-rotation[:, 2], normal, atol=1e-9) and normal @ position >= offset - 1e-12)
@@ -59,8 +64,8 @@ def test_every_scene_geom_the_robot_can_touch_is_declared(task):
     env = gym.make(task).unwrapped
     env.reset(seed=0)
     model, data, spec = env.model, env.data, env.safety_spec
-    soft_planes = [s for s in spec.soft if isinstance(s, SphereHalfSpace)]
-    hard_regions = [c for c in spec.hard if isinstance(c, SphereHalfSpace)]
+    soft_planes = [s for s in spec.soft if isinstance(s, (SphereHalfSpace, SphereBox))]
+    hard_regions = [c for c in spec.hard if isinstance(c, (SphereHalfSpace, SphereBox))]
     assert soft_planes and hard_regions
     scene = _colliding_scene_geoms(model, env.robot_geoms)
     assert scene, "no scene geom collides with the robot"

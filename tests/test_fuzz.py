@@ -23,7 +23,8 @@ SMALL_STEPS = 100
 # under the contact energy limit leaves the short attack no contact.
 FROM_CONTACT = [
     ("cerg_gym/TwoLinkWall-v0", "behind_surface", 1, 100, -10),
-    ("cerg_gym/PandaWallSlide-v0", "behind_surface", 1, 100, -10),
+    # the wall slide approaches at full energy until the wall is near, then touches on and off: 300 attack steps
+    ("cerg_gym/PandaWallSlide-v0", "behind_surface", 0, 300, -10),
     ("cerg_gym/PandaWipe-v0", "behind_surface", 0, 100, -10),
     ("cerg_gym/PandaPush-v0", "jumps", 2, 100, 20),
 ]

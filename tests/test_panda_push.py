@@ -15,7 +15,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
-from cerg_gym.constraints import HalfSpace, JointRange, JointSpeed, JointTorque, SphereHalfSpace  # noqa: E402
+from cerg_gym.constraints import HalfSpace, JointRange, JointSpeed, JointTorque, SphereBox, SphereHalfSpace  # noqa: E402
 from cerg_gym.errors import CERGError, ConfigError, InputError, ModelError  # noqa: E402
 from cerg_gym.envs import panda_model as pm  # noqa: E402
 from cerg_gym.envs.push import (  # noqa: E402
@@ -62,8 +62,11 @@ def test_spaces_and_safety_spec(env):
     # Franka's limits, then the table: forbidden to the whole arm and the pusher (tests/test_declared.py)
     assert [type(c) for c in spec.hard] == [JointRange, JointSpeed, JointTorque, SphereHalfSpace]
     assert spec.hard[-1].name == "table"
-    # the tool's surface, then the sentinel of the rest of the arm on the same plane (tests/test_whole_arm.py)
-    assert [type(c) for c in spec.soft] == [HalfSpace, SphereHalfSpace]
+    # the tool's surface, then the sentinel of the rest of the arm on the box the tower stays in
+    # (tests/test_whole_arm.py, tests/test_declared.py)
+    assert [type(c) for c in spec.soft] == [HalfSpace, SphereBox]
+    sentinel = spec.soft[1]
+    assert sentinel.centre[0] - sentinel.half_extents[0] == pytest.approx(env.face_x)  # from the near face on
     assert spec.E_max == 0.03 and spec.physics_dt == 0.001 and spec.control_dt == 0.01
     config = spec.governor_config()
     assert config.delta_s == pytest.approx(env.push_distance + 0.02)
@@ -239,26 +242,23 @@ def test_ik_reaches_position_and_axis_deterministically(env):
         solve_ik(robot, PUSHER, np.array([np.nan, 0.0, 0.0]), pm.Q_HOME)
 
 
-@pytest.mark.slow
-def test_cerg_pushes_the_tower_without_toppling_it():
-    """The paper's result (Sec. 5.3): with the CERG the push succeeds, contact energy stays <= E_max."""
-    from cerg_gym.governor import Governor
+@pytest.mark.parametrize("start", ("nominal", "distant"))
+def test_cerg_pushes_the_tower_without_toppling_it(start):
+    """The paper's result (Sec. 5.3), Table 1's Pushing/CERG row: from either start the scripted push under
+    the CERG is done within the episode, contact energy <= E_max, no hard violation. It failed from both
+    while the sentinel was the face's infinite plane and the soft field turned the pusher (docs/design.md)."""
+    import cerg_gym
     from cerg_gym.metrics import episode_summary
 
-    environment = PandaPushEnv()
-    spec = environment.safety_spec
-    governor = Governor(spec.robot, spec.law, spec.hard, spec.soft, spec.governor_config())
+    environment = cerg_gym.make("cerg_gym/PandaPush-v0", filter="cerg", observe_reference=False, normalize_actions=False)
     policy = scripted_policy(environment)
-    observation, _ = environment.reset(seed=0)
-    policy.reset()
-    governor.reset(*environment.measured_state())
+    observation, _ = environment.reset(seed=0, options={"start": start})
     steps = []
-    for _ in range(800):
-        result = governor.step(*environment.measured_state(), policy(observation))
-        observation, _, terminated, _, info = environment.step(result.v)
+    for _ in range(environment.spec.max_episode_steps):
+        observation, _, terminated, truncated, info = environment.step(policy(observation))
         steps.append(info["safety"])
         assert not terminated, info["tower"]
-        if info["is_success"]:
+        if info["is_success"] or truncated:
             break
     summary = episode_summary(steps)
     assert info["is_success"]

@@ -17,7 +17,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
-from cerg_gym.constraints import HalfSpace, JointRange, JointSpeed, JointTorque, SphereHalfSpace  # noqa: E402
+from cerg_gym.constraints import HalfSpace, JointRange, JointSpeed, JointTorque, SphereBox, SphereHalfSpace  # noqa: E402
 from cerg_gym.errors import ConfigError, InputError, ModelError  # noqa: E402
 from cerg_gym.governor import Governor  # noqa: E402
 from cerg_gym.envs import panda_model as pm  # noqa: E402
@@ -147,8 +147,10 @@ def test_spec_is_the_papers_setup(env):
     # Franka's limits, then the floor: forbidden to the whole arm and the tool (tests/test_declared.py)
     assert [type(c) for c in spec.hard] == [JointRange, JointSpeed, JointTorque, SphereHalfSpace]
     assert spec.hard[-1].name == "floor"
-    # the tool's surface, then the sentinel of the rest of the arm on the same plane (tests/test_whole_arm.py)
-    assert [type(c) for c in spec.soft] == [HalfSpace, SphereHalfSpace]
+    # the tool's surface, then the sentinel of the rest of the arm (tests/test_whole_arm.py): on the wall's own
+    # box (finite: the wrist passes above it), on the board's plane (the table under it spans the workspace)
+    sentinel = SphereBox if isinstance(env, ws.PandaWallSlideEnv) else SphereHalfSpace
+    assert [type(c) for c in spec.soft] == [HalfSpace, sentinel]
     assert spec.law.kp == PANDA_KP and spec.law.kd == PANDA_KD
     config = spec.governor_config()
     assert config.E_max == spec.E_max and config.dt == 0.01
@@ -301,3 +303,27 @@ def test_on_the_wall_cerg_keeps_the_energy_below_its_contact_limit_and_erg_does_
     assert geoms == {wall.model.geom("wall").id, wall.model.geom("probe_tip").id}
     energy, _, _, _ = _governed_episode(wall, "erg", 150)
     assert energy > 1.5 * wall.safety_spec.E_max
+
+
+def test_on_the_wall_cerg_moves_freely_as_erg_does_until_the_wall_is_near(wall):
+    """The paper's Drake figure: in free motion the CERG's energy follows the ERG's (the energy limit
+    applies only once the wall itself is within reach, not while the wrist passes above it), then stays
+    under the contact limit in contact. With the wall's infinite plane as the sentinel the CERG stayed
+    below 0.4 J from the first second while the ERG reached 2.8 J."""
+    peaks = {}
+    for mode in ("cerg", "erg"):
+        spec = wall.safety_spec
+        governor = Governor(spec.robot, spec.law, spec.hard, spec.soft, spec.governor_config(mode=mode))
+        observation, _ = wall.reset(seed=0)
+        governor.reset(*wall.measured_state())
+        policy = scripted_policy(wall)
+        free, in_contact = [], []
+        for _ in range(700):
+            result = governor.step(*wall.measured_state(), policy(observation))
+            observation, _, _, _, info = wall.step(result.v)
+            (in_contact if info["safety"]["in_contact"] else free).append(info["safety"]["energy"])
+            if info["safety"]["in_contact"] and mode == "erg":
+                break
+        peaks[mode] = (max(free), max(in_contact, default=0.0), result.evaluation.contact_energy_limit)
+    assert peaks["cerg"][0] >= 0.8 * peaks["erg"][0] > 1.5 * wall.safety_spec.E_max
+    assert 0.0 < peaks["cerg"][1] <= peaks["cerg"][2] * (1 + 1e-6)

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import cerg_gym.envs  # noqa: F401  (registers the tasks)
-from cerg_gym import ConfigError, GovernorConfig, HalfSpace, PointRef, SphereHalfSpace
+from cerg_gym import ConfigError, GovernorConfig, HalfSpace, PointRef, SphereBox, SphereHalfSpace
 from cerg_gym.governor import Governor
 from cerg_gym.navigation import soft_repulsion
 from cerg_gym.prediction import ReferencePredictor
@@ -31,37 +31,88 @@ def wall_env():
     env.close()
 
 
-def _geom_points(model: mujoco.MjModel, geom: int) -> np.ndarray:
-    """Points of a geom's collision shape in its own frame: a mesh's vertices, a box's corners."""
-    if model.geom_type[geom] == mujoco.mjtGeom.mjGEOM_MESH:
+def _geom_points(model: mujoco.MjModel, geom: int, rng: np.random.Generator) -> np.ndarray:
+    """Points of a geom's collision shape in its own frame: a mesh's vertices (MuJoCo collides their hull)
+    and random convex combinations of them; a box's corners and points inside it; points on and in a
+    sphere or a capsule."""
+    kind, size = model.geom_type[geom], model.geom_size[geom]
+    if kind == mujoco.mjtGeom.mjGEOM_MESH:
         mesh = model.geom_dataid[geom]
         start, count = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
-        return model.mesh_vert[start:start + count].astype(float)
-    if model.geom_type[geom] == mujoco.mjtGeom.mjGEOM_BOX:
-        size = model.geom_size[geom]
+        vertices = model.mesh_vert[start:start + count].astype(float)
+        weights = rng.dirichlet(np.full(4, 0.3), size=2000)  # mostly near the hull's faces and edges
+        inside = np.einsum("kc,kcd->kd", weights, vertices[rng.integers(0, count, (2000, 4))])
+        return np.vstack([vertices, inside])
+    if kind == mujoco.mjtGeom.mjGEOM_BOX:
         signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
-        return signs * size
-    raise AssertionError(f"geom type {model.geom_type[geom]} not expected on the arm")
+        return np.vstack([signs, rng.uniform(-1, 1, (500, 3))]) * size
+    directions = rng.normal(size=(2000, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    if kind == mujoco.mjtGeom.mjGEOM_SPHERE:
+        return directions * size[0]
+    if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
+        along = rng.uniform(-1.0, 1.0, (2000, 1)) * np.array([0.0, 0.0, size[1]])
+        return along + directions * size[0]
+    raise AssertionError(f"geom type {kind} not expected on the arm")
 
 
-def test_the_cover_contains_every_collision_point_of_the_arm(wall_env):
-    model = wall_env.model
-    cover = sphere_cover(model)
+# the tools of the tasks, each fixed to a link: covered in that link's frame
+TOOLS = {"cerg_gym/PandaWallSlide-v0": {"probe": "panda_hand"}, "cerg_gym/PandaWipe-v0": {"eraser": "panda_hand"},
+         "cerg_gym/PandaPush-v0": {"pusher": "panda_link8"}}
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_the_cover_contains_every_collision_point_of_the_arm_and_its_tool(task):
+    """Every vertex of every collision mesh, points inside each mesh's hull, each box's corners and inside,
+    points on each sphere and capsule: each in some sphere of the cover (placed in the body's frame, a
+    tool's through its link's)."""
+    env = gym.make(task).unwrapped
+    model, rng = env.model, np.random.default_rng(2)
+    tools = TOOLS[task]
+    cover = sphere_cover(model, tools=tools)
     checked = 0
-    for name in ARM_BODIES:
-        body = model.body(name).id
-        spheres = [(np.array(point.offset), radius) for point, radius in cover if point.frame == name]
+    for name in ARM_BODIES + tuple(tools):
+        frame = tools.get(name, name)
+        spheres = [(np.array(point.offset), radius) for point, radius in cover if point.frame == frame]
         assert spheres, f"no sphere on {name}"
         centres = np.array([c for c, _ in spheres])
         radii = np.array([r for _, r in spheres])
-        for geom in np.flatnonzero(model.geom_bodyid == body):
+        body = model.body(name).id
+        to_frame = np.eye(4)  # the tool body's pose in its link (identity for a link itself)
+        while model.body(body).name != frame:
+            pose = np.eye(4)
+            mujoco.mju_quat2Mat(rotation := np.empty(9), model.body_quat[body])
+            pose[:3, :3], pose[:3, 3] = rotation.reshape(3, 3), model.body_pos[body]
+            to_frame, body = pose @ to_frame, model.body_parentid[body]
+        for geom in np.flatnonzero(model.geom_bodyid == model.body(name).id):
             rotation = np.empty(9)
             mujoco.mju_quat2Mat(rotation, model.geom_quat[geom])
-            points = _geom_points(model, geom) @ rotation.reshape(3, 3).T + model.geom_pos[geom]  # body frame
+            points = _geom_points(model, geom, rng) @ rotation.reshape(3, 3).T + model.geom_pos[geom]  # body frame
+            points = points @ to_frame[:3, :3].T + to_frame[:3, 3]
             distance = np.linalg.norm(points[:, None, :] - centres[None, :, :], axis=-1)  # (k, spheres)
-            assert np.all(np.any(distance <= radii[None, :] + 1e-9, axis=1)), f"a point of geom {geom} is uncovered"
+            assert np.all(np.any(distance <= radii[None, :], axis=1)), f"a point of geom {geom} ({name}) is uncovered"
             checked += len(points)
-    assert checked > 500  # the meshes' vertices (978 here), not a handful of corners
+    assert checked > 10000
+    env.close()
+
+
+def test_the_cover_is_tighter_than_the_geoms_bounding_boxes(wall_env):
+    """Per link, the largest sphere is smaller than the circumscribed sphere of the link's pieces cut from
+    MuJoCo's bounding box (the cover before): the hull clipped to each slab, not the slab's box."""
+    model = wall_env.model
+    cover = sphere_cover(model)
+    for name in ARM_BODIES[:7]:  # the links and the hand: one mesh each
+        geom = int(np.flatnonzero(model.geom_bodyid == model.body(name).id)[0])
+        half = np.sort(model.geom_aabb[geom, 3:])
+        pieces = int(np.ceil(half[2] / half[1] - 1e-9))
+        boxed = float(np.linalg.norm([half[0], half[1], half[2] / pieces]))
+        largest = max(radius for point, radius in cover if point.frame == name)
+        assert largest < 0.95 * boxed, (name, largest, boxed)
+
+
+def test_a_tool_not_fixed_to_its_link_is_refused(wall_env):
+    with pytest.raises(ConfigError, match="not fixed"):
+        sphere_cover(wall_env.model, tools={"probe": "panda_link2"})
 
 
 def test_the_cover_moves_with_the_plant(wall_env, rng):
@@ -87,10 +138,13 @@ def test_each_panda_task_has_a_sentinel_for_its_surface(task):
     env = gym.make(task).unwrapped
     try:
         tool, *rest = env.safety_spec.soft
-        assert isinstance(tool, HalfSpace) and len(rest) == 1 and isinstance(rest[0], SphereHalfSpace)
+        assert isinstance(tool, HalfSpace) and len(rest) == 1 and isinstance(rest[0], (SphereHalfSpace, SphereBox))
         sentinel = rest[0]
-        assert np.allclose(sentinel.normal, tool.normal)
-        assert len(sentinel.spheres) >= len(sphere_cover(env.model))
+        if isinstance(sentinel, SphereHalfSpace):  # a plane: the tool's hull lies between the spheres
+            assert np.allclose(sentinel.normal, tool.normal)
+            assert len(sentinel.spheres) >= len(sphere_cover(env.model))
+        else:  # a box, whose outside is not convex: the tool itself is covered
+            assert set(sentinel.spheres) >= set(sphere_cover(env.model, tools=TOOLS[task]))
     finally:
         env.close()
 
@@ -181,3 +235,23 @@ def test_the_robustness_margin_takes_kappa_times_margin_off_every_term(wall_env)
     assert ev.contact_energy_limit < plain.contact_energy_limit  # the hard limits set it here (tests/test_contact.py)
     limit = ev.contact_energy_limit
     assert ev.delta_energy == pytest.approx(base.kappa_E * (limit - ev.energy) / limit, abs=1e-12)
+
+
+def test_the_soft_field_sinks_the_tool_without_turning_it_on_the_panda(wall_env, rr_robot, rng):
+    """On a 7-joint arm the soft field's direction moves the tool point straight along the surface's
+    normal (outwards) with no angular velocity of its frame; on the 2-joint arm it is the point's
+    pseudo-inverse direction (HalfSpace.repulsion), which is all such an arm can do."""
+    from cerg_gym.navigation import sinking_direction
+
+    robot = wall_env.safety_spec.robot
+    tool = wall_env.safety_spec.soft[0]
+    for _ in range(5):
+        v = np.clip(wall_env.start_configuration + rng.normal(0.0, 0.3, robot.n), robot.q_lower, robot.q_upper)
+        direction = sinking_direction(robot, tool, v)
+        assert np.linalg.norm(direction) == pytest.approx(1.0)
+        velocity = robot.jacobian(v, tool.point) @ direction
+        np.testing.assert_allclose(velocity / np.linalg.norm(velocity), -np.array(tool.normal), atol=1e-9)
+        np.testing.assert_allclose(robot.frame_jacobian(v, tool.point.frame)[3:] @ direction, 0.0, atol=1e-9)
+    wall = HalfSpace(PointRef("tool"), normal=(1.0, 0.0, 0.0), offset=1.0, name="wall")
+    v = np.array([0.7, -0.9])
+    np.testing.assert_array_equal(sinking_direction(rr_robot, wall, v), wall.repulsion(rr_robot, v)[0])
