@@ -50,6 +50,11 @@ class Run:
     starts: tuple[str, ...] = ("nominal", "distant")
 
 
+# perturbed starts per run and start kind in the full report (the quick one runs 1): the rates of Table 1
+# are over at least 10 episodes of each start kind per cell
+EPISODES_PER_START = 10
+
+
 def suite() -> list[Run]:
     wall, wipe, push = "cerg_gym/PandaWallSlide-v0", "cerg_gym/PandaWipe-v0", "cerg_gym/PandaPush-v0"
     noisy = {"start_noise": 0.05}  # [rad]: repeated episodes start from seeded, slightly perturbed states
@@ -161,7 +166,8 @@ def _series(record, key):
 
 
 def plot_panda(results: dict, runs: list[Run], out_dir: Path) -> list[str]:
-    """Energy against E_max, contact force, the three margins and tool paths, per Panda task."""
+    """Per Panda task: energy and contact force as small multiples (one row per run, its own E_max line, the
+    task's other runs in grey behind it), and the CERG run's three margins in a panel each."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -173,21 +179,32 @@ def plot_panda(results: dict, runs: list[Run], out_dir: Path) -> list[str]:
         by_task.setdefault(run.task, []).append(run)
     for task, task_runs in by_task.items():
         slug = task.lower().replace(" ", "_")
-        fig, (energy_ax, force_ax) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-        for run in task_runs:
-            record = results[run.key]["nominal"]["records"][0]
+        records = {run.key: results[run.key]["nominal"]["records"][0] for run in task_runs}
+        fig, axes = plt.subplots(len(task_runs), 2, figsize=(11, 1.9 * len(task_runs) + 0.8), sharex=True,
+                                 sharey="col", squeeze=False)
+        for (energy_ax, force_ax), run in zip(axes, task_runs):
+            for other in task_runs:  # context: the same task's other runs
+                if other is not run:
+                    t = np.arange(len(records[other.key].safety)) * PANDA_CONTROL_DT
+                    energy_ax.plot(t, _series(records[other.key], "energy"), color="0.82", lw=0.7)
+            record = records[run.key]
             t = np.arange(len(record.safety)) * PANDA_CONTROL_DT
             energy, contact = _series(record, "energy"), _series(record, "in_contact").astype(bool)
-            line, = energy_ax.plot(t, energy, lw=1, label=run.key)
-            energy_ax.plot(t[contact], energy[contact], ".", ms=2, color=line.get_color())
-            if run.filter == "cerg":
-                energy_ax.axhline(record.safety[0]["energy_limit"], color=line.get_color(), ls="--", lw=0.8)
-            force_ax.plot(t, _series(record, "contact_force"), lw=1, label=run.key)
-        limits = [results[run.key]["nominal"]["records"][0].safety[0]["energy_limit"] for run in task_runs]
-        energy_ax.set(yscale="log", ylabel="V(x, v) [J]", ylim=(1e-2 * min(limits), None),
-                      title=f"{task}: energy (dots: in contact; dashed: E_max)")
-        energy_ax.legend(fontsize=7)
-        force_ax.set(ylabel="contact force [N]", xlabel="time [s]")
+            energy_ax.plot(t, energy, color="C0", lw=1)
+            energy_ax.plot(t[contact], energy[contact], ".", ms=2, color="C3", label="in contact")
+            E_max = run.env_kwargs.get("E_max", record.safety[0]["energy_limit"])
+            energy_ax.axhline(E_max, color="k", ls="--", lw=0.8, label=f"E_max = {E_max:g} J")
+            energy_ax.set(yscale="log", ylabel="V [J]")
+            energy_ax.set_title(run.key, fontsize=8, loc="left")
+            energy_ax.legend(fontsize=6, loc="lower right")
+            force_ax.plot(t, _series(record, "contact_force"), color="C2", lw=1)
+            force_ax.set(ylabel="force [N]")
+        floor = 1e-2 * min(records[run.key].safety[0]["energy_limit"] for run in task_runs)
+        axes[0, 0].set_ylim(bottom=floor)
+        axes[-1, 0].set_xlabel("time [s]")
+        axes[-1, 1].set_xlabel("time [s]")
+        fig.suptitle(f"{task}: energy V (red dots: in contact; dashed: E_max; grey: the other runs) and contact force",
+                     fontsize=9)
         fig.tight_layout()
         name = f"{slug}_energy_force.png"
         fig.savefig(out_dir / name, dpi=110)
@@ -195,16 +212,22 @@ def plot_panda(results: dict, runs: list[Run], out_dir: Path) -> list[str]:
         files.append(name)
 
         cerg = next(run for run in task_runs if run.filter == "cerg")
-        record = results[cerg.key]["nominal"]["records"][0]
+        record = records[cerg.key]
         if record.cerg:
-            fig, ax = plt.subplots(figsize=(8, 3.5))
+            fig, axes = plt.subplots(3, 1, figsize=(8, 5.5), sharex=True)
             t = np.arange(len(record.cerg)) * PANDA_CONTROL_DT
-            for key, label in (("delta_hard", "Δ_h (hard)"), ("delta_soft", "Δ_s (soft)"), ("delta_energy", "Δ_E (energy)"), ("delta", "Δ")):
-                ax.plot(t, np.clip([c[key] for c in record.cerg], -5, 50), lw=1.4 if key == "delta" else 0.9, label=label)
-            ax.axhline(0, color="k", lw=0.5)
-            ax.set(ylabel="margin [rad/s] (clipped to [-5, 50])", xlabel="time [s]", yscale="symlog",
-                   title=f"{task}, {cerg.key}: the safety margins")
-            ax.legend(fontsize=7)
+            applied = np.array([c["delta"] for c in record.cerg])
+            for ax, (key, label) in zip(axes, (("delta_hard", "Δ_h (hard)"), ("delta_soft", "Δ_s (soft)"),
+                                               ("delta_energy", "Δ_E (energy)"))):
+                values = np.array([c[key] for c in record.cerg])
+                shown = np.isfinite(values)
+                ax.plot(t[shown], np.clip(values[shown], -1.0, 10.0), color="C0", lw=1, label=label)
+                ax.plot(t, np.clip(applied, -1.0, 10.0), color="0.6", lw=0.7, label="Δ = max(min(Δ_h, Δ_s), Δ_E)")
+                ax.axhline(0, color="k", lw=0.5)
+                ax.set(ylabel="[rad/s]", ylim=(-1.05, 10.5))
+                ax.legend(fontsize=7, loc="upper right")
+            axes[-1].set_xlabel("time [s]")
+            axes[0].set_title(f"{task}, {cerg.key}: the safety margins (clipped to [-1, 10])", fontsize=9)
             fig.tight_layout()
             name = f"{slug}_margins.png"
             fig.savefig(out_dir / name, dpi=110)
@@ -214,6 +237,8 @@ def plot_panda(results: dict, runs: list[Run], out_dir: Path) -> list[str]:
 
 
 def plot_paths(results: dict, runs: list[Run], out_dir: Path) -> str:
+    """The tool's path per Panda task, one panel per filtered run (CERG, ERG) on shared axes, with the soft
+    surface's plane."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -222,8 +247,10 @@ def plot_paths(results: dict, runs: list[Run], out_dir: Path) -> str:
 
     import cerg_gym.envs  # noqa: F401 (registers the tasks)
 
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4))
-    for ax, task in zip(axes, ("Wall slide", "Wiping", "Pushing")):
+    tasks = ("Wall slide", "Wiping", "Pushing")
+    columns = max(sum(run.task == task and run.filter in ("cerg", "erg") for run in runs) for task in tasks)
+    fig, axes = plt.subplots(len(tasks), columns, figsize=(3.3 * columns, 3.0 * len(tasks)), squeeze=False)
+    for row, task in zip(axes, tasks):
         task_runs = [run for run in runs if run.task == task and run.filter in ("cerg", "erg")]
         env = gym.make(task_runs[0].env_id).unwrapped
         spec = env.safety_spec
@@ -231,14 +258,21 @@ def plot_paths(results: dict, runs: list[Run], out_dir: Path) -> str:
         axis = int(np.argmax(np.abs(surface.normal)))
         paths = {run.key: np.array([spec.robot.position(q, surface.point) for q in results[run.key]["nominal"]["records"][0].q])
                  for run in task_runs}
-        spread = np.ptp(np.concatenate(list(paths.values())), axis=0)
+        every = np.concatenate(list(paths.values()))
+        spread = np.ptp(every, axis=0)
         plane = max((i for i in range(3) if i != axis), key=lambda i: spread[i])  # the plane the tool moves in
-        for key, path in paths.items():
-            ax.plot(path[:, plane], path[:, axis], lw=1, label=key)
-        ax.axhline(surface.offset * np.sign(surface.normal[axis]), color="saddlebrown", lw=2, label="soft surface")
-        ax.set(xlabel=f"{'xyz'[plane]} [m]", ylabel=f"{'xyz'[axis]} [m]", title=f"{task}: tool path")
-        ax.legend(fontsize=7)
+        low, high = every.min(axis=0) - 0.02, every.max(axis=0) + 0.02
+        for ax, (key, path) in zip(row, paths.items()):
+            ax.plot(path[:, plane], path[:, axis], color="C1" if "erg" in key and "cerg" not in key else "C0", lw=1)
+            ax.plot(path[0, plane], path[0, axis], "o", color="k", ms=3)
+            ax.axhline(surface.offset * np.sign(surface.normal[axis]), color="saddlebrown", lw=2)
+            ax.set(xlim=(low[plane], high[plane]), ylim=(low[axis], high[axis]), xlabel=f"{'xyz'[plane]} [m]",
+                   ylabel=f"{'xyz'[axis]} [m]")
+            ax.set_title(f"{task}: {key}", fontsize=8, loc="left")
+        for ax in row[len(paths):]:
+            ax.axis("off")
         env.close()
+    fig.suptitle("Tool paths (dot: start; brown: the soft surface's plane)", fontsize=9)
     fig.tight_layout()
     name = "panda_tool_paths.png"
     fig.savefig(out_dir / name, dpi=110)
@@ -311,7 +345,40 @@ def two_link_section(results: dict) -> str:
     ])
 
 
-def table_notes(rows: list[dict]) -> str:
+def push_impedance_note(results: dict, runs: list[Run]) -> str:
+    """Why the simulated tower slides where the paper's toppled, with the forces these runs measured."""
+    measured = []
+    for run in runs:
+        if run.task == "Pushing" and run.controller == "Impedance" and run.key in results:
+            for start, result in results[run.key].items():
+                summary = result["summary"]
+                measured.append(f"{run.env_kwargs.get('impedance', run.key)} from the {start} start: task done "
+                                f"{summary['success_rate']:.2f}, largest contact force {summary['max_contact_force']:.3g} N")
+    if not measured:
+        return ""
+    return ("  In the paper the gentle tuning violated joint speed limits from distant starts and the slower one "
+            "toppled the tower. Here the tower slides under every impedance tuning tried (" + "; ".join(measured)
+            + "; the violations are in the runs' table): pushed 3.75 cm above the table, a 7.5 cm deep tower tips "
+            "quasi-statically only if the table's friction exceeds half its footprint over the push height "
+            "(0.25 here against 1), so a push slides it before it can tip, and an impact must be fast to topple it. "
+            "The scene's friction and stiffness are physical choices documented in `cerg_gym.envs.push`, not tuned "
+            "to a result.")
+
+
+def wipe_cerg_note(results: dict, runs: list[Run]) -> str:
+    """Why the CERG's scripted wipe does not finish, with the forces these runs measured."""
+    forces = [result["summary"]["max_contact_force"] for run in runs if run.task == "Wiping" and run.controller == "CERG"
+              and run.key in results for result in results[run.key].values()]
+    if not forces:
+        return ""
+    return (f"  The CERG certifies the wrist torque limits in contact too (docs/contact.md), which caps the energy in "
+            f"contact at E_c of about 11 mJ whatever E_max (0.25, 0.5 or 1 J); a marker is wiped only under at least "
+            f"5 N, and with most of that energy spent on the PD's lag behind the moving reference the pad pressed "
+            f"with at most {max(forces):.3g} N in these runs. The paper's governor does not certify the hard limits "
+            f"in contact.")
+
+
+def table_notes(rows: list[dict], results: dict | None = None, runs: list[Run] | None = None) -> str:
     notes = []
     for row in rows:
         if row["rates"] is None:
@@ -319,6 +386,9 @@ def table_notes(rows: list[dict]) -> str:
         elif row["disagreements"]:
             notes.append(f"* {row['task']}, {row['controller']}: measured {', '.join(row['disagreements'])} "
                          f"differs from the paper (rates {', '.join(f'{r:.2f}' for r in row['rates'])}).")
+            explain = {("Pushing", "Impedance"): push_impedance_note, ("Wiping", "CERG"): wipe_cerg_note}
+            if (row["task"], row["controller"]) in explain and results is not None:
+                notes[-1] += "\n" + explain[(row["task"], row["controller"])](results, runs)
     return "\n".join(notes) if notes else "Every cell agrees with the paper."
 
 
@@ -332,7 +402,7 @@ def write_report(out_dir: str | Path = "reports", quick: bool = False, progress=
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     started = time.time()
     runs = suite()
-    episodes = 1 if quick else 3
+    episodes = 1 if quick else EPISODES_PER_START
     jobs = len(two_link_experiment.CASES) + sum(len(run.starts) for run in runs) + 1
     bar = tqdm(total=jobs, desc="report", unit="run", disable=progress is not None)
 
@@ -344,8 +414,8 @@ def write_report(out_dir: str | Path = "reports", quick: bool = False, progress=
 
     staging = Path(tempfile.mkdtemp(prefix=".report-", dir=out_dir.parent))
     try:
-        two_link = two_link_experiment.run_all(steps=1500 if quick else two_link_experiment.STEPS,
-                                               progress=lambda n: step(f"two-link {n}"))
+        # the whole horizon in --quick too: cut short, v has not settled and the steady force is not eq. 20's
+        two_link = two_link_experiment.run_all(steps=two_link_experiment.STEPS, progress=lambda n: step(f"two-link {n}"))
         two_link_experiment.plot(two_link, staging)
         if use_ray:
             from cerg_gym.training.distributed import RayPool
@@ -381,7 +451,7 @@ def write_report(out_dir: str | Path = "reports", quick: bool = False, progress=
             "",
             table,
             "",
-            table_notes(rows),
+            table_notes(rows, panda, runs),
             "",
             "## Every run",
             "",

@@ -144,7 +144,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--governor", action="append", default=None, metavar="KEY=VALUE",
                         help="a GovernorConfig field over the task's defaults, e.g. margin=0 (repeatable)")
     parser.add_argument("--start", action="append", default=None,
-                        help="a reset option start (repeatable; paper, distant, nominal); default each task's all")
+                        help="a reset option start (repeatable; nominal, distant); default each task's all")
     parser.add_argument("--filter", choices=FILTERS, default="cerg", help="cerg (default) or none (the bare env)")
     parser.add_argument("--replay", default=None, metavar="RECIPE.json",
                         help="replay recipes (a recipe, a list of recipes or of {'recipe': ...}, or a counterexamples file) "
