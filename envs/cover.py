@@ -9,7 +9,7 @@ from typing import Mapping, Sequence
 import mujoco
 import numpy as np
 
-from cerg_gym.constraints import SphereBox, SphereHalfSpace
+from cerg_gym.constraints import SphereHalfSpace
 from cerg_gym.errors import ConfigError
 from cerg_gym.robot import PointRef
 
@@ -21,6 +21,8 @@ ARM_BODIES = ("panda_link2", "panda_link3", "panda_link4", "panda_link5", "panda
 CAPSULE_SPACING = 4.0
 # Slack [m] added to every radius: the spheres hold their points to rounding, whatever the arithmetic
 RADIUS_SLACK = 1e-9
+
+
 def _rotation(quaternion: np.ndarray) -> np.ndarray:
     matrix = np.empty(9)
     mujoco.mju_quat2Mat(matrix, quaternion)
