@@ -266,7 +266,7 @@ def test_an_exception_mid_way_leaves_no_report_files(tmp_path, monkeypatch):
         (Path(staging) / "two_link_paths.png").write_bytes(b"half a figure")
         raise RuntimeError("interrupted while plotting")
 
-    monkeypatch.setattr(two_link_experiment, "run_all", lambda steps, progress=None: {})
+    monkeypatch.setattr(report, "run_jobs", lambda *args, **kwargs: ({}, {}))  # no episodes: straight to the figures
     monkeypatch.setattr(two_link_experiment, "plot", plot)
     fresh = tmp_path / "fresh"
     with pytest.raises(RuntimeError, match="interrupted"):

@@ -69,3 +69,27 @@ def test_the_backend_is_chosen_only_when_unset_and_headless():
         before = dict(environ)
         assert choose_gl_backend(environ, platform, imported) is None
         assert environ == before
+
+
+def test_the_reports_runs_over_processes_are_those_in_one():
+    """``--workers``: the same episodes, whichever process runs them (each is seeded)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from cerg_gym.training.report import run_suite
+
+    runs = [Run("push_erg", "Pushing", "ERG", "cerg_gym/PandaPush-v0", "erg", starts=("nominal", "distant"))]
+    here = run_suite(runs, 1, lambda label: None)
+    with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn")) as pool:
+        spread = run_suite(runs, 1, lambda label: None, pool)
+    for start in ("nominal", "distant"):
+        assert spread["push_erg"][start]["episodes"] == here["push_erg"][start]["episodes"]
+
+
+@pytest.mark.parametrize("workers", [0, 1.5, True])
+def test_a_report_refuses_a_bad_worker_count(workers, tmp_path):
+    from cerg_gym.errors import ConfigError
+    from cerg_gym.training.report import write_report
+
+    with pytest.raises(ConfigError, match="workers"):
+        write_report(tmp_path / "report", quick=True, workers=workers)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from cerg_gym.errors import ConfigError, InputError
@@ -28,8 +29,10 @@ def _parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True)
 
     report = commands.add_parser("report", help="run the paper's experiments and write the safety report")
-    report.add_argument("--quick", action="store_true", help="fewer and shorter episodes (about 2 minutes)")
+    report.add_argument("--quick", action="store_true", help="one episode per run and start (about 2 minutes)")
     report.add_argument("--out", default="reports", help="output directory (default: reports)")
+    report.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                        help="processes running the report's episodes (default: this machine's CPUs; the same results)")
     add_ray_arguments(report)
 
     train = commands.add_parser("train", help="train a PPO or SAC agent on a (filtered) task")
@@ -100,7 +103,7 @@ def _run(args) -> int:
     if args.command == "report":
         from cerg_gym.training.report import write_report
 
-        write_report(args.out, quick=args.quick, use_ray=args.ray, ray_address=args.address)
+        write_report(args.out, quick=args.quick, use_ray=args.ray, ray_address=args.address, workers=args.workers)
     elif args.command == "train":
         from cerg_gym.training.train import train
 

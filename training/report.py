@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cerg_gym.errors import ConfigError
 from cerg_gym.training import two_link_experiment
 from cerg_gym.training.evaluate import evaluate
 
@@ -82,21 +83,42 @@ def _evaluate_job(job: tuple) -> dict:
                     env_kwargs=env_kwargs, keep_records=True)
 
 
+def _report_job(job: tuple) -> object:
+    """One job of the report in a worker: ``("two-link", case)`` (the whole horizon: cut short, ``v`` has not
+    settled and the steady force is not eq. 20's) or ``("panda", evaluate job)``."""
+    kind, what = job
+    if kind == "two-link":
+        controller, filter = two_link_experiment.CASES[what]
+        return two_link_experiment.run_case(controller, filter, steps=two_link_experiment.STEPS)
+    return _evaluate_job(what)
+
+
+def run_jobs(runs: list[Run], episodes: int, progress, pool=None, two_link: bool = True) -> tuple[dict, dict]:
+    """The two-link cases (with ``two_link``; as ``two_link_experiment.run_all`` returns them) and every Panda
+    run from each of its starts (``{key: {start: evaluate(...)}}``); with ``pool`` (anything with ``map``: a
+    process pool, a :class:`~cerg_gym.training.distributed.RayPool`) as its jobs, the longest first, with the
+    same results. ``progress(label)`` is called as each job's result comes in."""
+    cases = sorted(two_link_experiment.CASES, key=lambda name: name != "cerg_end_effector") if two_link else []
+    panda_jobs = [(run, start) for run in runs for start in run.starts]
+    jobs = [("two-link", name) for name in cases] + [
+        ("panda", (run.env_id, run.filter, episodes, start, run.env_kwargs)) for run, start in panda_jobs]
+    labels = [f"two-link {name}" for name in cases] + [f"{run.key} ({start})" for run, start in panda_jobs]
+    outcomes = (pool.map if pool is not None else map)(_report_job, jobs)
+    two_link, panda = {}, {run.key: {} for run in runs}
+    for index, (label, outcome) in enumerate(zip(labels, outcomes)):
+        progress(label)
+        if index < len(cases):
+            two_link[cases[index]] = outcome
+        else:
+            run, start = panda_jobs[index - len(cases)]
+            panda[run.key][start] = outcome
+    return {name: two_link[name] for name in two_link_experiment.CASES if name in two_link}, panda
+
+
 def run_suite(runs: list[Run], episodes: int, progress, pool=None) -> dict:
     """Evaluate every run from each of its starts; returns ``{key: {start: evaluate(...)}}``. With ``pool``
-    (a :class:`cerg_gym.training.distributed.RayPool`) the evaluations run as its tasks, the same results."""
-    jobs = [(run, start) for run in runs for start in run.starts]
-    results = {run.key: {} for run in runs}
-    if pool is None:
-        for run, start in jobs:
-            progress(f"{run.key} ({start})")
-            results[run.key][start] = _evaluate_job((run.env_id, run.filter, episodes, start, run.env_kwargs))
-        return results
-    outcomes = pool.map(_evaluate_job, [(run.env_id, run.filter, episodes, start, run.env_kwargs) for run, start in jobs])
-    for (run, start), outcome in zip(jobs, outcomes):
-        progress(f"{run.key} ({start})")
-        results[run.key][start] = outcome
-    return results
+    the evaluations run as its jobs, the same results (:func:`run_jobs` without the two-link cases)."""
+    return run_jobs(runs, episodes, progress, pool, two_link=False)[1]
 
 
 def _episodes(results: dict, runs: list[Run], task: str, controller: str) -> list[dict]:
@@ -393,9 +415,12 @@ def table_notes(rows: list[dict], results: dict | None = None, runs: list[Run] |
 
 
 def write_report(out_dir: str | Path = "reports", quick: bool = False, progress=None, use_ray: bool = False,
-                 ray_address: str | None = None) -> Path:
-    """Run the suite and write the report into ``out_dir``; returns the path of ``report.md``. ``use_ray``: the
-    Panda runs as Ray tasks (a local Ray, or the cluster at ``ray_address``)."""
+                 ray_address: str | None = None, workers: int = 1) -> Path:
+    """Run the suite and write the report into ``out_dir``; returns the path of ``report.md``. The runs (each
+    independent and seeded, so the same results however they are spread) run over ``workers`` processes, or
+    with ``use_ray`` as Ray tasks (a local Ray, or the cluster at ``ray_address``)."""
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ConfigError(f"workers must be an integer >= 1, got {workers!r}")
     from tqdm import tqdm
 
     out_dir = Path(out_dir)
@@ -414,16 +439,21 @@ def write_report(out_dir: str | Path = "reports", quick: bool = False, progress=
 
     staging = Path(tempfile.mkdtemp(prefix=".report-", dir=out_dir.parent))
     try:
-        # the whole horizon in --quick too: cut short, v has not settled and the steady force is not eq. 20's
-        two_link = two_link_experiment.run_all(steps=two_link_experiment.STEPS, progress=lambda n: step(f"two-link {n}"))
-        two_link_experiment.plot(two_link, staging)
         if use_ray:
             from cerg_gym.training.distributed import RayPool
 
             with RayPool(ray_address) as pool:
-                panda = run_suite(runs, episodes, step, pool)
+                two_link, panda = run_jobs(runs, episodes, step, pool)
+        elif workers > 1:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            # spawn: a fresh interpreter per worker (forking a process that has loaded MuJoCo and numba is not safe)
+            with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+                two_link, panda = run_jobs(runs, episodes, step, pool)
         else:
-            panda = run_suite(runs, episodes, step)
+            two_link, panda = run_jobs(runs, episodes, step)
+        two_link_experiment.plot(two_link, staging)
         step("figures")
         figures = plot_panda(panda, runs, staging) + [plot_paths(panda, runs, staging)] + render_frames(staging)
         table, rows = table_one(panda, runs)
