@@ -58,8 +58,9 @@ def _exact_jit(function):
 
 
 @_exact_jit
-def _box_distance(x, y, z, centre, axes, half):  # pragma: no cover - compiled
-    """``constraints.box.box_signed_distance`` of the point ``(x, y, z)``, its operations in its order."""
+def _box_parts(x, y, z, centre, axes, half):  # pragma: no cover - compiled
+    """``constraints.box.box_signed_distance``'s two parts for the point ``(x, y, z)``, its operations in its
+    order: the squared distance outside the box (0 inside) and the largest ``d_j`` (negative inside)."""
     x, y, z = x - centre[0], y - centre[1], z - centre[2]
     d0 = abs(x * axes[0, 0] + y * axes[0, 1] + z * axes[0, 2]) - half[0]
     d1 = abs(x * axes[1, 0] + y * axes[1, 1] + z * axes[1, 2]) - half[1]
@@ -69,7 +70,14 @@ def _box_distance(x, y, z, centre, axes, half):  # pragma: no cover - compiled
     e2 = d2 if d2 > 0.0 else 0.0
     largest = d0 if d0 > d1 else d1
     largest = largest if largest > d2 else d2
-    return np.sqrt(e0 * e0 + e1 * e1 + e2 * e2) + (largest if largest < 0.0 else 0.0)
+    return e0 * e0 + e1 * e1 + e2 * e2, largest
+
+
+@_exact_jit
+def _box_distance(x, y, z, centre, axes, half):  # pragma: no cover - compiled
+    """``constraints.box.box_signed_distance`` of the point ``(x, y, z)``."""
+    squared, largest = _box_parts(x, y, z, centre, axes, half)
+    return np.sqrt(squared) + (largest if largest < 0.0 else 0.0)
 
 
 @_exact_jit
@@ -159,24 +167,13 @@ def _candidates(kinds, scales, extremes, v, gravity_v, table, block, point_index
                     column = point_index[p]
                     nearest_outside, deepest_inside = np.inf, np.inf
                     for sample in range(block.shape[0]):
-                        x = block[sample, column, 0] - centre[0]
-                        y = block[sample, column, 1] - centre[1]
-                        z = block[sample, column, 2] - centre[2]
-                        d0 = abs(x * axes[0, 0] + y * axes[0, 1] + z * axes[0, 2]) - half[0]
-                        d1 = abs(x * axes[1, 0] + y * axes[1, 1] + z * axes[1, 2]) - half[1]
-                        d2 = abs(x * axes[2, 0] + y * axes[2, 1] + z * axes[2, 2]) - half[2]
-                        e0 = d0 if d0 > 0.0 else 0.0
-                        e1 = d1 if d1 > 0.0 else 0.0
-                        e2 = d2 if d2 > 0.0 else 0.0
-                        squared = e0 * e0 + e1 * e1 + e2 * e2
+                        squared, largest = _box_parts(block[sample, column, 0], block[sample, column, 1],
+                                                      block[sample, column, 2], centre, axes, half)
                         if squared > 0.0:
                             if squared < nearest_outside:
                                 nearest_outside = squared
-                        else:
-                            largest = d0 if d0 > d1 else d1
-                            largest = largest if largest > d2 else d2
-                            if largest < deepest_inside:
-                                deepest_inside = largest
+                        elif largest < deepest_inside:
+                            deepest_inside = largest
                     if deepest_inside < np.inf:
                         distance = deepest_inside if deepest_inside < 0.0 else 0.0
                     else:
