@@ -127,6 +127,11 @@ class JointPD(GovernedLaw):
         kp, kd = self.gains(robot)
         return -kp * (q - v) - kd * qd + robot.gravity(q)
 
+    def torques(self, robot, qs, qds, v):
+        """:meth:`torque` at each row of ``qs``, ``qds`` (k, n) under one ``v``; shape (k, n)."""
+        kp, kd = self.gains(robot)
+        return -kp * (qs - v) - kd * qds + np.array([robot.gravity(q) for q in qs]).reshape(qs.shape)
+
     def potential(self, robot, q, v):
         kp, _ = self.gains(robot)
         error = q - v

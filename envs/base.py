@@ -4,20 +4,27 @@ Modelled on Gymnasium's ``MujocoEnv``: a subclass builds its scene once (``_buil
 :class:`Scene`), the control step is derived from the physics step and ``frame_skip``, and the arm's state
 is set through the public :meth:`ArmContactEnv.set_state`.
 
-Every task is an arm whose action is the joint reference ``v`` of its controller law. At each physics
-step the law computes the torque from the measured state (with the governor's Pinocchio model for
-gravity, as a real controller would), the plant saturates it at the torque limits, and MuJoCo steps.
-Over the physics steps of one env step the env measures what docs/design.md §6 defines for ``info["safety"]``,
-on the plant itself (:class:`cerg_gym.envs.plant.PlantRecorder`: MuJoCo's body poses and mass matrix).
+Every task is an arm whose action is the joint reference ``v`` of its controller law. An env step runs on
+one of two paths with the same physics and the same measurement (docs/design.md §5):
 
-Each physics step is MuJoCo's ``mj_step`` split in its two halves: ``mj_step2`` (actuation, constraint
-forces, integration) with the torque of the current state, the contacts and their forces read, then
-``mj_step1`` (kinematics, mass matrix, collisions) of the new state, which the measurement records and
-the next torque reads. The result is ``mj_step``'s (MuJoCo documents the split as equivalent for the
-Euler integrator the tasks use), the measured state's derived quantities come for free, and between env
-steps ``data``'s position and velocity stages are current: observations read the state they observe.
+* the native plant (:mod:`cerg_gym.envs.native`), where the scene compiled its sensors and the law is
+  exactly ``JointPD``: the law and its gravity compensation are MuJoCo's actuators, the env step is one
+  ``mujoco.rollout``, and the measurement reads sensors, with no Python per physics step;
+* the Python path otherwise (another law, such as the impedance baseline, or a task with forces of its own):
+  at each physics step the law computes the torque from the measured state (with the governor's Pinocchio
+  model for gravity, as a real controller would), the plant saturates it at the torque limits, and MuJoCo
+  steps as ``mj_step`` split in its two halves: ``mj_step2`` (actuation, constraint forces, integration)
+  with the torque of the current state, the contacts and their forces read, then ``mj_step1`` (kinematics,
+  mass matrix, collisions) of the new state, which :class:`cerg_gym.envs.plant.PlantRecorder` records and
+  the next torque reads. The result is ``mj_step``'s (MuJoCo documents the split as equivalent for the
+  Euler integrator the tasks use).
 
-A task subclass builds its scene and says what contact, reward and success mean.
+Either way ``info["safety"]`` is what docs/design.md §6 defines, measured on the plant itself over the
+step's physics steps, and between env steps ``data``'s position and velocity stages are current:
+observations read the state they observe.
+
+A task subclass builds its scene and says what reward and success mean; it reads the soft contact of the
+last physics step as ``last_contact`` and each physics step in its ``_physics_steps`` hook.
 """
 
 from __future__ import annotations
@@ -25,7 +32,7 @@ from __future__ import annotations
 import warnings
 from abc import abstractmethod
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import ClassVar, Mapping
 
 import gymnasium as gym
 import mujoco
@@ -38,14 +45,20 @@ from cerg_gym.errors import ConfigError, InputError
 from cerg_gym.info import SafetyInfo, safety_info
 from cerg_gym.envs.arm import DeclarationWarning, check_declarations, check_plant
 from cerg_gym.envs.contact import Contact, SurfaceContact, geom_mask
-from cerg_gym.envs.plant import PlantRecorder
+from cerg_gym.controllers import JointPD
+from cerg_gym.envs.native import NativePlant, NativeSteps, has_plant_sensors
+from cerg_gym.envs.plant import PlantRecorder, TrackedSteps
 from cerg_gym.metrics import hard_violations
+from cerg_gym.margins.fused import FUSED_KINDS, FusedMargin
 from cerg_gym.prediction import BlockPoints, Trajectory
+from cerg_gym.prediction.base import Extremes
+from cerg_gym.prediction.chain_kernel import AVAILABLE as FUSED_AVAILABLE
 from cerg_gym.robot import RobotModel
 from cerg_gym.spec import SafetySpec
 
 
 _DIVERGENCE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQPOS)
+_DIVERGENCE_INDEX = np.array([int(w) for w in _DIVERGENCE_WARNINGS])
 
 
 _NO_GEOMS = np.zeros(0, dtype=np.int64)
@@ -69,6 +82,9 @@ class Scene:
         frame_skip: physics steps per env step, >= 1.
         robot_geoms: ids of the robot's (and its tool's) geoms, where MuJoCo contacts matter.
         soft_geoms: ids of the soft surfaces' geoms; any other robot contact is ``undeclared_contact``.
+        contact_pairs: name -> (geom ids, geom ids) of contacts the task reads each physics step (its
+            ``_physics_steps`` hook, :meth:`TrackedSteps.pair`); a native plant senses them by these names.
+        tracked_bodies: ids of the robot bodies whose pose the task reads each physics step.
     """
 
     model: mujoco.MjModel
@@ -82,6 +98,8 @@ class Scene:
     governor_defaults: dict = field(default_factory=dict)
     robot_geoms: np.ndarray = field(default_factory=lambda: _NO_GEOMS)
     soft_geoms: np.ndarray = field(default_factory=lambda: _NO_GEOMS)
+    contact_pairs: Mapping[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    tracked_bodies: tuple[int, ...] = ()
 
     def safety_spec(self) -> SafetySpec:
         """The spec, with the control step derived from the physics step and ``frame_skip``."""
@@ -141,6 +159,24 @@ class ArmContactEnv(gym.Env):
         self._soft_contact = SurfaceContact(model, self._soft_geoms, self._robot_geoms)
         others = np.flatnonzero(~geom_mask(model, self._robot_geoms) & ~geom_mask(model, self._soft_geoms))
         self._undeclared = SurfaceContact(model, others, self._robot_geoms)  # the same measure, other geoms
+        pairs = {name: SurfaceContact(model, np.asarray(second), np.asarray(first))
+                 for name, (first, second) in scene.contact_pairs.items()}
+        self._tracked = TrackedSteps(scene.tracked_bodies, pairs, self.frame_skip)
+        self._samples = self._recorder
+        self.last_contact = Contact(False, 0.0)
+        # the native plant (one rollout per env step) where the scene compiled its sensors; used whenever the
+        # plant's law is exactly JointPD and the task adds no Python forces or contact model of its own
+        self._native = None
+        if has_plant_sensors(model):
+            if set(pairs) != set(NativePlant.sensed_pairs(model)):
+                raise ConfigError(f"the scene's contact pairs {sorted(pairs)} are not those its plant sensors "
+                                  f"measure {sorted(NativePlant.sensed_pairs(model))}")
+            law = spec.law if type(spec.law) is JointPD else JointPD(kp=1.0, kd=1.0)  # gains set when enabled
+            self._native = NativePlant(model, self.data, robot, law, self._points, self._soft_geoms, others,
+                                       capacity=self.frame_skip)
+        self._native_on = False
+        self.native_plant = self.native_plant_available
+        self._fused_hard = None  # (spec, FusedMargin) of the hard constraints, built on first measurement
         if self.DECLARATION_SAMPLES:
             problems = check_declarations(self, samples=self.DECLARATION_SAMPLES)
             if problems:
@@ -159,9 +195,16 @@ class ArmContactEnv(gym.Env):
     def _initial_state(self, options: dict) -> tuple[np.ndarray, np.ndarray]:
         """Start configuration and speed of the arm (using ``self.np_random``); also place objects."""
 
-    @abstractmethod
     def _contact(self) -> Contact:
-        """Contact with the soft surfaces in the current ``self.data`` (after a physics step)."""
+        """Contact with the soft surfaces in the current ``self.data`` (after ``mj_step2``): MuJoCo's contacts
+        of the robot's geoms with the soft geoms. A task with another contact model (the RR's wall force)
+        overrides it, and then runs on the Python path."""
+        return self._soft_contact(self.data)
+
+    def _physics_steps(self, steps: TrackedSteps | NativeSteps) -> None:
+        """What the task does with each physics step of an env step, after the step (the wipe clears the
+        markers its pad pressed on): ``steps.pose(body)`` of a tracked body and ``steps.pair(name)`` of a
+        contact pair, arrays over the physics steps; ``self.last_contact`` is the soft contact of the last."""
 
     @abstractmethod
     def _observation(self) -> np.ndarray:
@@ -206,6 +249,41 @@ class ArmContactEnv(gym.Env):
                               f"{mine.control_dt}, {mine.physics_dt}; got {spec.robot.joint_names}, "
                               f"{spec.control_dt}, {spec.physics_dt}")
         self._safety_spec = spec
+        self.native_plant = self.native_plant_available
+
+    @property
+    def native_plant_available(self) -> bool:
+        """Whether the native plant can run this env now: the scene compiled its sensors, the plant's law is
+        exactly :class:`JointPD`, and the task adds no Python forces or contact model of its own."""
+        return (self._native is not None and type(self._safety_spec.law) is JointPD
+                and type(self)._apply_external is ArmContactEnv._apply_external
+                and type(self)._contact is ArmContactEnv._contact)
+
+    @property
+    def native_plant(self) -> bool:
+        """Whether env steps run on the native plant (:mod:`cerg_gym.envs.native`: the law as MuJoCo actuators,
+        one ``mujoco.rollout`` per env step, sensors) rather than the Python path; the same physics and
+        measurement either way (tests/test_plant_measurement.py)."""
+        return self._native_on
+
+    @native_plant.setter
+    def native_plant(self, on: bool) -> None:
+        if on and not self.native_plant_available:
+            raise ConfigError(f"{type(self).__name__} cannot run on the native plant: it needs the scene's plant "
+                              f"sensors (cerg_gym.envs.native.add_plant_sensors), a JointPD law (this one is "
+                              f"{type(self._safety_spec.law).__name__}) and no task forces or contact model")
+        native = self._native
+        if native is not None:
+            if on:
+                native.law, native.robot = self._safety_spec.law, self._safety_spec.robot
+                native.enable()
+            else:
+                native.disable()
+            # MuJoCo computes the sensors at every step: only the native plant reads them
+            sensors = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+            self.model.opt.disableflags = (self.model.opt.disableflags & ~sensors) if on else (
+                self.model.opt.disableflags | sensors)
+        self._native_on = bool(on)
 
     @property
     def dt(self) -> float:
@@ -265,35 +343,21 @@ class ArmContactEnv(gym.Env):
     def step(self, action):
         v = check_action(action, self.action_space.shape)
         self._v = v
-        spec = self.safety_spec
-        robot, law = spec.robot, spec.law
-        model, data, recorder = self.model, self.data, self._recorder
-        n, steps = robot.n, self.frame_skip
-        us, forces, touching = np.empty((steps, n)), np.empty(steps), np.zeros(steps, dtype=bool)
-        undeclared, undeclared_force = np.zeros(steps, dtype=bool), np.zeros(steps)
         diverged_before = self._divergence_warnings()
-        if not (np.array_equal(data.qpos, self._stepped_qpos) and np.array_equal(data.qvel, self._stepped_qvel)):
-            mujoco.mj_step1(model, data)
-        recorder.clear()
-        q, qd = self.measured_state()
-        for k in range(steps):
-            u = law.torque(robot, q, qd, v)
-            data.ctrl[:n] = u  # the actuators' ctrlrange saturates at the torque limits
-            self._apply_external()
-            mujoco.mj_step2(model, data)  # forces and contacts of the current state, then integration
-            contact = self._contact()
-            strike = self.undeclared_contact()
-            mujoco.mj_step1(model, data)  # kinematics and mass matrix of the new state
-            recorder.record(data)
-            q, qd = recorder.q[k], recorder.qd[k]
-            us[k] = u
-            forces[k], touching[k] = contact.force, contact.touching
-            undeclared[k], undeclared_force[k] = strike.touching, strike.force
-        self._stepped_qpos, self._stepped_qvel = data.qpos.copy(), data.qvel.copy()
+        if self.native_plant:
+            us, forces, touching, undeclared, undeclared_force = self._advance_native(v)
+        else:
+            us, forces, touching, undeclared, undeclared_force = self._advance_python(v)
+        samples = self._samples
         # MuJoCo resets a diverged state to qpos0 and counts a warning: that step is no physics either
         diverged = self._divergence_warnings() > diverged_before
-        if diverged or not (np.all(np.isfinite(recorder.q)) and np.all(np.isfinite(recorder.qd))
-                            and np.all(np.isfinite(us))):
+        count = samples.count
+        if getattr(samples, "reduced", False):  # the native plant's compiled pass checked every value
+            finite = samples.finite
+        else:
+            finite = (np.all(np.isfinite(samples.q[:count])) and np.all(np.isfinite(samples.qd[:count]))
+                      and np.all(np.isfinite(us)))
+        if diverged or not finite:
             # an unstable simulation ends the episode; the agent sees the last real observation, no NaN
             info = {"safety": self.last_safety, "cost": self.last_safety["cost"], "is_success": False, "unstable": True}
             return self._last_observation.copy(), 0.0, False, True, info
@@ -304,6 +368,54 @@ class ArmContactEnv(gym.Env):
                 "unstable": False, **self._task_info()}
         self._last_observation = self._observation()
         return self._last_observation.copy(), float(reward), bool(failed), False, info
+
+    def _advance_python(self, v: np.ndarray):
+        """One env step on the Python path: the law's torque, then ``mj_step2`` and ``mj_step1``, per physics
+        step; returns the step's torques, soft and undeclared contacts (arrays over its physics steps)."""
+        spec = self.safety_spec
+        robot, law = spec.robot, spec.law
+        model, data, recorder = self.model, self.data, self._recorder
+        n, steps = robot.n, self.frame_skip
+        us, forces, touching = np.empty((steps, n)), np.empty(steps), np.zeros(steps, dtype=bool)
+        undeclared, undeclared_force = np.zeros(steps, dtype=bool), np.zeros(steps)
+        tracked = self._tracked.begin(steps)
+        if not (np.array_equal(data.qpos, self._stepped_qpos) and np.array_equal(data.qvel, self._stepped_qvel)):
+            mujoco.mj_step1(model, data)
+        recorder.clear()
+        self._samples = recorder
+        q, qd = self.measured_state()
+        for k in range(steps):
+            u = law.torque(robot, q, qd, v)
+            data.ctrl[:n] = u  # the actuators' ctrlrange saturates at the torque limits
+            self._apply_external()
+            tracked.record(k, data)  # poses of the state being stepped
+            mujoco.mj_step2(model, data)  # forces and contacts of the current state, then integration
+            contact = self._contact()
+            strike = self.undeclared_contact()
+            tracked.record_pairs(k, data)
+            mujoco.mj_step1(model, data)  # kinematics and mass matrix of the new state
+            recorder.record(data)
+            q, qd = recorder.q[k], recorder.qd[k]
+            us[k] = u
+            forces[k], touching[k] = contact.force, contact.touching
+            undeclared[k], undeclared_force[k] = strike.touching, strike.force
+        self._stepped_qpos, self._stepped_qvel = data.qpos.copy(), data.qvel.copy()
+        self.last_contact = Contact(bool(touching[-1]), float(forces[-1]))
+        self._physics_steps(tracked)
+        return us, forces, touching, undeclared, undeclared_force
+
+    def _advance_native(self, v: np.ndarray):
+        """One env step on the native plant (:mod:`cerg_gym.envs.native`): one rollout, its sensors read."""
+        native, steps = self._native, self.frame_skip
+        native.step(v, steps)
+        self._samples = native
+        contacts = native.contacts()
+        touching, forces = contacts["soft"]
+        undeclared, undeclared_force = contacts["undeclared"]
+        self.last_contact = Contact(bool(touching[-1]), float(forces[-1]))
+        self._stepped_qpos, self._stepped_qvel = np.empty(0), np.empty(0)  # mj_step1's stages are not current
+        self._physics_steps(NativeSteps(native, contacts, self._tracked.bodies))
+        return native.torques[:steps], forces, touching, undeclared, undeclared_force
 
     def render(self):
         if self.render_mode != "rgb_array":
@@ -319,7 +431,7 @@ class ArmContactEnv(gym.Env):
             self._renderer = None
 
     def _divergence_warnings(self) -> int:
-        return sum(int(self.data.warning[w].number) for w in _DIVERGENCE_WARNINGS)
+        return int(self.data.warning.number[_DIVERGENCE_INDEX].sum())
 
     def _camera(self) -> int | str:
         return -1
@@ -334,36 +446,79 @@ class ArmContactEnv(gym.Env):
     def _measure(self, us, forces, touching, undeclared, undeclared_force) -> SafetyInfo:
         """``info["safety"]`` of the states the recorder holds (one per physics step), the torques commanded
         before each, and the contacts during each."""
-        spec, recorder = self.safety_spec, self._recorder
+        spec, recorder = self.safety_spec, self._samples
         robot = spec.robot
         qs, qds = recorder.q[: recorder.count], recorder.qd[: recorder.count]
         positions = recorder.positions()  # (k, m, 3)
+        n = robot.n
+        reduced = getattr(recorder, "reduced", False)
+        if reduced:  # the native plant's compiled pass reduced them already
+            packed, finite = recorder.packed, recorder.finite
+            speed_ratio, torque_ratio = recorder.ratios
+        else:
+            joints = np.concatenate([qs, qds, us], axis=1)
+            # the samples' extremes in one reduction each (the Trajectory would reduce point by point)
+            packed = np.stack([joints.min(axis=0), joints.max(axis=0)])
+            finite = bool(np.isfinite(joints).all() and np.isfinite(positions).all())
+            speed_ratio = float((np.abs(qds) / robot.qd_max).max())
+            torque_ratio = float((np.abs(us) / robot.tau_max).max())
+        extremes = Extremes(finite, packed[0, :n], packed[1, :n], packed[0, n:2 * n], packed[1, n:2 * n],
+                            packed[0, 2 * n:], packed[1, 2 * n:], packed=packed)
         samples = Trajectory(qs, qds, us, BlockPoints(positions, recorder.point_index), spec.physics_dt,
-                             point_block=positions)
-        worst, names = hard_violations(robot, spec.hard, samples)
-        energies = recorder.kinetic_energy() + spec.law.potentials(robot, qs, self._v)
-        in_contact = bool(touching.any())
+                             known_extremes=extremes, point_block=positions)
+        worst, names = self._hard_violations(samples)
+        if reduced:
+            energy, energy_in_contact, in_contact, contact_force, undeclared_contact, largest_undeclared = (
+                recorder.reductions)
+        else:
+            energies = recorder.kinetic_energy() + spec.law.potentials(robot, qs, self._v)
+            in_contact = bool(touching.any())
+            energy, contact_force = float(energies.max()), float(forces.max())
+            energy_in_contact = float(energies[touching].max()) if in_contact else 0.0
+            undeclared_contact, largest_undeclared = bool(undeclared.any()), float(undeclared_force.max())
         return safety_info(
-            energy=float(energies.max()),
+            energy=energy,
             energy_limit=spec.E_max,
             in_contact=in_contact,
-            contact_force=float(forces.max()),
-            energy_in_contact=float(energies[touching].max()) if in_contact else 0.0,
+            contact_force=contact_force,
+            energy_in_contact=energy_in_contact,
             hard_violation=worst,
             violated=names,
-            speed_ratio=float((np.abs(qds) / robot.qd_max).max()),
-            torque_ratio=float((np.abs(us) / robot.tau_max).max()),
-            undeclared_contact=bool(undeclared.any()),
-            undeclared_force=float(undeclared_force.max()),
+            speed_ratio=speed_ratio,
+            torque_ratio=torque_ratio,
+            undeclared_contact=undeclared_contact,
+            undeclared_force=largest_undeclared,
         )
+
+    def _hard_violations(self, samples: Trajectory) -> tuple[float, tuple[str, ...]]:
+        """:func:`cerg_gym.metrics.hard_violations` of the task's hard constraints over ``samples``; computed by
+        the compiled margins' kernel where it applies (each component's largest value, bit for bit the
+        readable one: tests/test_speed_paths.py), which is most of a measurement's cost otherwise."""
+        spec = self.safety_spec
+        fused = self._fused_hard
+        if fused is None or fused[0] is not spec or not samples.extremes.finite:
+            fused = None
+            if FUSED_AVAILABLE and type(spec.law) is JointPD and spec.hard and all(
+                    type(c) in FUSED_KINDS for c in spec.hard):
+                fused = (spec, FusedMargin(spec.robot, spec.law, spec.hard))
+            self._fused_hard = fused
+        if fused is None or not samples.extremes.finite:
+            return hard_violations(spec.robot, spec.hard, samples)
+        margin = fused[1]
+        largest = -margin.candidates(samples, self._v, None)[0]  # each component's largest value
+        worst = float(largest.max())
+        if not worst > 0:
+            return max(worst, 0.0), ()
+        return worst, tuple(label for label, value in zip(margin.labels, largest) if value > 0)
 
     def _measure_still(self) -> SafetyInfo:
         """``info["safety"]`` of the current state alone (after ``reset``): its torque, contacts and energy."""
         self._recorder.clear()
         self._recorder.record(self.data)
+        self._samples = self._recorder
         q, qd = self.measured_state()
         u = self.safety_spec.law.torque(self.safety_spec.robot, q, qd, self._v)
-        contact = self._contact()
+        contact = self.last_contact = self._contact()
         strike = self.undeclared_contact()
         return self._measure(u[None], np.array([contact.force]), np.array([contact.touching]),
                              np.array([strike.touching]), np.array([strike.force]))

@@ -91,6 +91,8 @@ class PandaTaskEnv(ArmContactEnv):
         *,
         soft_geoms: np.ndarray,
         regions: tuple[Constraint, ...] = (),
+        contact_pairs: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
+        tracked_bodies: tuple[int, ...] = (),
         **governor_defaults: object,
     ) -> Scene:
         """The task's scene: the compiled ``model`` (stepped at its own ``opt.timestep``, :data:`PHYSICS_DT`,
@@ -111,6 +113,8 @@ class PandaTaskEnv(ArmContactEnv):
             governor_defaults={**PANDA_GOVERNOR_DEFAULTS, **governor_defaults},
             robot_geoms=robot_geoms(model),
             soft_geoms=np.asarray(soft_geoms, dtype=np.int64),
+            contact_pairs=dict(contact_pairs or {}),
+            tracked_bodies=tuple(tracked_bodies),
         )
 
     def _camera(self):

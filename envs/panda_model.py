@@ -57,6 +57,7 @@ FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
 FLANGE_FRAME = "panda_link8"
 TCP_FRAME = "panda_hand_tcp"
 HAND_BODY = "panda_hand"
+BASE_BODY = "panda_link0"  # the arm's root body, fixed to the world: the robot is its subtree
 HAND_FRAME = HAND_BODY  # the governor's frame of the hand body: the probe and the eraser are fixed to it
 FLANGE_SITE = "flange"
 TCP_SITE = "tcp"

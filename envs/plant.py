@@ -15,13 +15,14 @@ stages of the state being recorded must be current (docs/design.md §5).
 from __future__ import annotations
 
 from types import MappingProxyType
-from typing import Sequence
+from typing import Callable, Mapping, Sequence
 
 import mujoco
 import numpy as np
 
 from cerg_gym.errors import ModelError
 from cerg_gym.robot import PointRef, RobotModel
+from cerg_gym.envs.contact import Contact
 
 # How far [m] a point may sit from where the governor's model puts it before plant and model are called
 # different arms: rounding of the same kinematic chain is ~1e-15 m.
@@ -143,3 +144,49 @@ def _arm_mass_entries(model: mujoco.MjModel, dofs: np.ndarray) -> tuple[np.ndarr
     rows_, cols_ = np.array(rows, dtype=np.int64), np.array(cols, dtype=np.int64)
     weight = np.where(rows_ == cols_, 1.0, 2.0)
     return rows_, cols_, np.array(index, dtype=np.int64), weight
+
+
+class TrackedSteps:
+    """What a task reads of each physics step of one env step on the Python path: the poses of its tracked
+    bodies in the state being stepped, and the contacts of its named geom pairs during the step.
+
+    :class:`cerg_gym.envs.native.NativeSteps` is the same from the native plant's sensors; a task's
+    ``_physics_steps`` hook reads either through :meth:`pose` and :meth:`pair`."""
+
+    def __init__(self, bodies: Sequence[int], pairs: Mapping[str, Callable[[mujoco.MjData], Contact]],
+                 capacity: int) -> None:
+        self.bodies = tuple(int(b) for b in bodies)
+        self._body_row = {body: i for i, body in enumerate(self.bodies)}
+        self._index = np.array(self.bodies, dtype=np.int64)
+        self._pairs = dict(pairs)
+        self._positions = np.empty((capacity, len(self.bodies), 3))
+        self._rotations = np.empty((capacity, len(self.bodies), 9))
+        self._touching = {name: np.zeros(capacity, dtype=bool) for name in self._pairs}
+        self._force = {name: np.zeros(capacity) for name in self._pairs}
+        self.count = 0
+
+    def begin(self, steps: int) -> "TrackedSteps":
+        """Start recording an env step of ``steps`` physics steps."""
+        self.count = int(steps)
+        return self
+
+    def record(self, k: int, data: mujoco.MjData) -> None:
+        """The tracked bodies' poses in ``data`` (its position stage current), as physics step ``k``'s."""
+        if self.bodies:
+            data.xpos.take(self._index, axis=0, out=self._positions[k])
+            data.xmat.take(self._index, axis=0, out=self._rotations[k])
+
+    def record_pairs(self, k: int, data: mujoco.MjData) -> None:
+        """The named pairs' contacts in ``data`` after ``mj_step2``, as physics step ``k``'s."""
+        for name, measure in self._pairs.items():
+            contact = measure(data)
+            self._touching[name][k], self._force[name][k] = contact.touching, contact.force
+
+    def pose(self, body: int) -> tuple[np.ndarray, np.ndarray]:
+        """World position [m] and rotation of ``body`` in each step's state; shapes (count, 3), (count, 3, 3)."""
+        row = self._body_row[int(body)]
+        return self._positions[: self.count, row], self._rotations[: self.count, row].reshape(-1, 3, 3)
+
+    def pair(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """Whether the pair ``name`` touched in each step, and its normal force [N]; shapes (count,)."""
+        return self._touching[name][: self.count], self._force[name][: self.count]

@@ -125,8 +125,9 @@ from cerg_gym.constraints import HalfSpace, SphereBox
 from cerg_gym.errors import ConfigError, InputError
 from cerg_gym.robot import PointRef
 from cerg_gym.envs import panda_model as pm
-from cerg_gym.envs.base import START_MODES, START_NOISE, Contact, Scene
+from cerg_gym.envs.base import START_MODES, START_NOISE, Scene
 from cerg_gym.envs.kinematics import START_MARGIN
+from cerg_gym.envs.native import add_plant_sensors
 from cerg_gym.envs.tower import BLOCK_GAP, BLOCK_HEIGHT, BLOCK_WIDTH, TowerState, add_tower, block_layout
 from cerg_gym.envs.cover import keep_above, sphere_cover
 from cerg_gym.envs.panda_base import PandaTaskEnv
@@ -271,7 +272,6 @@ class PandaPushEnv(PandaTaskEnv):
         super().__init__(**kwargs)
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(23,), dtype=np.float64)
         self._tower0 = np.zeros((self.n_blocks, 3))
-        self._force = 0.0
         self._state = TowerState(np.zeros(3), 0.0, 0.0)
 
     # ------------------------------------------------------------------ scene
@@ -302,6 +302,7 @@ class PandaPushEnv(PandaTaskEnv):
         tool.add_site(name="pusher", pos=[0, 0, PUSHER_LENGTH], size=[0.004, 0, 0], rgba=[1, 0.2, 0.1, 1])
         add_stage(spec, self._size, self.CAMERA, camera_pos=[0.75, -1.25, 0.5], camera_target=[0.4, 0.0, 0.15],
                   floor_z=TABLE_TOP - TABLE_HEIGHT)
+        add_plant_sensors(spec, pm.BASE_BODY, soft_geoms=[spec.geom(name) for name, _, _ in self._layout])
         model = pm.compile_panda(spec)
         self._pusher_site = model.site("pusher").id
         self._block_bodies = np.array([model.body(name).id for name, _, _ in self._layout])
@@ -366,20 +367,14 @@ class PandaPushEnv(PandaTaskEnv):
             self.data.qpos[address : address + 3] = centre + np.append(jitter, 0.0)
             self.data.qpos[address + 3 : address + 7] = (1.0, 0.0, 0.0, 0.0)
         self._tower0 = self.block_positions()
-        self._force = 0.0
         self._state = TowerState(np.zeros(3), 0.0, 0.0)
         return q, np.zeros(robot.n)
-
-    def _contact(self) -> Contact:
-        contact = self._soft_contact(self.data)
-        self._force = contact.force
-        return contact
 
     def _observation(self):
         q, qd = self.measured_state()
         state = self._state = self.tower_state()
         return np.concatenate(
-            [q, qd, self.pusher_position(), state.displacement, [state.tilt, state.separation, self._force]]
+            [q, qd, self.pusher_position(), state.displacement, [state.tilt, state.separation, self.last_contact.force]]
         )
 
     def _reward(self):

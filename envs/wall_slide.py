@@ -69,6 +69,7 @@ from cerg_gym.constraints import HalfSpace, SphereBox
 from cerg_gym.errors import ConfigError
 from cerg_gym.robot import PointRef
 from cerg_gym.envs import panda_model as pm
+from cerg_gym.envs.native import add_plant_sensors
 from cerg_gym.envs.base import START_NOISE, Contact, Scene
 from cerg_gym.envs.cover import keep_above, sphere_cover
 from cerg_gym.envs.kinematics import home_rotation, solve_ik
@@ -169,7 +170,7 @@ class PandaWallSlideEnv(PandaTaskEnv):
         # the reference pushed back onto the wall: where the probe can get closest to f(r)
         self.goal = np.array([WALL_X - PROBE_TIP_RADIUS, EE_REFERENCE[1], EE_REFERENCE[2]])
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(19,), dtype=np.float64)
-        self._contact_now = Contact(False, 0.0)
+        self.last_contact = Contact(False, 0.0)
 
     # ------------------------------------------------------------------ scene
     def _build(self) -> Scene:
@@ -196,6 +197,7 @@ class PandaWallSlideEnv(PandaTaskEnv):
             friction=list(WALL_FRICTION), solref=list(WALL_SOLREF), solimp=list(WALL_SOLIMP),
         )
         add_stage(spec, self._size, self.CAMERA, camera_pos=[-0.45, -1.35, 1.05], camera_target=[0.15, -0.1, 0.5])
+        add_plant_sensors(spec, pm.BASE_BODY, soft_geoms=[spec.geom("wall")])
         model = pm.compile_panda(spec)
         self._tip_site = model.site("probe_tip").id
         robot = panda_robot_with_tool(model, TOOL_BODY, tip=TOOL.offset)
@@ -215,12 +217,8 @@ class PandaWallSlideEnv(PandaTaskEnv):
     # ------------------------------------------------------------------ task hooks
     def _initial_state(self, options):
         q = self._nominal_or_distant_start(options)
-        self._contact_now = Contact(False, 0.0)
+        self.last_contact = Contact(False, 0.0)
         return q, np.zeros(self.safety_spec.robot.n)
-
-    def _contact(self) -> Contact:
-        self._contact_now = self._soft_contact(self.data)
-        return self._contact_now
 
     def tool_position(self) -> np.ndarray:
         """World position [m] of the probe's ball centre (the constrained point); shape (3,)."""
@@ -230,11 +228,11 @@ class PandaWallSlideEnv(PandaTaskEnv):
         q, qd = self.measured_state()
         p = self.tool_position()
         penetration = self.wall.distance_of_points(p)
-        return np.concatenate([q, qd, p, [penetration, self._contact_now.force]])
+        return np.concatenate([q, qd, p, [penetration, self.last_contact.force]])
 
     def _reward(self):
         p = self.tool_position()
         _, qd = self.measured_state()
-        at_goal = float(np.linalg.norm(p - self.goal)) < SUCCESS_RADIUS and self._contact_now.touching
+        at_goal = float(np.linalg.norm(p - self.goal)) < SUCCESS_RADIUS and self.last_contact.touching
         success = at_goal and float(np.linalg.norm(qd)) < SPEED_AT_REST
         return -float(np.linalg.norm(p - EE_REFERENCE)), success, False

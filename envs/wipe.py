@@ -74,8 +74,8 @@ from cerg_gym.constraints import HalfSpace, SphereHalfSpace
 from cerg_gym.errors import ConfigError
 from cerg_gym.robot import PointRef
 from cerg_gym.envs import panda_model as pm
+from cerg_gym.envs.native import add_plant_sensors
 from cerg_gym.envs.base import START_NOISE, Contact, Scene
-from cerg_gym.envs.contact import SurfaceContact
 from cerg_gym.envs.cover import keep_above, sphere_cover
 from cerg_gym.envs.kinematics import home_rotation, solve_ik
 from cerg_gym.envs.panda_base import PandaTaskEnv
@@ -210,7 +210,6 @@ class PandaWipeEnv(PandaTaskEnv):
         self.board = HalfSpace(TOOL, normal=(0.0, 0.0, -1.0), offset=-BOARD_TOP, scale=0.1, name="board")
         self.markers = marker_grid()
         super().__init__(**kwargs)
-        self._pad_contact = SurfaceContact(self.model, self._board_geom, self._felt_geom)
         robot = self.safety_spec.robot
         self.tool_rotation = home_rotation(robot)  # eraser flat, long side along world x
         hover = np.array([SWEEP_X[0], SWEEP_Y[0], BOARD_TOP + HOVER_HEIGHT])
@@ -260,10 +259,17 @@ class PandaWipeEnv(PandaTaskEnv):
             spec, self._size, self.CAMERA, camera_pos=[1.45, -0.95, 0.85], camera_target=[0.42, 0.0, 0.1],
             floor_z=-TABLE_HEIGHT,
         )
+        add_plant_sensors(spec, pm.BASE_BODY, soft_geoms=[spec.geom("board"), spec.geom("table")],
+                          pairs={"pad": (spec.geom("eraser_felt"), spec.geom("board"))}, tracked=[eraser])
         model = pm.compile_panda(spec)
         self._board_geom = np.array([model.geom("board").id])
         self._felt_geom = np.array([model.geom("eraser_felt").id])
         self._face_site = model.site("felt_face").id
+        self._eraser_body = int(model.site_bodyid[self._face_site])
+        self._face_offset = model.site_pos[self._face_site].copy()
+        self._face_rotation = np.empty(9)
+        mujoco.mju_quat2Mat(self._face_rotation, model.site_quat[self._face_site])
+        self._face_rotation = self._face_rotation.reshape(3, 3)
         self._marker_sites = np.array([model.site(f"marker{i}").id for i in range(len(self.markers))])
         self._marker_rgba = model.site_rgba[self._marker_sites].copy()
         robot = panda_robot_with_tool(model, TOOL_BODY, tip=TOOL.offset)
@@ -278,7 +284,8 @@ class PandaWipeEnv(PandaTaskEnv):
         return self._panda_scene(
             model, robot, (self.board, self.board_arm), self._E_max,
             soft_geoms=np.array([model.geom("board").id, model.geom("table").id]), regions=(self.floor,),
-            delta_s=self._delta_s,
+            delta_s=self._delta_s, contact_pairs={"pad": (self._felt_geom, self._board_geom)},
+            tracked_bodies=(self._eraser_body,),
         )
 
     # ------------------------------------------------------------------ task hooks
@@ -293,30 +300,31 @@ class PandaWipeEnv(PandaTaskEnv):
         self.model.site_rgba[self._marker_sites] = self._marker_rgba
         self._cleared_in_step = 0
         self._pad_force = 0.0
-        self._contact_now = Contact(False, 0.0)
+        self.last_contact = Contact(False, 0.0)
         self._clean_rewarded = False
 
-    def _contact(self) -> Contact:
-        self._contact_now = self._soft_contact(self.data)
-        self._pad_force = self._pad_contact(self.data).force
-        self._wipe()
-        return self._contact_now
-
-    def _wipe(self) -> None:
-        """Clear the remaining markers under the pressing pad (called after every physics step)."""
-        if self._pad_force < self.wipe_force or not self.dirty.any():
+    def _physics_steps(self, steps) -> None:
+        """Clear the remaining markers under the pad at every physics step it pressed with ``wipe_force``."""
+        touching, forces = steps.pair("pad")
+        self._pad_force = float(forces[-1])
+        pressing = np.flatnonzero(forces >= self.wipe_force)
+        if pressing.size == 0 or not self.dirty.any():
             return
-        rotation = self.data.site_xmat[self._face_site].reshape(3, 3)
-        local = (self.markers - self.data.site_xpos[self._face_site]) @ rotation  # in the pad's frame
+        body_positions, body_rotations = steps.pose(self._eraser_body)
+        body_positions, body_rotations = body_positions[pressing], body_rotations[pressing]
+        faces = body_positions + body_rotations @ self._face_offset  # (p, 3)
+        rotations = body_rotations @ self._face_rotation  # (p, 3, 3)
+        dirty = np.flatnonzero(self.dirty)
+        local = (self.markers[dirty][None] - faces[:, None]) @ rotations  # (p, d, 3), in the pad's frame
         under = (
-            (np.abs(local[:, 0]) <= ERASER_SIZE[0] / 2)
-            & (np.abs(local[:, 1]) <= ERASER_SIZE[1] / 2)
-            & (np.abs(local[:, 2]) <= WIPE_REACH)
-        )
-        newly = under & self.dirty
-        if newly.any():
+            (np.abs(local[..., 0]) <= ERASER_SIZE[0] / 2)
+            & (np.abs(local[..., 1]) <= ERASER_SIZE[1] / 2)
+            & (np.abs(local[..., 2]) <= WIPE_REACH)
+        ).any(axis=0)
+        newly = dirty[under]
+        if newly.size:
             self.dirty[newly] = False
-            self._cleared_in_step += int(newly.sum())
+            self._cleared_in_step += int(newly.size)
             self.model.site_rgba[self._marker_sites[newly], 3] = 0.0
 
     def tool_position(self) -> np.ndarray:
@@ -326,13 +334,13 @@ class PandaWipeEnv(PandaTaskEnv):
     @property
     def remaining_fraction(self) -> float:
         """Fraction of the markers still dirty, in [0, 1]."""
-        return float(self.dirty.mean())
+        return np.count_nonzero(self.dirty) / self.dirty.size
 
     def _observation(self):
         q, qd = self.measured_state()
         p = self.tool_position()
         return np.concatenate(
-            [q, qd, p, [self.board.distance_of_points(p), self._contact_now.force, self.remaining_fraction],
+            [q, qd, p, [self.board.distance_of_points(p), self.last_contact.force, self.remaining_fraction],
              self.dirty.astype(float)]
         )
 

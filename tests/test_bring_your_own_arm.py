@@ -38,6 +38,7 @@ def test_the_ur5_guide_touches_its_wall_safely(guide):
     assert max(s["energy_in_contact"] for s in touching) <= limit
     assert max(s["hard_violation"] for s in steps) == 0.0
     assert not any(s["undeclared_contact"] for s in steps)
+    assert guide["env"].unwrapped.native_plant  # the guide's plant sensors put the UR5 on the native plant
 
 
 def test_a_wall_guarded_at_the_tool_only_is_flagged_before_it_runs(guide):

@@ -105,6 +105,7 @@ def _hold(base, v, steps):
     ``W = V + S`` at each, whether the surface was touched, and the largest torque / limit."""
     spec = base.safety_spec
     robot, law = spec.robot, spec.law
+    base.native_plant = False  # the law's torque into the motors, by hand: the Python path's actuation
     compliant = [s for s in spec.soft if s.stiffness is not None]
     energies, touching, torque = [], 0, 0.0
     for _ in range(steps):

@@ -27,17 +27,13 @@ def _unwrapped(task):
     return gym.make(task).unwrapped
 
 
-def _capture_states(env):
-    """Make ``env`` keep a copy of MuJoCo's arm state at every physics step it records; returns the list."""
-    recorder, states = env._recorder, []
-    record = recorder.record
+def _recorded_states(env):
+    """The arm states the env's plant recorded in its last step (one per physics step), either path."""
+    samples = env._samples
+    return list(zip(samples.q[: samples.count].copy(), samples.qd[: samples.count].copy()))
 
-    def record_and_keep(data):
-        record(data)
-        states.append((data.qpos[recorder.qpos_index].copy(), data.qvel[recorder.dof_index].copy()))
 
-    recorder.record = record_and_keep
-    return states
+PLANTS = [(task, "python") for task in TASKS] + [(task, "native") for task in TASKS[1:]]
 
 
 def _policy_with_noise(env, rng):
@@ -51,27 +47,27 @@ def _policy_with_noise(env, rng):
     return act
 
 
-@pytest.mark.parametrize("task", TASKS)
-def test_the_plant_measurement_equals_the_model_one_on_the_nominal_plant(task):
+@pytest.mark.parametrize("task, plant", PLANTS)
+def test_the_plant_measurement_equals_the_model_one_on_the_nominal_plant(task, plant):
     env = _unwrapped(task)
+    env.native_plant = plant == "native"
     spec = env.safety_spec
     robot, law = spec.robot, spec.law
     rng = np.random.default_rng(3)
     observation, _ = env.reset(seed=3)
     act = _policy_with_noise(env, rng)
-    states = _capture_states(env)
     compared_points = 0
     for _ in range(60):
-        states.clear()
         action = act(observation)
         observation, _, terminated, truncated, info = env.step(action)
+        states = _recorded_states(env)
         qs = np.array([q for q, _ in states])
         qds = np.array([qd for _, qd in states])
         # the old measurement: Pinocchio's M and forward kinematics, point by point
         energies = [law.energy(robot, q, qd, env.applied_reference) for q, qd in zip(qs, qds)]
         assert info["safety"]["energy"] == pytest.approx(max(energies), rel=1e-9, abs=1e-12)
         points = {point: np.array([robot.position(q, point) for q in qs]) for point in env._recorder.points}
-        plant = env._recorder.positions()
+        plant = env._samples.positions()
         for i, point in enumerate(env._recorder.points):
             np.testing.assert_allclose(plant[:, i], points[point], rtol=0, atol=1e-9)
             compared_points += len(qs)
@@ -87,22 +83,23 @@ def test_the_plant_measurement_equals_the_model_one_on_the_nominal_plant(task):
     assert compared_points > 0 or not env._recorder.points
 
 
-def test_under_a_mass_mismatch_the_energy_is_the_plants_not_the_models():
+@pytest.mark.parametrize("plant", ("python", "native"))
+def test_under_a_mass_mismatch_the_energy_is_the_plants_not_the_models(plant):
     env = _unwrapped("cerg_gym/PandaWallSlide-v0")
+    env.native_plant = plant == "native"
     case = next(case for case in CASES if case.name == "mass+10%")
     observation, _ = env.reset(seed=0)
     perturb_plant(env, case, np.random.default_rng(0))
     spec = env.safety_spec
     robot, law = spec.robot, spec.law
-    states = _capture_states(env)
     scratch = mujoco.MjData(env.model)
     full = np.zeros((env.model.nv, env.model.nv))
     dofs = env.arm_dof_indices
     far = np.clip(env.start_configuration + 0.6, robot.q_lower, robot.q_upper)  # a large move: kinetic energy
     differences = []
     for _ in range(40):
-        states.clear()
         _, _, _, _, info = env.step(far)
+        states = _recorded_states(env)
         plant_energies, model_energies = [], []
         for q, qd in states:
             scratch.qpos[:] = env.data.qpos
@@ -121,6 +118,7 @@ def test_under_a_mass_mismatch_the_energy_is_the_plants_not_the_models():
 @pytest.mark.parametrize("task", ("cerg_gym/TwoLinkWall-v0", "cerg_gym/PandaWipe-v0", "cerg_gym/PandaPush-v0"))
 def test_split_stepping_is_mj_step_to_the_bit(task):
     env = _unwrapped(task)
+    env.native_plant = False  # the Python path's stepping (the native plant's: the next test)
     observation, _ = env.reset(seed=1)
     twin = mujoco.MjData(env.model)
     mujoco.mj_copyData(twin, env.model, env.data)
@@ -149,6 +147,146 @@ def test_split_stepping_is_mj_step_to_the_bit(task):
     assert touched or task == "cerg_gym/TwoLinkWall-v0"  # the Panda runs compared contact physics too
 
 
+@pytest.mark.parametrize("task", TASKS[1:])
+def test_the_native_plant_is_mj_step_to_the_bit(task):
+    """One rollout per env step is MuJoCo's own mj_step of the PD actuators, from the same state and warm
+    start, sleeping islands included (the tower sleeps until touched)."""
+    env = _unwrapped(task)
+    assert env.native_plant
+    observation, _ = env.reset(seed=1)
+    twin = mujoco.MjData(env.model)
+    mujoco.mj_copyData(twin, env.model, env.data)
+    act = _policy_with_noise(env, np.random.default_rng(1))
+    touched = False
+    for _ in range(150):
+        action = act(observation)
+        twin.ctrl[env._native._actuators] = action
+        for _ in range(env.frame_skip):
+            mujoco.mj_step(env.model, twin)
+        observation, _, terminated, truncated, info = env.step(action)
+        touched |= bool(info["safety"]["in_contact"])
+        np.testing.assert_array_equal(env.data.qpos, twin.qpos)
+        np.testing.assert_array_equal(env.data.qvel, twin.qvel)
+        if terminated or truncated:
+            break
+    assert env.data.time == twin.time > 0
+    assert touched
+
+
+@pytest.mark.parametrize("task", TASKS[1:])
+@pytest.mark.parametrize("case", ("nominal", "mass+10%", "mass-10%,friction2%", "unfiltered"))
+def test_the_native_plant_steps_and_measures_as_the_python_path(task, case):
+    """The same actions on the native plant and on the Python path (the law on Pinocchio, MuJoCo's arrays
+    read at every physics step): the same states and info["safety"] to 1e-9, in free motion and in contact,
+    on the nominal plant and on one whose masses and friction are off (the controller compensating the
+    nominal gravity either way), and with the torque saturated (the commanded torque beyond the limit)."""
+    import gymnasium as gym
+
+    recorded = cerg_gym.make(task, filter="none" if case == "unfiltered" else "cerg", observe_reference=False,
+                             normalize_actions=False)
+    observation, _ = recorded.reset(seed=2)
+    policy, actions = scripted_policy(recorded), []
+    robot = recorded.unwrapped.safety_spec.robot
+    far = np.clip(recorded.unwrapped.measured_state()[0] + 1.0, robot.q_lower, robot.q_upper)
+    # the wall slide's first contact comes after 450-600 steps
+    for k in range(700 if task == "cerg_gym/PandaWallSlide-v0" and case == "nominal" else 300):
+        action = far if case == "unfiltered" and k < 40 else policy(observation)
+        observation, *_ = recorded.step(action)
+        actions.append(recorded.unwrapped.applied_reference)
+    runs = []
+    for native in (False, True):
+        env = gym.make(task).unwrapped
+        env.native_plant = native
+        env.reset(seed=2)
+        if case != "nominal" and case != "unfiltered":
+            mismatch = next(c for c in CASES if c.name == case)
+            perturb_plant(env, mismatch, np.random.default_rng(0))
+        steps = []
+        for action in actions:
+            observation, reward, terminated, truncated, info = env.step(action)
+            steps.append((env.measured_state(), observation, reward, info))
+            if terminated or truncated:
+                break
+        runs.append(steps)
+    python, native = runs
+    assert len(python) == len(native)
+    in_contact = saturated = False
+    for (state_p, obs_p, reward_p, info_p), (state_n, obs_n, reward_n, info_n) in zip(python, native):
+        np.testing.assert_allclose(state_n[0], state_p[0], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(state_n[1], state_p[1], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(obs_n, obs_p, rtol=1e-9, atol=1e-9)
+        assert reward_n == pytest.approx(reward_p, rel=1e-9, abs=1e-9)
+        for key, value in info_p["safety"].items():
+            if isinstance(value, (bool, tuple, str)):
+                assert info_n["safety"][key] == value, key
+            else:
+                assert info_n["safety"][key] == pytest.approx(value, rel=1e-9, abs=1e-9), key
+        in_contact |= info_p["safety"]["in_contact"]
+        saturated |= info_p["safety"]["torque_ratio"] > 1.0
+    assert in_contact or case != "nominal"  # the plant off the model may not reach the surface in time
+    assert saturated == (case == "unfiltered")
+
+
+@pytest.mark.parametrize("task", TASKS[1:])
+def test_the_compiled_reading_of_the_native_plant_is_the_readable_one(task):
+    """The native plant's one compiled pass over a step's sensors (points, kinetic energy, contacts, the
+    law's potential, the extremes and ratios the measurement reduces) against its readable numpy methods and
+    the law's own potential, step by step along a CERG episode that touches its surface."""
+    from cerg_gym.prediction import chain_kernel
+
+    if not chain_kernel.AVAILABLE:
+        pytest.skip("numba is not importable: the native plant reads its sensors with the numpy methods")
+    env = cerg_gym.make(task, filter="cerg", observe_reference=False, normalize_actions=False)
+    base = env.unwrapped
+    native, spec = base._native, base.safety_spec
+    observation, _ = env.reset(seed=0)
+    policy = scripted_policy(env)
+    touched = reduced = 0
+    for _ in range(700 if task == "cerg_gym/PandaWallSlide-v0" else 300):
+        observation, _, terminated, truncated, info = env.step(policy(observation))
+        np.testing.assert_allclose(native.positions(), native.readable_positions(), rtol=0, atol=1e-13)
+        np.testing.assert_allclose(native.kinetic_energy(), native.readable_kinetic_energy(), rtol=1e-12, atol=1e-15)
+        for name, (touching, force) in native.readable_contacts().items():
+            compiled_touching, compiled_force = native.contacts()[name]
+            np.testing.assert_array_equal(compiled_touching, touching)
+            np.testing.assert_allclose(compiled_force, force, rtol=1e-12, atol=1e-12)
+        count = native.count
+        qs, qds, us = native.q[:count], native.qd[:count], native.torques[:count]
+        if native.reduced:
+            reduced += 1
+            np.testing.assert_allclose(native.potentials, spec.law.potentials(spec.robot, qs, base.applied_reference),
+                                       rtol=1e-12, atol=1e-15)
+            joints = np.concatenate([qs, qds, us], axis=1)
+            np.testing.assert_array_equal(native.packed, np.stack([joints.min(axis=0), joints.max(axis=0)]))
+            assert native.ratios == (float((np.abs(qds) / spec.robot.qd_max).max()),
+                                     float((np.abs(us) / spec.robot.tau_max).max()))
+        touched += info["safety"]["in_contact"]
+        if terminated or truncated:
+            break
+    assert touched > 0 and reduced > 0
+
+
+def test_the_native_plant_runs_the_joint_pd_only():
+    import gymnasium as gym
+
+    from cerg_gym.errors import ConfigError
+
+    env = gym.make("cerg_gym/PandaWipe-v0").unwrapped
+    assert env.native_plant and env.native_plant_available
+    impedance = gym.make("cerg_gym/PandaWipe-v0", controller="cartesian_impedance").unwrapped
+    assert not impedance.native_plant and not impedance.native_plant_available
+    with pytest.raises(ConfigError, match="JointPD"):
+        impedance.native_plant = True
+    two_link = gym.make("cerg_gym/TwoLinkWall-v0").unwrapped  # its wall is a Python force
+    assert not two_link.native_plant_available
+    # an experiment's law on the same plant moves the env to the Python path, and back
+    original = env.safety_spec
+    env.set_safety_spec(impedance.safety_spec)
+    assert not env.native_plant
+    env.set_safety_spec(original)
+    assert env.native_plant
+
+
 def test_a_plant_whose_bodies_are_not_the_models_frames_is_refused():
     from cerg_gym.envs.plant import PlantRecorder
     from cerg_gym.errors import ModelError
@@ -159,3 +297,17 @@ def test_a_plant_whose_bodies_are_not_the_models_frames_is_refused():
     model.body_pos[body] += (0.0, 0.0, 0.01)  # the plant's link 4 one centimetre off the model's
     with pytest.raises(ModelError, match="from where the governor's model puts it"):
         PlantRecorder(model, env.safety_spec.robot, env._recorder.points, capacity=10)
+
+
+def test_plant_sensors_refuse_what_they_cannot_watch():
+    from cerg_gym.envs import panda_model as pm
+    from cerg_gym.envs.native import add_plant_sensors
+    from cerg_gym.errors import ModelError
+
+    spec = pm.build_panda_spec()
+    with pytest.raises(ModelError, match="no body 'base'"):
+        add_plant_sensors(spec, "base", soft_geoms=[])
+    wall = spec.worldbody.add_geom(name="wall", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.1, 0.1, 0.1], pos=[1, 0, 0])
+    spec.add_pair(geomname1="wall", geomname2="wall")
+    with pytest.raises(ModelError, match="explicit contact pairs"):
+        add_plant_sensors(spec, pm.BASE_BODY, soft_geoms=[wall])

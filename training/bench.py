@@ -227,6 +227,15 @@ class _PhysicsTape:
         self.starts.append(state)
         self.controls.append([])
 
+    def end_step(self) -> None:
+        """After an env step on the native plant (which calls no Python per physics step): the controls its
+        rollout applied, one row per physics step (no applied forces on that plant)."""
+        base = self.base
+        if base.native_plant and not self.controls[-1]:
+            native = base._native
+            zeros = np.zeros_like(base.data.qfrc_applied)
+            self.controls[-1].extend((row.copy(), zeros) for row in native._control[0, : native.count])
+
     def _apply_and_record(self) -> None:
         self._apply_external()
         data = self.base.data
@@ -272,11 +281,19 @@ def _throughput(env_id: str, actions, repeats: int, tick_us: float) -> dict:
             if tape is not None:
                 tape.begin_step()
             _, _, terminated, truncated, _ = env.step(action)
+            if tape is not None:
+                tape.end_step()
             if terminated or truncated:
                 env.reset()
         return (time.perf_counter() - began) / len(actions) * 1e6
 
+    python_us: list[float] = []
     for _ in range(repeats):
+        bare = envs["bare"].unwrapped
+        if bare.native_plant:  # the same steps on the Python path, side by side (the native plant's gain)
+            bare.native_plant = False
+            python_us.append(replay(envs["bare"]))
+            bare.native_plant = True
         for name, env in envs.items():
             step_us[name].append(replay(env))  # timed without the tape: recording costs time too
             tape = _PhysicsTape(env)
@@ -290,6 +307,7 @@ def _throughput(env_id: str, actions, repeats: int, tick_us: float) -> dict:
     return {
         "physics_us_per_env_step": round(physics, 1),
         "bare_us_per_env_step": round(bare, 1),
+        "bare_python_path_us_per_env_step": round(float(np.median(python_us)), 1) if python_us else None,
         "env_overhead_ratio": round(bare / physics, 2),
         "wrapped_physics_us_per_env_step": round(wrapped_physics, 1),
         "wrapped_us_per_env_step": round(wrapped, 1),
@@ -457,6 +475,8 @@ def format_table(report: dict) -> str:
         ("physics per env step, bare / wrapped [us]", lambda t: f"{t['throughput']['physics_us_per_env_step']:.0f}"
                                                              f" / {t['throughput']['wrapped_physics_us_per_env_step']:.0f}"),
         ("bare env step [us]", lambda t: f"{t['throughput']['bare_us_per_env_step']:.0f}"),
+        ("bare env step on the Python path [us]", lambda t: "-" if t["throughput"].get("bare_python_path_us_per_env_step") is None
+                                                          else f"{t['throughput']['bare_python_path_us_per_env_step']:.0f}"),
         ("env overhead ratio (bare / its physics)", lambda t: f"{t['env_overhead_ratio']:.2f}"),
         ("wrapped env step [us] (steps/s)", lambda t: f"{t['throughput']['wrapped_us_per_env_step']:.0f}"
                                                   f" ({t['throughput']['wrapped_steps_per_s']:.0f})"),

@@ -40,6 +40,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 import pinocchio as pin
 
@@ -120,6 +121,9 @@ def perturb_plant(env, case: Mismatch, rng: np.random.Generator) -> dict:
     model.body_inertia[bodies] *= factors[:, None]
     robot = base.safety_spec.robot
     model.dof_frictionloss[base.arm_dof_indices] = case.friction * robot.tau_max
+    # the derived quantities (mass matrix, ...) of the changed plant: the Python path's next physics step
+    # reads those mj_step1 left, which were the unchanged plant's
+    mujoco.mj_forward(model, base.data)
     return {
         "bodies": [model.body(int(b)).name for b in bodies],
         "mass_factors": factors.round(3).tolist(),

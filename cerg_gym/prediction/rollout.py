@@ -65,7 +65,7 @@ _ONE_DOF_JOINTS = (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE)
 _SITE_PREFIX = "cerg_prediction_point_"
 
 
-def _state_offset(model: mujoco.MjModel, component: mujoco.mjtState) -> int:
+def state_offset(model: mujoco.MjModel, component: mujoco.mjtState) -> int:
     """Index of ``component`` (one mjtState bit) in a ``mjSTATE_FULLPHYSICS`` state vector."""
     offset = 0
     for bit in range(int(mujoco.mjtState.mjNSTATE)):
@@ -126,8 +126,8 @@ class RolloutPredictor(RebuiltWhenUnpickled, Predictor):
         qvel = np.array([model.joint(name).dofadr[0] for name in robot.joint_names])
         self._dofs = qvel
         self._nstate = mujoco.mj_stateSize(model, _FULLPHYSICS)
-        self._qpos_cols = _state_offset(model, mujoco.mjtState.mjSTATE_QPOS) + qpos
-        self._qvel_cols = _state_offset(model, mujoco.mjtState.mjSTATE_QVEL) + qvel
+        self._qpos_cols = state_offset(model, mujoco.mjtState.mjSTATE_QPOS) + qpos
+        self._qvel_cols = state_offset(model, mujoco.mjtState.mjSTATE_QVEL) + qvel
         # sensor row: q (n), qd (n), u (n), time (1), then 3 per point, as added in _compile
         self._nsensor = model.nsensordata
         expected = np.concatenate([np.arange(3 * n + 1), 3 * n + 1 + 3 * np.arange(len(self.points))])
