@@ -15,9 +15,10 @@ Pinocchio and reads MuJoCo's arrays at every physics step. For the law the CERG 
   ``data`` (the rollout leaves it at the final state, its sleeping islands as they were);
 * the measurement comes from sensors compiled into the scene (:func:`add_plant_sensors`): each robot body's
   pose (the constrained points), its inertial frame's velocity and orientation (the kinetic energy, with the
-  plant's masses), the arm joints' actuator force (the torque) and contact sensors (the robot against
-  anything, against each collidable geom that is not a soft surface, against itself, and the task's named
-  pairs), whose differences are the soft and the undeclared contact.
+  plant's masses) and centre of mass, the arm joints' actuator force (the torque; where the plant saturates
+  it, the law's torque with the gravity of the nominal masses at the sensed centres of mass) and contact
+  sensors (the robot against anything, against each collidable geom that is not a soft surface, against
+  itself, and the task's named pairs), whose differences are the soft and the undeclared contact.
 
 ``mj_step`` computes sensors before it integrates, so rollout row ``k`` is the state before physics step ``k``.
 The measurement is of the states after each step (docs/design.md §6): rows ``1 .. K-1`` and the final state,
@@ -69,7 +70,8 @@ def _jit(function):
 @_jit
 def _read_rows(during, final, states, qpos_cols, qvel_cols, torque_cols, point_cols, offsets, velocity_cols,
                mass, inertia, armature, found_cols, found_weights, sums, slots, limits,
-               kp, v, q, qd, torques, positions, kinetic, potential, touching, forces, packed,
+               kp, kd, v, initial_q, initial_qd, joint_cols, joint_axis, joint_anchor, subtree, nominal_mass,
+               gravity, q, qd, torques, positions, kinetic, potential, touching, forces, packed,
                flags):  # pragma: no cover - compiled
     """:meth:`NativePlant`'s readable measurement (``readable_positions``, ``readable_kinetic_energy``,
     ``readable_contacts``) in one compiled pass over the step's sensor rows, into the arrays given (the same
@@ -81,7 +83,10 @@ def _read_rows(during, final, states, qpos_cols, qvel_cols, torque_cols, point_c
     potential), its largest in soft contact (0 without), soft contact (1 or 0), the largest soft normal force,
     undeclared contact (1 or 0) and the largest undeclared force. The sensors of the state after step ``k``
     are row ``k + 1`` of ``during``, or ``final`` after the last; ``potential`` is the law's
-    ``1/2 (q - v)' Kp (q - v)`` there."""
+    ``1/2 (q - v)' Kp (q - v)`` there. Where a step's torque sits at the plant's range (the sensor reads the
+    saturated total), the commanded torque is the law's, ``-Kp (q - v) - Kd qd + g(q)`` at the state before
+    the step, with ``g_i = -sum_b m_b gravity . (axis_i x (c_b - anchor_i))`` over the bodies ``b`` the joint
+    moves (``subtree``), at their centres of mass ``c_b`` and with their nominal masses."""
     steps = states.shape[0]
     n = qpos_cols.size
     finite, speed_ratio, torque_ratio, at_limit, overflow = 1.0, 0.0, 0.0, 0.0, -1e300
@@ -90,10 +95,40 @@ def _read_rows(during, final, states, qpos_cols, qvel_cols, torque_cols, point_c
         packed[0, j], packed[1, j] = np.inf, -np.inf
     for k in range(steps):
         after = during[k + 1] if k + 1 < steps else final
+        row = during[k]
+        saturated = False
         for j in range(n):
             q[k, j] = states[k, qpos_cols[j]]
             qd[k, j] = states[k, qvel_cols[j]]
-            torques[k, j] = during[k, torque_cols[j]]
+            torques[k, j] = row[torque_cols[j]]
+            if abs(torques[k, j]) >= limits[2, j]:
+                saturated = True
+                at_limit = 1.0
+        if saturated:  # the law's torque at the state before the step, whose sensors are this row
+            for j in range(n):
+                cols = joint_cols[j]
+                axis = np.zeros(3)
+                anchor = np.zeros(3)
+                for i in range(3):
+                    anchor[i] = row[cols[i]]
+                    for c in range(3):  # the rotation's column c times the joint's local axis and anchor
+                        axis[i] += row[cols[3 + 3 * c + i]] * joint_axis[j, c]
+                        anchor[i] += row[cols[3 + 3 * c + i]] * joint_anchor[j, c]
+                weight = 0.0
+                for b in range(velocity_cols.shape[0]):
+                    if subtree[j, b]:
+                        com = velocity_cols[b]
+                        r0 = row[com[15]] - anchor[0]
+                        r1 = row[com[16]] - anchor[1]
+                        r2 = row[com[17]] - anchor[2]
+                        cross0 = axis[1] * r2 - axis[2] * r1
+                        cross1 = axis[2] * r0 - axis[0] * r2
+                        cross2 = axis[0] * r1 - axis[1] * r0
+                        weight -= nominal_mass[b] * (cross0 * gravity[0] + cross1 * gravity[1] + cross2 * gravity[2])
+                before_q = initial_q[j] if k == 0 else q[k - 1, j]
+                before_qd = initial_qd[j] if k == 0 else qd[k - 1, j]
+                torques[k, j] = -kp[j] * (before_q - v[j]) - kd[j] * before_qd + weight
+        for j in range(n):
             for offset, value in ((0, q[k, j]), (n, qd[k, j]), (2 * n, torques[k, j])):
                 packed[0, offset + j] = min(packed[0, offset + j], value)
                 packed[1, offset + j] = max(packed[1, offset + j], value)
@@ -101,8 +136,6 @@ def _read_rows(during, final, states, qpos_cols, qvel_cols, torque_cols, point_c
                     finite = 0.0
             speed_ratio = max(speed_ratio, abs(qd[k, j]) / limits[0, j])
             torque_ratio = max(torque_ratio, abs(torques[k, j]) / limits[1, j])
-            if abs(torques[k, j]) >= limits[2, j]:
-                at_limit = 1.0
         for p in range(point_cols.shape[0]):
             cols = point_cols[p]
             for i in range(3):
@@ -188,7 +221,8 @@ def add_plant_sensors(spec: mujoco.MjSpec, root: str, soft_geoms: Sequence[mujoc
     robot_geoms = [geom for body in bodies for geom in body.geoms]
     # poses (origin and axes, the rotation's columns) of the world, of every robot body with a joint (the
     # governor's joint frames, where the points are fixed) and of the tracked bodies; velocities and
-    # inertial axes (the kinetic energy) of every robot body that moves
+    # inertial axes (the kinetic energy) and the centre of mass (the law's gravity torque where the plant
+    # saturates) of every robot body that moves
     robot_ids = {id(geom) for geom in robot_geoms}
     soft_ids = {id(geom) for geom in soft_geoms}
     posed = ["world", *(body.name for body in bodies if body.joints), *(body.name for body in tracked)]
@@ -204,7 +238,7 @@ def add_plant_sensors(spec: mujoco.MjSpec, root: str, soft_geoms: Sequence[mujoc
             continue
         for kind, what in ((_SENSOR.mjSENS_FRAMELINVEL, "linvel"), (_SENSOR.mjSENS_FRAMEANGVEL, "angvel"),
                            (_SENSOR.mjSENS_FRAMEXAXIS, "ixaxis"), (_SENSOR.mjSENS_FRAMEYAXIS, "iyaxis"),
-                           (_SENSOR.mjSENS_FRAMEZAXIS, "izaxis")):
+                           (_SENSOR.mjSENS_FRAMEZAXIS, "izaxis"), (_SENSOR.mjSENS_FRAMEPOS, "com")):
             spec.add_sensor(name=f"{PREFIX}_{what}_{body.name}", type=kind, objtype=_OBJ.mjOBJ_BODY, objname=body.name)
     for joint in (joint for body in bodies for joint in body.joints):
         spec.add_sensor(name=f"{PREFIX}_torque_{joint.name}", type=_SENSOR.mjSENS_JOINTACTFRC,
@@ -309,21 +343,21 @@ class NativePlant:
             return int(model.sensor(f"{PREFIX}_{what}_{model.body(body).name}").adr[0])
 
         # each pose is 12 consecutive values (origin, then the rotation's columns); each moving body's
-        # velocity 15 (linear, angular, then the inertial frame's axes)
+        # velocity 18 (linear, angular, the inertial frame's axes, then its centre of mass)
         self._pose_bodies = np.array([0] + [b for b in range(1, model.nbody)
                                             if _has_sensor(model, f"{PREFIX}_pos_{model.body(b).name}")])
         moving = [b for b in self._bodies if _has_sensor(model, f"{PREFIX}_linvel_{model.body(int(b)).name}")]
         self._moving = np.array(moving, dtype=np.int64)
         try:
             self._pose_cols = np.array([start("pos", int(b)) + np.arange(12) for b in self._pose_bodies])
-            self._velocity_cols = np.array([start("linvel", int(b)) + np.arange(15) for b in self._moving])
+            self._velocity_cols = np.array([start("linvel", int(b)) + np.arange(18) for b in self._moving])
             self._torque = np.array([int(model.sensor(f"{PREFIX}_torque_{name}").adr[0]) for name in robot.joint_names])
             self._all = _ContactSensor(model, f"{PREFIX}_contact_all")
             self._self = _ContactSensor(model, f"{PREFIX}_contact_self")
         except KeyError as error:
             raise ModelError(f"the plant's sensors are not add_plant_sensors' for this robot: {error}") from error
         laid_out = all(start("zaxis", int(b)) == start("pos", int(b)) + 9 for b in self._pose_bodies) and all(
-            start("izaxis", int(b)) == start("linvel", int(b)) + 12 for b in self._moving)
+            start("com", int(b)) == start("linvel", int(b)) + 15 for b in self._moving)
         if not laid_out:
             raise ModelError("the plant's pose and velocity sensors are not laid out as add_plant_sensors adds them")
         self._others = [_ContactSensor(model, model.sensor(i).name) for i in range(model.nsensor)
@@ -362,6 +396,15 @@ class NativePlant:
                             else np.zeros((0, 12), dtype=np.int64))
         self._offsets = layout.offsets
         self._layout = layout
+        # the law's gravity torque from the sensors (where the plant saturates): each joint's axis and
+        # anchor in its body's frame, its body's pose columns, and the moving bodies it moves
+        joint_ids = [int(j.id) for j in joints]
+        self._joint_cols = self._pose_cols[[row_of_body[int(model.jnt_bodyid[j])] for j in joint_ids]]
+        self._joint_axis = model.jnt_axis[joint_ids].copy()
+        self._joint_anchor = model.jnt_pos[joint_ids].copy()
+        self._subtree = np.array([[_descends(model, int(b), int(model.jnt_bodyid[j])) for b in self._moving]
+                                  for j in joint_ids], dtype=np.bool_).reshape(len(joint_ids), self._moving.size)
+        self._moving_nominal_mass = model.body_mass[self._moving].copy()
         nstate = mujoco.mj_stateSize(model, _FULLPHYSICS)
         self._qpos_cols = state_offset(model, mujoco.mjtState.mjSTATE_QPOS) + self._qpos_index
         self._qvel_cols = state_offset(model, mujoco.mjtState.mjSTATE_QVEL) + self._dofs
@@ -406,7 +449,9 @@ class NativePlant:
         """What the compiled reading takes of the law and the governor's model: the stiffness and the limits."""
         robot = self.robot
         self._limits = np.array([robot.qd_max, robot.tau_max, self._tau])
-        self._kp = np.array(np.broadcast_to(self.law.gains(robot)[0], (robot.n,)), dtype=float)
+        kp, kd = self.law.gains(robot)
+        self._kp = np.array(np.broadcast_to(kp, (robot.n,)), dtype=float)
+        self._kd = np.array(np.broadcast_to(kd, (robot.n,)), dtype=float)
 
     def disable(self) -> None:
         """Give the motors back their torque control (the Python path) and switch gravity compensation off."""
@@ -459,23 +504,19 @@ class NativePlant:
             self._during.take(self._torque, axis=1, out=torques)
             overflow = bool(np.any(self._during[:, self._found_cols] > self._slots))
             at_limit = bool(np.any(np.abs(torques) >= self._tau))
-        self.reduced = self.compiled  # the kernel's extremes and ratios are the step's (torques: below)
+        self.reduced = self.compiled  # the kernel's extremes, ratios and energies are the step's
         if overflow:
             found = self._during[:, self._found_cols].max(axis=0)
             worst = int(np.argmax(found - self._slots))
             warnings.warn(NativeContactWarning(
                 f"a contact sensor found {int(found[worst])} contacts in one step, more than the "
                 f"{int(self._slots[worst])} it reports: the weakest forces are not summed"), stacklevel=3)
-        if at_limit:  # the commanded torque beyond the joint's range is the law's, as on the Python path
+        if at_limit and not self.compiled:  # the commanded torque beyond the range is the law's (the
+            # compiled pass computes it from the sensors), as on the Python path
             before = np.concatenate([self._initial[:, self._qpos_cols], self.q[: steps - 1]])
             before_speed = np.concatenate([self._initial[:, self._qvel_cols], self.qd[: steps - 1]])
             saturated = np.flatnonzero(np.any(np.abs(torques) >= self._tau, axis=1))
             torques[saturated] = self.law.torques(self.robot, before[saturated], before_speed[saturated], v)
-            if self.compiled:
-                n = self.robot.n
-                self.packed[0, 2 * n:], self.packed[1, 2 * n:] = torques.min(axis=0), torques.max(axis=0)
-                self._flags[2] = float((np.abs(torques) / self.robot.tau_max).max())
-                self._flags[0] = float(self._flags[0] > 0 and np.isfinite(torques).all())
 
     def _read(self, states: np.ndarray, v: np.ndarray) -> None:
         """The compiled measurement of the step's sensor rows (``self._during``, ``self._final``) and the states
@@ -484,9 +525,11 @@ class NativePlant:
         _read_rows(self._during, self._final, states, self._qpos_cols, self._qvel_cols, self._torque,
                    self._point_cols, self._offsets, self._velocity_cols, model.body_mass[self._moving],
                    model.body_inertia[self._moving], self._armature, self._found_cols,
-                   self._found_weights, self._sums, self._slots, self._limits, self._kp, v,
-                   self.q, self.qd, self.torques, self._positions_out, self._kinetic_out, self._potential_out,
-                   self._touching_out, self._forces_out, self.packed, self._flags)
+                   self._found_weights, self._sums, self._slots, self._limits, self._kp, self._kd, v,
+                   self._initial[0, self._qpos_cols], self._initial[0, self._qvel_cols], self._joint_cols,
+                   self._joint_axis, self._joint_anchor, self._subtree, self._moving_nominal_mass,
+                   model.opt.gravity, self.q, self.qd, self.torques, self._positions_out, self._kinetic_out,
+                   self._potential_out, self._touching_out, self._forces_out, self.packed, self._flags)
 
     @property
     def potentials(self) -> np.ndarray:
@@ -545,9 +588,9 @@ class NativePlant:
     def readable_kinetic_energy(self) -> np.ndarray:
         """:meth:`kinetic_energy` in numpy, from each moving body's centre-of-mass velocity, angular velocity
         and principal inertia (the plant's) and the joints' armature."""
-        velocities = self._after[:, self._velocity_cols]  # (k, b, 15)
+        velocities = self._after[:, self._velocity_cols]  # (k, b, 18)
         linear, angular = velocities[..., :3], velocities[..., 3:6]
-        axes = velocities[..., 6:].reshape(*velocities.shape[:2], 3, 3)  # the inertial frame's axes, as rows
+        axes = velocities[..., 6:15].reshape(*velocities.shape[:2], 3, 3)  # the inertial frame's axes, as rows
         principal = np.einsum("kbaj,kbj->kba", axes, angular)  # the angular velocity in the inertial frame
         model, bodies = self.model, self._moving
         translation = np.einsum("kbi,kbi->kb", linear, linear) @ model.body_mass[bodies]
@@ -619,9 +662,13 @@ class NativePlant:
                     state = np.empty((1, self._initial.shape[1]))
                     mujoco.mj_getState(model, data, state[0], _FULLPHYSICS)
                     self._final = data.sensordata
+                    self._initial[0] = state[0]  # the state "before the step" too: its sensors are the row
                     self._read(state, v)
                     self._compare("compiled kinetic energy [J]", self._kinetic_out[:1], kinetic, q)
                     self._compare("compiled point positions [m]", self._positions_out[:1].ravel(), positions.ravel(), q)
+                    # the commanded torque: the sensor's where unsaturated, else the law's from the sensors
+                    self._compare("compiled commanded torque [N m]", self.torques[0],
+                                  self.law.torque(robot, q, qd, v), q)
         finally:
             (model.actuator_gainprm[:], model.actuator_biasprm[:], model.actuator_biastype[:],
              model.actuator_ctrllimited[:], model.body_gravcomp[:]) = gains
@@ -634,6 +681,13 @@ class NativePlant:
         if not error <= CHECK_RTOL * (1.0 + float(np.max(np.abs(reference)))):
             raise ModelError(f"the native plant's {what} differs from the reference by {error:.3g} at "
                              f"q = {np.round(q, 4).tolist()}: {native} vs {reference}")
+
+
+def _descends(model: mujoco.MjModel, body: int, ancestor: int) -> bool:
+    """Whether ``body`` is ``ancestor`` or below it in ``model``'s tree."""
+    while body != ancestor and body != 0:
+        body = int(model.body_parentid[body])
+    return body == ancestor
 
 
 def _has_sensor(model: mujoco.MjModel, name: str) -> bool:
