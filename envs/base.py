@@ -62,6 +62,7 @@ _DIVERGENCE_INDEX = np.array([int(w) for w in _DIVERGENCE_WARNINGS])
 
 
 _NO_GEOMS = np.zeros(0, dtype=np.int64)
+_NOT_STEPPED = np.zeros(0)  # no state: the Python path's next step runs mj_step1 first
 
 # Every task's reset option ``start``: its nominal start or a distant one (a task may have only the first).
 START_MODES = ("nominal", "distant")
@@ -176,7 +177,7 @@ class ArmContactEnv(gym.Env):
                                        capacity=self.frame_skip)
         self._native_on = False
         self.native_plant = self.native_plant_available
-        self._fused_hard = None  # (spec, FusedMargin) of the hard constraints, built on first measurement
+        self._fused_hard = None  # (spec, FusedMargin or None, its labels) of the hard constraints, built on first use
         if self.DECLARATION_SAMPLES:
             problems = check_declarations(self, samples=self.DECLARATION_SAMPLES)
             if problems:
@@ -413,7 +414,7 @@ class ArmContactEnv(gym.Env):
         touching, forces = contacts["soft"]
         undeclared, undeclared_force = contacts["undeclared"]
         self.last_contact = Contact(bool(touching[-1]), float(forces[-1]))
-        self._stepped_qpos, self._stepped_qvel = np.empty(0), np.empty(0)  # mj_step1's stages are not current
+        self._stepped_qpos = self._stepped_qvel = _NOT_STEPPED  # mj_step1's stages are not current
         self._physics_steps(NativeSteps(native, contacts, self._tracked.bodies))
         return native.torques[:steps], forces, touching, undeclared, undeclared_force
 
@@ -495,21 +496,21 @@ class ArmContactEnv(gym.Env):
         the compiled margins' kernel where it applies (each component's largest value, bit for bit the
         readable one: tests/test_speed_paths.py), which is most of a measurement's cost otherwise."""
         spec = self.safety_spec
-        fused = self._fused_hard
-        if fused is None or fused[0] is not spec or not samples.extremes.finite:
+        if self._fused_hard is None or self._fused_hard[0] is not spec:  # built once per spec
             fused = None
             if FUSED_AVAILABLE and type(spec.law) is JointPD and spec.hard and all(
                     type(c) in FUSED_KINDS for c in spec.hard):
-                fused = (spec, FusedMargin(spec.robot, spec.law, spec.hard))
-            self._fused_hard = fused
+                fused = FusedMargin(spec.robot, spec.law, spec.hard)
+            labels = np.array(fused.labels, dtype=object) if fused is not None else None
+            self._fused_hard = (spec, fused, labels)
+        _, fused, labels = self._fused_hard
         if fused is None or not samples.extremes.finite:
             return hard_violations(spec.robot, spec.hard, samples)
-        margin = fused[1]
-        largest = -margin.candidates(samples, self._v, None)[0]  # each component's largest value
+        largest = -fused.candidates(samples, self._v, None)[0]  # each component's largest value
         worst = float(largest.max())
         if not worst > 0:
             return max(worst, 0.0), ()
-        return worst, tuple(label for label, value in zip(margin.labels, largest) if value > 0)
+        return worst, tuple(labels[largest > 0])
 
     def _measure_still(self) -> SafetyInfo:
         """``info["safety"]`` of the current state alone (after ``reset``): its torque, contacts and energy."""
