@@ -353,7 +353,7 @@ class ArmContactEnv(gym.Env):
         # MuJoCo resets a diverged state to qpos0 and counts a warning: that step is no physics either
         diverged = self._divergence_warnings() > diverged_before
         count = samples.count
-        if getattr(samples, "reduced", False):  # the native plant's compiled pass checked every value
+        if samples.reduced:  # the native plant's compiled pass checked every value
             finite = samples.finite
         else:
             finite = (np.all(np.isfinite(samples.q[:count])) and np.all(np.isfinite(samples.qd[:count]))
@@ -452,7 +452,7 @@ class ArmContactEnv(gym.Env):
         qs, qds = recorder.q[: recorder.count], recorder.qd[: recorder.count]
         positions = recorder.positions()  # (k, m, 3)
         n = robot.n
-        reduced = getattr(recorder, "reduced", False)
+        reduced = recorder.reduced
         if reduced:  # the native plant's compiled pass reduced them already
             packed, finite = recorder.packed, recorder.finite
             speed_ratio, torque_ratio = recorder.ratios

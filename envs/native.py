@@ -61,13 +61,7 @@ _FOUND_AND_FORCE = 1 | 2  # the contact sensor's data bits: the number found and
 _MAXFORCE = 2  # the contact sensor's reduction: the largest forces first
 
 
-def _jit(function):
-    if not chain_kernel.AVAILABLE:
-        return function
-    return chain_kernel.numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")(function)
-
-
-@_jit
+@chain_kernel.exact_jit
 def _read_rows(during, final, states, qpos_cols, qvel_cols, torque_cols, point_cols, offsets, velocity_cols,
                mass, inertia, armature, found_cols, found_weights, sums, slots, limits,
                kp, kd, v, initial_q, initial_qd, joint_cols, joint_axis, joint_anchor, subtree, nominal_mass,
@@ -78,8 +72,8 @@ def _read_rows(during, final, states, qpos_cols, qvel_cols, torque_cols, point_c
     sums in loop order), with what the env's measurement reduces: ``packed`` the extremes of ``q``, ``qd``,
     ``u`` (2, 3n) as a :class:`~cerg_gym.prediction.base.Extremes` packs them, and ``flags``: every value
     finite (1 or 0), the largest ``|qd| / qd_max`` and ``|u| / u_max`` (``limits`` (3, n): the governor's
-    speed and torque limits, then the plant's torque range), a torque at the plant's range (1 or 0) and the
-    largest excess of a contact sensor's count over its ``slots``; then the step's largest ``V`` (kinetic plus
+    speed and torque limits, then the plant's torque range) and the largest excess of a contact sensor's count
+    over its ``slots``; then the step's largest ``V`` (kinetic plus
     potential), its largest in soft contact (0 without), soft contact (1 or 0), the largest soft normal force,
     undeclared contact (1 or 0) and the largest undeclared force. The sensors of the state after step ``k``
     are row ``k + 1`` of ``during``, or ``final`` after the last; ``potential`` is the law's
@@ -89,7 +83,7 @@ def _read_rows(during, final, states, qpos_cols, qvel_cols, torque_cols, point_c
     moves (``subtree``), at their centres of mass ``c_b`` and with their nominal masses."""
     steps = states.shape[0]
     n = qpos_cols.size
-    finite, speed_ratio, torque_ratio, at_limit, overflow = 1.0, 0.0, 0.0, 0.0, -1e300
+    finite, speed_ratio, torque_ratio, overflow = 1.0, 0.0, 0.0, -1e300
     energy_max, energy_contact, in_contact, force_max, undeclared, undeclared_max = -np.inf, -np.inf, 0.0, 0.0, 0.0, 0.0
     for j in range(3 * n):
         packed[0, j], packed[1, j] = np.inf, -np.inf
@@ -103,7 +97,6 @@ def _read_rows(during, final, states, qpos_cols, qvel_cols, torque_cols, point_c
             torques[k, j] = row[torque_cols[j]]
             if abs(torques[k, j]) >= limits[2, j]:
                 saturated = True
-                at_limit = 1.0
         if saturated:  # the law's torque at the state before the step, whose sensors are this row
             for j in range(n):
                 cols = joint_cols[j]
@@ -190,9 +183,9 @@ def _read_rows(during, final, states, qpos_cols, qvel_cols, torque_cols, point_c
         if touching[k, 1]:
             undeclared = 1.0
         undeclared_max = max(undeclared_max, forces[k, 1])
-    flags[0], flags[1], flags[2], flags[3], flags[4] = finite, speed_ratio, torque_ratio, at_limit, overflow
-    flags[5], flags[6], flags[7] = energy_max, energy_contact if in_contact > 0 else 0.0, in_contact
-    flags[8], flags[9], flags[10] = force_max, undeclared, undeclared_max
+    flags[0], flags[1], flags[2], flags[3] = finite, speed_ratio, torque_ratio, overflow
+    flags[4], flags[5], flags[6] = energy_max, energy_contact if in_contact > 0 else 0.0, in_contact
+    flags[7], flags[8], flags[9] = force_max, undeclared, undeclared_max
 
 
 class NativeContactWarning(UserWarning):
@@ -219,12 +212,12 @@ def add_plant_sensors(spec: mujoco.MjSpec, root: str, soft_geoms: Sequence[mujoc
         raise ModelError("the scene has explicit contact pairs, which the plant's contact sensors do not watch")
     bodies = [base, *base.find_all(_OBJ.mjOBJ_BODY)]
     robot_geoms = [geom for body in bodies for geom in body.geoms]
+    robot_ids = {id(geom) for geom in robot_geoms}
+    soft_ids = {id(geom) for geom in soft_geoms}
     # poses (origin and axes, the rotation's columns) of the world, of every robot body with a joint (the
     # governor's joint frames, where the points are fixed) and of the tracked bodies; velocities and
     # inertial axes (the kinetic energy) and the centre of mass (the law's gravity torque where the plant
     # saturates) of every robot body that moves
-    robot_ids = {id(geom) for geom in robot_geoms}
-    soft_ids = {id(geom) for geom in soft_geoms}
     posed = ["world", *(body.name for body in bodies if body.joints), *(body.name for body in tracked)]
     for name in dict.fromkeys(posed):
         for kind, what in ((_SENSOR.mjSENS_FRAMEPOS, "pos"), (_SENSOR.mjSENS_FRAMEXAXIS, "xaxis"),
@@ -421,7 +414,7 @@ class NativePlant:
         self._forces_out = np.empty((self.capacity, len(self.contact_names)))
         self._set_law_constants()
         self.packed = np.empty((2, 3 * robot.n))  # the last step's extremes of q, qd, u (when reduced)
-        self._flags = np.empty(11)
+        self._flags = np.empty(10)
         self.reduced = False
         self._runner = mj_rollout.Rollout(nthread=0)
         self.count = 0
@@ -495,15 +488,19 @@ class NativePlant:
         self._during = rows[0]  # sensors of each step's own state (its torque and contacts)
         self._final = data.sensordata  # the state after the last step's
         torques = self.torques[:steps]
-        if self.compiled:
+        if self.compiled:  # the pass also puts the law's torque where the plant saturated
             self._read(states[0], v)
-            overflow, at_limit = self._flags[4] > 0, self._flags[3] > 0
+            overflow = self._flags[3] > 0
         else:
             states[0].take(self._qpos_cols, axis=1, out=self.q[:steps])
             states[0].take(self._qvel_cols, axis=1, out=self.qd[:steps])
             self._during.take(self._torque, axis=1, out=torques)
             overflow = bool(np.any(self._during[:, self._found_cols] > self._slots))
-            at_limit = bool(np.any(np.abs(torques) >= self._tau))
+            saturated = np.flatnonzero(np.any(np.abs(torques) >= self._tau, axis=1))
+            if saturated.size:  # the commanded torque beyond the range is the law's, as on the Python path
+                before = np.concatenate([self._initial[:, self._qpos_cols], self.q[: steps - 1]])
+                before_speed = np.concatenate([self._initial[:, self._qvel_cols], self.qd[: steps - 1]])
+                torques[saturated] = self.law.torques(self.robot, before[saturated], before_speed[saturated], v)
         self.reduced = self.compiled  # the kernel's extremes, ratios and energies are the step's
         if overflow:
             found = self._during[:, self._found_cols].max(axis=0)
@@ -511,12 +508,11 @@ class NativePlant:
             warnings.warn(NativeContactWarning(
                 f"a contact sensor found {int(found[worst])} contacts in one step, more than the "
                 f"{int(self._slots[worst])} it reports: the weakest forces are not summed"), stacklevel=3)
-        if at_limit and not self.compiled:  # the commanded torque beyond the range is the law's (the
-            # compiled pass computes it from the sensors), as on the Python path
-            before = np.concatenate([self._initial[:, self._qpos_cols], self.q[: steps - 1]])
-            before_speed = np.concatenate([self._initial[:, self._qvel_cols], self.qd[: steps - 1]])
-            saturated = np.flatnonzero(np.any(np.abs(torques) >= self._tau, axis=1))
-            torques[saturated] = self.law.torques(self.robot, before[saturated], before_speed[saturated], v)
+
+    @property
+    def controls(self) -> np.ndarray:
+        """The controls the last rollout applied, one row per physics step; shape (count, nu)."""
+        return self._control[0, : self.count]
 
     def _read(self, states: np.ndarray, v: np.ndarray) -> None:
         """The compiled measurement of the step's sensor rows (``self._during``, ``self._final``) and the states
@@ -552,8 +548,8 @@ class NativePlant:
         undeclared contact and largest undeclared force, as ``info["safety"]`` reports them (valid when
         :attr:`reduced`)."""
         flags = self._flags
-        return (float(flags[5]), float(flags[6]), bool(flags[7] > 0), float(flags[8]), bool(flags[9] > 0),
-                float(flags[10]))
+        return (float(flags[4]), float(flags[5]), bool(flags[6] > 0), float(flags[7]), bool(flags[8] > 0),
+                float(flags[9]))
 
     @property
     def finite(self) -> bool:

@@ -45,6 +45,9 @@ class PlantRecorder:
             from the model's by more than :data:`POINT_TOLERANCE` at one of three seeded configurations.
     """
 
+    # nothing reduced ahead (the native plant's compiled pass is): the env's measurement reduces the arrays
+    reduced = False
+
     def __init__(self, model: mujoco.MjModel, robot: RobotModel, points: Sequence[PointRef], capacity: int) -> None:
         self.points = tuple(points)
         self.point_index = MappingProxyType({point: i for i, point in enumerate(self.points)})

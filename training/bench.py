@@ -232,9 +232,8 @@ class _PhysicsTape:
         rollout applied, one row per physics step (no applied forces on that plant)."""
         base = self.base
         if base.native_plant and not self.controls[-1]:
-            native = base._native
             zeros = np.zeros_like(base.data.qfrc_applied)
-            self.controls[-1].extend((row.copy(), zeros) for row in native._control[0, : native.count])
+            self.controls[-1].extend((row.copy(), zeros) for row in base._native.controls)
 
     def _apply_and_record(self) -> None:
         self._apply_external()

@@ -50,14 +50,7 @@ FUSED_KINDS = tuple(_KINDS)  # the constraint classes fused (exactly these: a su
 _UPPER, _LOWER, _QD_MAX, _TAU_MAX, _RANGE_SLOPE, _SPEED_SLOPE, _TORQUE_SLOPE = range(7)
 
 
-def _exact_jit(function):
-    if not chain_kernel.AVAILABLE:
-        return function
-    # no fast-math flags at all: every value must be the numpy expression's, bit for bit
-    return chain_kernel.numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")(function)
-
-
-@_exact_jit
+@chain_kernel.exact_jit
 def _box_parts(x, y, z, centre, axes, half):  # pragma: no cover - compiled
     """``constraints.box.box_signed_distance``'s two parts for the point ``(x, y, z)``, its operations in its
     order: the squared distance outside the box (0 inside) and the largest ``d_j`` (negative inside)."""
@@ -73,14 +66,14 @@ def _box_parts(x, y, z, centre, axes, half):  # pragma: no cover - compiled
     return e0 * e0 + e1 * e1 + e2 * e2, largest
 
 
-@_exact_jit
+@chain_kernel.exact_jit
 def _box_distance(x, y, z, centre, axes, half):  # pragma: no cover - compiled
     """``constraints.box.box_signed_distance`` of the point ``(x, y, z)``."""
     squared, largest = _box_parts(x, y, z, centre, axes, half)
     return np.sqrt(squared) + (largest if largest < 0.0 else 0.0)
 
 
-@_exact_jit
+@chain_kernel.exact_jit
 def _candidates(kinds, scales, extremes, v, gravity_v, table, block, point_index, point_radius,
                 point_slope, surface_first, surface_unit, surface_offset, surface_centre, surface_axes,
                 surface_half, positions_v, energy, terminal, bounds, out, bound_offset,

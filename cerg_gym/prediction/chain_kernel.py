@@ -56,6 +56,14 @@ def _jit(function=None, **options):
     return numba.njit(cache=True, nogil=True, fastmath={"contract"}, error_model="numpy", **options)(function)
 
 
+def exact_jit(function):
+    """``numba.njit`` with no fast-math flag at all, so that every value is the numpy expression's bit for bit
+    (the fused margins, the native plant's sensor reading); the function itself without numba."""
+    if not AVAILABLE:
+        return function
+    return numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")(function)
+
+
 # sin and cos of one angle from one argument reduction (fdlibm's: pi/2 in 33-bit parts, so j * part is
 # exact for |j| < 2^20) and fdlibm's polynomials on [-pi/4, pi/4] (__kernel_sin, __kernel_cos): within
 # 1 ulp of the library's for |x| < 100, 2 ulp below _SINCOS_LIMIT; beyond it, and for inf and nan, the
