@@ -73,9 +73,9 @@ def _read_rows(during, final, states, qpos_cols, qvel_cols, torque_cols, point_c
     ``u`` (2, 3n) as a :class:`~cerg_gym.prediction.base.Extremes` packs them, and ``flags``: every value
     finite (1 or 0), the largest ``|qd| / qd_max`` and ``|u| / u_max`` (``limits`` (3, n): the governor's
     speed and torque limits, then the plant's torque range) and the largest excess of a contact sensor's count
-    over its ``slots``; then the step's largest ``V`` (kinetic plus
-    potential), its largest in soft contact (0 without), soft contact (1 or 0), the largest soft normal force,
-    undeclared contact (1 or 0) and the largest undeclared force. The sensors of the state after step ``k``
+    over its ``slots``; then the step's largest ``V`` (kinetic plus potential), its largest in soft contact (0
+    without), soft contact (1 or 0), the largest soft normal force, undeclared contact (1 or 0) and the largest
+    undeclared force. The sensors of the state after step ``k``
     are row ``k + 1`` of ``during``, or ``final`` after the last; ``potential`` is the law's
     ``1/2 (q - v)' Kp (q - v)`` there. Where a step's torque sits at the plant's range (the sensor reads the
     saturated total), the commanded torque is the law's, ``-Kp (q - v) - Kd qd + g(q)`` at the state before
@@ -421,7 +421,6 @@ class NativePlant:
         self.q = np.empty((self.capacity, robot.n))
         self.qd = np.empty((self.capacity, robot.n))
         self.torques = np.empty((self.capacity, robot.n))
-        self.enabled = False
         self._check_against_pinocchio()
 
     # ------------------------------------------------------------------ modes
@@ -430,13 +429,12 @@ class NativePlant:
         ``robot`` as they are now: an env's new safety spec sets them first)."""
         model, actuators = self.model, self._actuators
         self._set_law_constants()
-        kp, kd = (np.broadcast_to(gain, (self.robot.n,)) for gain in self.law.gains(self.robot))
+        kp, kd = self._kp, self._kd
         model.actuator_gainprm[actuators, 0] = kp
         model.actuator_biasprm[actuators, :3] = np.stack([np.zeros_like(kp), -kp, -kd], axis=1)
         model.actuator_biastype[actuators] = int(mujoco.mjtBias.mjBIAS_AFFINE)
         model.actuator_ctrllimited[actuators] = 0
         self._set_gravcomp()
-        self.enabled = True
 
     def _set_law_constants(self) -> None:
         """What the compiled reading takes of the law and the governor's model: the stiffness and the limits."""
@@ -455,7 +453,6 @@ class NativePlant:
         model.actuator_biastype[actuators] = biastype
         model.actuator_ctrllimited[actuators] = limited
         model.body_gravcomp[self._bodies] = 0.0
-        self.enabled = False
 
     def _set_gravcomp(self) -> None:
         # the nominal masses' gravity at the plant's centres of mass: exact for a plant whose masses were
@@ -668,7 +665,7 @@ class NativePlant:
         finally:
             (model.actuator_gainprm[:], model.actuator_biasprm[:], model.actuator_biastype[:],
              model.actuator_ctrllimited[:], model.body_gravcomp[:]) = gains
-            self.data, self.enabled, self.count = saved_data, False, 0
+            self.data, self.count = saved_data, 0
 
     @staticmethod
     def _compare(what: str, native, reference, q) -> None:
