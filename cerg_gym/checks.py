@@ -7,6 +7,8 @@ import numpy as np
 
 from cerg_gym.errors import InputError
 
+_REAL_KINDS = frozenset("iuf")  # numpy's signed, unsigned and floating kinds: not bool, complex or text
+
 
 def check_action(action, shape: tuple[int, ...], *, require_finite: bool = True) -> np.ndarray:
     """``action`` as a float array of ``shape``, or an :class:`InputError` naming what was received.
@@ -15,9 +17,9 @@ def check_action(action, shape: tuple[int, ...], *, require_finite: bool = True)
     array = np.asarray(action)
     if array.shape != tuple(shape):
         raise InputError(f"action must be a joint reference of shape {tuple(shape)}, got shape {array.shape}: {action!r}")
-    if array.dtype == bool or not np.issubdtype(array.dtype, np.number) or np.iscomplexobj(array):
+    if array.dtype.kind not in _REAL_KINDS:
         raise InputError(f"action must be real numbers, got dtype {array.dtype}: {action!r}")
     array = array.astype(float)
-    if require_finite and not np.all(np.isfinite(array)):
+    if require_finite and not np.isfinite(array).all():
         raise InputError(f"action must be finite, got {array}")
     return array

@@ -80,7 +80,7 @@ class CERGWrapper(gym.Wrapper):
     def _check_action(self, action) -> tuple[np.ndarray | None, bool]:
         """The reference as floats, or ``None`` with a flag when a non-finite one is to be held."""
         array = check_action(action, (self._n,), require_finite=False)
-        if np.all(np.isfinite(array)):
+        if np.isfinite(array).all():
             return array, False
         if self.nonfinite == "raise":
             raise InputError(f"action must be finite, got {array}")

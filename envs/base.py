@@ -58,10 +58,17 @@ from cerg_gym.spec import SafetySpec
 
 
 _DIVERGENCE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQPOS)
-_DIVERGENCE_INDEX = np.array([int(w) for w in _DIVERGENCE_WARNINGS])
+_DIVERGENCE_INDEX = tuple(int(w) for w in _DIVERGENCE_WARNINGS)
 
 
 _NO_GEOMS = np.zeros(0, dtype=np.int64)
+
+
+def _as_slice(index: np.ndarray) -> slice | np.ndarray:
+    """``index`` as the slice it equals when it counts up by one, else ``index`` itself."""
+    if index.size and np.array_equal(index, np.arange(index[0], index[0] + index.size)):
+        return slice(int(index[0]), int(index[0]) + index.size)
+    return index
 _NOT_STEPPED = np.zeros(0)  # no state: the Python path's next step runs mj_step1 first
 
 # Every task's reset option ``start``: its nominal start or a distant one (a task may have only the first).
@@ -136,6 +143,7 @@ class ArmContactEnv(gym.Env):
         self._renderer: mujoco.Renderer | None = None
         scene = self._build()
         self.model, self.data, self.frame_skip = scene.model, scene.data, scene.frame_skip
+        self._warning_counts = self.data.warning.number  # a view of the data's warning counters
         check_plant(scene.model, scene.robot)  # ModelError naming what differs from the governor's model
         self._robot_geoms = np.asarray(scene.robot_geoms, dtype=np.int64)
         self._soft_geoms = np.asarray(scene.soft_geoms, dtype=np.int64)
@@ -146,6 +154,11 @@ class ArmContactEnv(gym.Env):
         joint_ids = [model.joint(name).id for name in robot.joint_names]
         self._qpos_index = np.array([model.jnt_qposadr[j] for j in joint_ids])
         self._qvel_index = np.array([model.jnt_dofadr[j] for j in joint_ids])
+        # the arm's coordinates as slices of the data's own arrays where they are consecutive (they are on
+        # every arm here): a slice and a copy cost less than gathering by index, and measured_state runs
+        # several times per step
+        self._qpos_view, self._qvel_view = self.data.qpos, self.data.qvel
+        self._qpos_at, self._qvel_at = _as_slice(self._qpos_index), _as_slice(self._qvel_index)
         self._points = tuple(dict.fromkeys(point for c in spec.constraints() for point in c.points))
         self._recorder = PlantRecorder(model, robot, self._points, capacity=self.frame_skip)
         if model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4:
@@ -323,7 +336,7 @@ class ArmContactEnv(gym.Env):
 
     def measured_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Joint positions [rad] and speeds [rad/s] of the arm; shapes (n,), (n,)."""
-        return self.data.qpos[self._qpos_index].copy(), self.data.qvel[self._qvel_index].copy()
+        return self._qpos_view[self._qpos_at].copy(), self._qvel_view[self._qvel_at].copy()
 
     @property
     def applied_reference(self) -> np.ndarray:
@@ -432,7 +445,8 @@ class ArmContactEnv(gym.Env):
             self._renderer = None
 
     def _divergence_warnings(self) -> int:
-        return int(self.data.warning.number[_DIVERGENCE_INDEX].sum())
+        counts, (acceleration, velocity, position) = self._warning_counts, _DIVERGENCE_INDEX
+        return int(counts[acceleration]) + int(counts[velocity]) + int(counts[position])
 
     def _camera(self) -> int | str:
         return -1
@@ -451,7 +465,6 @@ class ArmContactEnv(gym.Env):
         robot = spec.robot
         qs, qds = recorder.q[: recorder.count], recorder.qd[: recorder.count]
         positions = recorder.positions()  # (k, m, 3)
-        n = robot.n
         reduced = recorder.reduced
         if reduced:  # the native plant's compiled pass reduced them already
             packed, finite = recorder.packed, recorder.finite
@@ -463,11 +476,7 @@ class ArmContactEnv(gym.Env):
             finite = bool(np.isfinite(joints).all() and np.isfinite(positions).all())
             speed_ratio = float((np.abs(qds) / robot.qd_max).max())
             torque_ratio = float((np.abs(us) / robot.tau_max).max())
-        extremes = Extremes(finite, packed[0, :n], packed[1, :n], packed[0, n:2 * n], packed[1, n:2 * n],
-                            packed[0, 2 * n:], packed[1, 2 * n:], packed=packed)
-        samples = Trajectory(qs, qds, us, BlockPoints(positions, recorder.point_index), spec.physics_dt,
-                             known_extremes=extremes, point_block=positions)
-        worst, names = self._hard_violations(samples)
+        worst, names = self._hard_violations(qs, qds, us, positions, packed, finite)
         if reduced:
             energy, energy_in_contact, in_contact, contact_force, undeclared_contact, largest_undeclared = (
                 recorder.reductions)
@@ -491,26 +500,34 @@ class ArmContactEnv(gym.Env):
             undeclared_force=largest_undeclared,
         )
 
-    def _hard_violations(self, samples: Trajectory) -> tuple[float, tuple[str, ...]]:
-        """:func:`cerg_gym.metrics.hard_violations` of the task's hard constraints over ``samples``; computed by
-        the compiled margins' kernel where it applies (each component's largest value, bit for bit the
-        readable one: tests/test_speed_paths.py), which is most of a measurement's cost otherwise."""
+    def _hard_violations(self, qs, qds, us, positions, packed, finite) -> tuple[float, tuple[str, ...]]:
+        """:func:`cerg_gym.metrics.hard_violations` of the task's hard constraints over the samples (the
+        states, torques and point positions (k, m, 3) of the step, with their extremes ``packed`` and whether
+        all are ``finite``); computed by the compiled margins' kernel where it applies (each component's
+        largest value, bit for bit the readable one: tests/test_speed_paths.py), which is most of a
+        measurement's cost otherwise."""
         spec = self.safety_spec
         if self._fused_hard is None or self._fused_hard[0] is not spec:  # built once per spec
-            fused = None
+            fused = labels = block_index = None
             if FUSED_AVAILABLE and type(spec.law) is JointPD and spec.hard and all(
                     type(c) in FUSED_KINDS for c in spec.hard):
                 fused = FusedMargin(spec.robot, spec.law, spec.hard)
-            labels = np.array(fused.labels, dtype=object) if fused is not None else None
-            self._fused_hard = (spec, fused, labels)
-        _, fused, labels = self._fused_hard
-        if fused is None or not samples.extremes.finite:
+                labels = np.array(fused.labels, dtype=object)
+                block_index = fused.block_index(self._samples.point_index)  # both paths lay points out alike
+            self._fused_hard = (spec, fused, labels, block_index)
+        _, fused, labels, block_index = self._fused_hard
+        if fused is None or not finite:
+            n = spec.robot.n
+            extremes = Extremes(finite, packed[0, :n], packed[1, :n], packed[0, n:2 * n], packed[1, n:2 * n],
+                                packed[0, 2 * n:], packed[1, 2 * n:], packed=packed)
+            samples = Trajectory(qs, qds, us, BlockPoints(positions, self._samples.point_index), spec.physics_dt,
+                                 known_extremes=extremes, point_block=positions)
             return hard_violations(spec.robot, spec.hard, samples)
-        largest = -fused.candidates(samples, self._v, None)[0]  # each component's largest value
-        worst = float(largest.max())
+        candidates = fused.candidates_of(packed, positions, block_index, self._v)[0]  # minus each largest value
+        worst = -float(candidates.min())
         if not worst > 0:
             return max(worst, 0.0), ()
-        return worst, tuple(labels[largest > 0])
+        return worst, tuple(labels[candidates < 0])
 
     def _measure_still(self) -> SafetyInfo:
         """``info["safety"]`` of the current state alone (after ``reset``): its torque, contacts and energy."""

@@ -63,8 +63,8 @@ _MAXFORCE = 2  # the contact sensor's reduction: the largest forces first
 
 @chain_kernel.exact_jit
 def _read_rows(during, final, states, qpos_cols, qvel_cols, torque_cols, point_cols, offsets, velocity_cols,
-               mass, inertia, armature, found_cols, found_weights, sums, slots, limits,
-               kp, kd, v, initial_q, initial_qd, joint_cols, joint_axis, joint_anchor, subtree, nominal_mass,
+               body_mass, body_inertia, moving, armature, found_cols, found_weights, sums, slots, limits,
+               kp, kd, v, initial, joint_cols, joint_axis, joint_anchor, subtree, nominal_mass,
                gravity, q, qd, torques, positions, kinetic, potential, touching, forces, packed,
                flags):  # pragma: no cover - compiled
     """:meth:`NativePlant`'s readable measurement (``readable_positions``, ``readable_kinetic_energy``,
@@ -80,7 +80,9 @@ def _read_rows(during, final, states, qpos_cols, qvel_cols, torque_cols, point_c
     ``1/2 (q - v)' Kp (q - v)`` there. Where a step's torque sits at the plant's range (the sensor reads the
     saturated total), the commanded torque is the law's, ``-Kp (q - v) - Kd qd + g(q)`` at the state before
     the step, with ``g_i = -sum_b m_b gravity . (axis_i x (c_b - anchor_i))`` over the bodies ``b`` the joint
-    moves (``subtree``), at their centres of mass ``c_b`` and with their nominal masses."""
+    moves (``subtree``), at their centres of mass ``c_b`` and with their nominal masses. ``body_mass`` and
+    ``body_inertia`` are the model's own arrays (the plant's masses, whatever a mismatch made them), read at
+    the ``moving`` bodies; ``initial`` is the full physics state before the first step."""
     steps = states.shape[0]
     n = qpos_cols.size
     finite, speed_ratio, torque_ratio, overflow = 1.0, 0.0, 0.0, -1e300
@@ -100,26 +102,32 @@ def _read_rows(during, final, states, qpos_cols, qvel_cols, torque_cols, point_c
         if saturated:  # the law's torque at the state before the step, whose sensors are this row
             for j in range(n):
                 cols = joint_cols[j]
-                axis = np.zeros(3)
-                anchor = np.zeros(3)
-                for i in range(3):
-                    anchor[i] = row[cols[i]]
-                    for c in range(3):  # the rotation's column c times the joint's local axis and anchor
-                        axis[i] += row[cols[3 + 3 * c + i]] * joint_axis[j, c]
-                        anchor[i] += row[cols[3 + 3 * c + i]] * joint_anchor[j, c]
+                # the joint's world axis and anchor: the body's rotation (columns) times the local ones, in
+                # scalars (an array here would be allocated per joint and step)
+                axis0, axis1, axis2 = 0.0, 0.0, 0.0
+                anchor0, anchor1, anchor2 = row[cols[0]], row[cols[1]], row[cols[2]]
+                for c in range(3):
+                    local_axis, local_anchor = joint_axis[j, c], joint_anchor[j, c]
+                    column0, column1, column2 = row[cols[3 + 3 * c]], row[cols[4 + 3 * c]], row[cols[5 + 3 * c]]
+                    axis0 += column0 * local_axis
+                    axis1 += column1 * local_axis
+                    axis2 += column2 * local_axis
+                    anchor0 += column0 * local_anchor
+                    anchor1 += column1 * local_anchor
+                    anchor2 += column2 * local_anchor
                 weight = 0.0
                 for b in range(velocity_cols.shape[0]):
                     if subtree[j, b]:
                         com = velocity_cols[b]
-                        r0 = row[com[15]] - anchor[0]
-                        r1 = row[com[16]] - anchor[1]
-                        r2 = row[com[17]] - anchor[2]
-                        cross0 = axis[1] * r2 - axis[2] * r1
-                        cross1 = axis[2] * r0 - axis[0] * r2
-                        cross2 = axis[0] * r1 - axis[1] * r0
+                        r0 = row[com[15]] - anchor0
+                        r1 = row[com[16]] - anchor1
+                        r2 = row[com[17]] - anchor2
+                        cross0 = axis1 * r2 - axis2 * r1
+                        cross1 = axis2 * r0 - axis0 * r2
+                        cross2 = axis0 * r1 - axis1 * r0
                         weight -= nominal_mass[b] * (cross0 * gravity[0] + cross1 * gravity[1] + cross2 * gravity[2])
-                before_q = initial_q[j] if k == 0 else q[k - 1, j]
-                before_qd = initial_qd[j] if k == 0 else qd[k - 1, j]
+                before_q = initial[qpos_cols[j]] if k == 0 else q[k - 1, j]
+                before_qd = initial[qvel_cols[j]] if k == 0 else qd[k - 1, j]
                 torques[k, j] = -kp[j] * (before_q - v[j]) - kd[j] * before_qd + weight
         for j in range(n):
             for offset, value in ((0, q[k, j]), (n, qd[k, j]), (2 * n, torques[k, j])):
@@ -144,12 +152,13 @@ def _read_rows(during, final, states, qpos_cols, qvel_cols, torque_cols, point_c
             speed = 0.0
             for i in range(3):
                 speed += after[cols[i]] * after[cols[i]]
-            energy += mass[b] * speed
+            body = moving[b]
+            energy += body_mass[body] * speed
             for a in range(3):
                 spin = 0.0
                 for i in range(3):
                     spin += after[cols[6 + 3 * a + i]] * after[cols[3 + i]]
-                energy += inertia[b, a] * spin * spin
+                energy += body_inertia[body, a] * spin * spin
         for j in range(armature.size):
             energy += armature[j] * qd[k, j] * qd[k, j]
         kinetic[k] = 0.5 * energy
@@ -324,12 +333,19 @@ class NativePlant:
         self._dofs = np.array([int(j.dofadr[0]) for j in joints])
         self._tau = model.jnt_actfrcrange[[int(j.id) for j in joints], 1].copy()
         self._actuators = np.array([_joint_actuator(model, int(j.id)) for j in joints])
+        # the arm's controls as a slice where its actuators are consecutive (cheaper to write than by index)
+        consecutive = np.array_equal(self._actuators, np.arange(self._actuators[0], self._actuators[0] + robot.n))
+        self._actuator_columns = (slice(int(self._actuators[0]), int(self._actuators[0]) + robot.n) if consecutive
+                                  else self._actuators)
         self._motor = (model.actuator_gainprm[self._actuators].copy(), model.actuator_biasprm[self._actuators].copy(),
                        model.actuator_biastype[self._actuators].copy(), model.actuator_ctrllimited[self._actuators].copy())
         root = model.body_rootid[int(joints[0].bodyid[0])]
         self._bodies = np.flatnonzero((model.body_rootid == root) & (np.arange(model.nbody) > 0))
         self._nominal_mass = model.body_mass[self._bodies].copy()
         self._gravcomp = np.empty(self._bodies.size)
+        # the model's own arrays (views: a mismatch that scales the masses in place shows in them)
+        self._body_mass, self._body_inertia, self._gravity = model.body_mass, model.body_inertia, model.opt.gravity
+        self._gravcomp_masses = None  # the plant's masses the gravity compensation was last set for
         self._armature = model.dof_armature[self._dofs].copy()
         # sensor columns: poses and velocities per robot body, torque per arm joint
         def start(what: str, body: int) -> int:
@@ -343,6 +359,7 @@ class NativePlant:
         self._moving = np.array(moving, dtype=np.int64)
         try:
             self._pose_cols = np.array([start("pos", int(b)) + np.arange(12) for b in self._pose_bodies])
+            self._pose_cols_of = {int(b): cols for b, cols in zip(self._pose_bodies, self._pose_cols)}
             self._velocity_cols = np.array([start("linvel", int(b)) + np.arange(18) for b in self._moving])
             self._torque = np.array([int(model.sensor(f"{PREFIX}_torque_{name}").adr[0]) for name in robot.joint_names])
             self._all = _ContactSensor(model, f"{PREFIX}_contact_all")
@@ -412,6 +429,8 @@ class NativePlant:
         self._potential_out = np.empty(self.capacity)
         self._touching_out = np.empty((self.capacity, len(self.contact_names)), dtype=bool)
         self._forces_out = np.empty((self.capacity, len(self.contact_names)))
+        self._contact_views: dict[int, Mapping[str, tuple[np.ndarray, np.ndarray]]] = {}
+        self._step_views: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._set_law_constants()
         self.packed = np.empty((2, 3 * robot.n))  # the last step's extremes of q, qd, u (when reduced)
         self._flags = np.empty(10)
@@ -434,7 +453,7 @@ class NativePlant:
         model.actuator_biasprm[actuators, :3] = np.stack([np.zeros_like(kp), -kp, -kd], axis=1)
         model.actuator_biastype[actuators] = int(mujoco.mjtBias.mjBIAS_AFFINE)
         model.actuator_ctrllimited[actuators] = 0
-        self._set_gravcomp()
+        self._set_gravcomp(force=True)
 
     def _set_law_constants(self) -> None:
         """What the compiled reading takes of the law and the governor's model: the stiffness and the limits."""
@@ -453,11 +472,16 @@ class NativePlant:
         model.actuator_biastype[actuators] = biastype
         model.actuator_ctrllimited[actuators] = limited
         model.body_gravcomp[self._bodies] = 0.0
+        self._gravcomp_masses = None
 
-    def _set_gravcomp(self) -> None:
+    def _set_gravcomp(self, force: bool = False) -> None:
         # the nominal masses' gravity at the plant's centres of mass: exact for a plant whose masses were
-        # scaled (the mismatch experiment scales them after construction, so this runs every step)
-        mass = self.model.body_mass[self._bodies]
+        # scaled (the mismatch experiment scales them after construction, so every step checks them)
+        seen = self._gravcomp_masses
+        if not force and seen is not None and (self._body_mass == seen).all():
+            return
+        self._gravcomp_masses = self._body_mass.copy()
+        mass = self._body_mass[self._bodies]
         self._gravcomp[:] = 0.0  # a massless body has no weight to compensate
         np.divide(self._nominal_mass, mass, out=self._gravcomp, where=mass > 0)
         self.model.body_gravcomp[self._bodies] = self._gravcomp
@@ -469,10 +493,12 @@ class NativePlant:
         self._set_gravcomp()
         mujoco.mj_getState(model, data, self._initial[0], _FULLPHYSICS)
         self._warmstart[0] = data.qacc_warmstart
-        control = self._control[:, :steps]
+        views = self._step_views.get(steps)
+        if views is None:  # the buffers' first `steps` rows, the same views every step of this length
+            views = self._step_views[steps] = (self._control[:, :steps], self._states[:, :steps], self._rows[:, :steps])
+        control, states, rows = views
         control[0] = data.ctrl
-        control[0][:, self._actuators] = v
-        states, rows = self._states[:, :steps], self._rows[:, :steps]
+        control[0][:, self._actuator_columns] = v
         self._runner.rollout([model], [data], self._initial, control, control_spec=_CTRL, skip_checks=True,
                              nstep=steps, initial_warmstart=self._warmstart, state=states, sensordata=rows)
         # the final state's position and velocity stages and sensors (rows are the states before each step)
@@ -514,14 +540,13 @@ class NativePlant:
     def _read(self, states: np.ndarray, v: np.ndarray) -> None:
         """The compiled measurement of the step's sensor rows (``self._during``, ``self._final``) and the states
         after each step, under the reference ``v``."""
-        model = self.model
         _read_rows(self._during, self._final, states, self._qpos_cols, self._qvel_cols, self._torque,
-                   self._point_cols, self._offsets, self._velocity_cols, model.body_mass[self._moving],
-                   model.body_inertia[self._moving], self._armature, self._found_cols,
+                   self._point_cols, self._offsets, self._velocity_cols, self._body_mass, self._body_inertia,
+                   self._moving, self._armature, self._found_cols,
                    self._found_weights, self._sums, self._slots, self._limits, self._kp, self._kd, v,
-                   self._initial[0, self._qpos_cols], self._initial[0, self._qvel_cols], self._joint_cols,
+                   self._initial[0], self._joint_cols,
                    self._joint_axis, self._joint_anchor, self._subtree, self._moving_nominal_mass,
-                   model.opt.gravity, self.q, self.qd, self.torques, self._positions_out, self._kinetic_out,
+                   self._gravity, self.q, self.qd, self.torques, self._positions_out, self._kinetic_out,
                    self._potential_out, self._touching_out, self._forces_out, self.packed, self._flags)
 
     @property
@@ -564,13 +589,18 @@ class NativePlant:
         """``1/2 qd' M qd`` [J] of the arm after each recorded step; shape (count,)."""
         return self._kinetic_out[: self.count] if self.compiled else self.readable_kinetic_energy()
 
-    def contacts(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    def contacts(self) -> Mapping[str, tuple[np.ndarray, np.ndarray]]:
         """Per physics step of the last env step: ``"soft"``, ``"undeclared"`` and each pair's ``(touching,
-        normal force [N])``, shapes (count,) (:attr:`contact_names`)."""
+        normal force [N])``, shapes (count,) (:attr:`contact_names`); compiled, they are views the next step
+        overwrites."""
         if not self.compiled:
             return self.readable_contacts()
-        touching, forces = self._touching_out[: self.count], self._forces_out[: self.count]
-        return {name: (touching[:, i], forces[:, i]) for i, name in enumerate(self.contact_names)}
+        views = self._contact_views.get(self.count)
+        if views is None:  # views of the compiled pass's outputs, the same arrays every step of this length
+            touching, forces = self._touching_out[: self.count], self._forces_out[: self.count]
+            views = self._contact_views[self.count] = MappingProxyType(
+                {name: (touching[:, i], forces[:, i]) for i, name in enumerate(self.contact_names)})
+        return views
 
     def readable_positions(self) -> np.ndarray:
         """:meth:`positions` in numpy: each point is its body's origin plus its offset along the body's axes."""
@@ -604,10 +634,10 @@ class NativePlant:
     def pose_during(self, body: int) -> tuple[np.ndarray, np.ndarray]:
         """World position [m] and rotation of a posed ``body`` (a tracked one, the world, a robot body with a
         joint) in each step's own state (the rows before each integration); shapes (count, 3), (count, 3, 3)."""
-        rows = np.flatnonzero(self._pose_bodies == body)
-        if rows.size == 0:
+        cols = self._pose_cols_of.get(body)
+        if cols is None:
             raise ModelError(f"body {body} has no pose sensors (add_plant_sensors' tracked bodies)")
-        poses = self._during[:, self._pose_cols[rows[0]]]
+        poses = self._during[:, cols]
         return poses[:, :3], np.swapaxes(poses[:, 3:].reshape(-1, 3, 3), 1, 2)
 
     @staticmethod
@@ -665,6 +695,7 @@ class NativePlant:
         finally:
             (model.actuator_gainprm[:], model.actuator_biasprm[:], model.actuator_biastype[:],
              model.actuator_ctrllimited[:], model.body_gravcomp[:]) = gains
+            self._gravcomp_masses = None  # the compensation restored is not the one enable() set
             self.data, self.count = saved_data, 0
 
     @staticmethod

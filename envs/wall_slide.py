@@ -59,6 +59,7 @@ the tool in the governor's model (:mod:`cerg_gym.envs.panda_tool`), inverse kine
 
 from __future__ import annotations
 
+import math
 from types import MappingProxyType
 
 import gymnasium as gym
@@ -233,6 +234,6 @@ class PandaWallSlideEnv(PandaTaskEnv):
     def _reward(self):
         p = self.tool_position()
         _, qd = self.measured_state()
-        at_goal = float(np.linalg.norm(p - self.goal)) < SUCCESS_RADIUS and self.last_contact.touching
-        success = at_goal and float(np.linalg.norm(qd)) < SPEED_AT_REST
-        return -float(np.linalg.norm(p - EE_REFERENCE)), success, False
+        at_goal = math.dist(p, self.goal) < SUCCESS_RADIUS and self.last_contact.touching
+        success = at_goal and math.hypot(*qd) < SPEED_AT_REST
+        return -math.dist(p, EE_REFERENCE), success, False

@@ -72,6 +72,7 @@ import numpy as np
 
 from cerg_gym.constraints import HalfSpace, SphereHalfSpace
 from cerg_gym.errors import ConfigError
+from cerg_gym.prediction.chain_kernel import exact_jit
 from cerg_gym.robot import PointRef
 from cerg_gym.envs import panda_model as pm
 from cerg_gym.envs.native import add_plant_sensors
@@ -162,6 +163,58 @@ def marker_grid() -> np.ndarray:
     return grid
 
 
+# the pad's footprint and reach in its own frame: half its length and width, and WIPE_REACH off its face
+_PAD_REACH = np.array([ERASER_SIZE[0] / 2, ERASER_SIZE[1] / 2, WIPE_REACH])
+_PAD_REACH.setflags(write=False)
+
+
+@exact_jit
+def _clear_under_pad(forces, threshold, positions, rotations, face_offset, face_rotation, markers, reach, dirty,
+                     cleared):  # pragma: no cover - compiled where numba is importable, this very code otherwise
+    """Clear the dirty markers under the pad at each physics step ``k`` with ``forces[k] >= threshold`` [N]:
+    with the eraser body at ``positions[k]`` (3,) turned by ``rotations[k]`` (3, 3), the felt's face lies at
+    ``face_offset`` in the body, turned by ``face_rotation``; a marker is under the pad when its coordinates
+    in the face's frame are within ``reach`` (3,) of the face's centre. Sets those markers False in ``dirty``,
+    marks exactly them in ``cleared`` (N,), and returns how many there were."""
+    for m in range(markers.shape[0]):
+        cleared[m] = False
+    count = 0
+    for k in range(forces.shape[0]):
+        if not forces[k] >= threshold:
+            continue
+        body = rotations[k]
+        face = np.empty(3)
+        frame = np.empty((3, 3))  # the face's axes in the world, as columns
+        for i in range(3):
+            face[i] = positions[k, i] + body[i, 0] * face_offset[0] + body[i, 1] * face_offset[1] + body[i, 2] * face_offset[2]
+            for j in range(3):
+                frame[i, j] = body[i, 0] * face_rotation[0, j] + body[i, 1] * face_rotation[1, j] + body[i, 2] * face_rotation[2, j]
+        for m in range(markers.shape[0]):
+            if not dirty[m]:
+                continue
+            d0, d1, d2 = markers[m, 0] - face[0], markers[m, 1] - face[1], markers[m, 2] - face[2]
+            under = True
+            for j in range(3):
+                if abs(d0 * frame[0, j] + d1 * frame[1, j] + d2 * frame[2, j]) > reach[j]:
+                    under = False
+            if under:
+                dirty[m] = False
+                cleared[m] = True
+                count += 1
+    return count
+
+
+@exact_jit
+def _nearest_dirty(markers, dirty, point):  # pragma: no cover - compiled where numba is importable
+    """The distance [m] from ``point`` (3,) to the nearest marker still ``dirty``; ``inf`` when none is."""
+    nearest = np.inf
+    for m in range(markers.shape[0]):
+        if dirty[m]:
+            d0, d1, d2 = markers[m, 0] - point[0], markers[m, 1] - point[1], markers[m, 2] - point[2]
+            nearest = min(nearest, np.sqrt(d0 * d0 + d1 * d1 + d2 * d2))
+    return nearest
+
+
 class PandaWipeEnv(PandaTaskEnv):
     """The Panda wiping dirt markers off a whiteboard with an eraser. See the module docstring.
 
@@ -219,6 +272,7 @@ class PandaWipeEnv(PandaTaskEnv):
         high = np.concatenate([np.full(19, np.inf), np.ones(1 + count)])
         self.observation_space = gym.spaces.Box(low, high, dtype=np.float64)
         self.dirty = np.ones(count, dtype=bool)
+        self._cleared = np.zeros(count, dtype=bool)  # the markers the last physics steps cleared (scratch)
         self._clear_task_state()
 
     # ------------------------------------------------------------------ scene
@@ -307,25 +361,15 @@ class PandaWipeEnv(PandaTaskEnv):
         """Clear the remaining markers under the pad at every physics step it pressed with ``wipe_force``."""
         touching, forces = steps.pair("pad")
         self._pad_force = float(forces[-1])
-        pressing = np.flatnonzero(forces >= self.wipe_force)
-        if pressing.size == 0 or not self.dirty.any():
+        if not forces.max() >= self.wipe_force:
             return
-        body_positions, body_rotations = steps.pose(self._eraser_body)
-        body_positions, body_rotations = body_positions[pressing], body_rotations[pressing]
-        faces = body_positions + body_rotations @ self._face_offset  # (p, 3)
-        rotations = body_rotations @ self._face_rotation  # (p, 3, 3)
-        dirty = np.flatnonzero(self.dirty)
-        local = (self.markers[dirty][None] - faces[:, None]) @ rotations  # (p, d, 3), in the pad's frame
-        under = (
-            (np.abs(local[..., 0]) <= ERASER_SIZE[0] / 2)
-            & (np.abs(local[..., 1]) <= ERASER_SIZE[1] / 2)
-            & (np.abs(local[..., 2]) <= WIPE_REACH)
-        ).any(axis=0)
-        newly = dirty[under]
-        if newly.size:
-            self.dirty[newly] = False
-            self._cleared_in_step += int(newly.size)
-            self.model.site_rgba[self._marker_sites[newly], 3] = 0.0
+        positions, rotations = steps.pose(self._eraser_body)
+        cleared = self._cleared
+        count = _clear_under_pad(forces, self.wipe_force, positions, rotations, self._face_offset,
+                                 self._face_rotation, self.markers, _PAD_REACH, self.dirty, cleared)
+        if count:
+            self._cleared_in_step += count
+            self.model.site_rgba[self._marker_sites[cleared], 3] = 0.0
 
     def tool_position(self) -> np.ndarray:
         """World position [m] of the centre of the felt's face (the constrained point); shape (3,)."""
@@ -350,8 +394,8 @@ class PandaWipeEnv(PandaTaskEnv):
         self._cleared_in_step = 0
         if self._pad_force >= self.wipe_force:
             reward += REWARD_PRESSING
-        if self.dirty.any():
-            nearest = float(np.min(np.linalg.norm(self.markers[self.dirty] - p, axis=1)))
+        nearest = _nearest_dirty(self.markers, self.dirty, p)
+        if nearest < np.inf:
             reward -= REWARD_DISTANCE * np.tanh(5.0 * nearest)
         force = self.last_safety.get("contact_force", 0.0)
         if force > EXCESS_FORCE:

@@ -311,3 +311,35 @@ def test_plant_sensors_refuse_what_they_cannot_watch():
     spec.add_pair(geomname1="wall", geomname2="wall")
     with pytest.raises(ModelError, match="explicit contact pairs"):
         add_plant_sensors(spec, pm.BASE_BODY, soft_geoms=[wall])
+
+
+@pytest.mark.parametrize("task", TASKS[1:])
+def test_the_measured_hard_violations_are_the_readable_ones(task):
+    """The env measures its hard constraints with the compiled margins' kernel on the step's extremes and
+    positions; metrics.hard_violations over the same samples, as a Trajectory, must give the same worst
+    value and names. Unfiltered references across the joint range make the arm break its limits."""
+    env = _unwrapped(task)
+    spec = env.safety_spec
+    robot = spec.robot
+    rng = np.random.default_rng(11)
+    env.reset(seed=11)
+    violating = 0
+    for step in range(120):
+        if step % 30 == 0:
+            reference = rng.uniform(robot.q_lower, robot.q_upper)
+        _, _, terminated, truncated, info = env.step(reference)
+        samples = env._samples
+        count = samples.count
+        positions = samples.positions()
+        trajectory = Trajectory(samples.q[:count], samples.qd[:count], samples.torques[:count],
+                                {point: positions[:, i] for i, point in enumerate(samples.points)},
+                                spec.physics_dt)
+        worst, names = hard_violations(robot, spec.hard, trajectory)
+        safety = info["safety"]
+        undeclared = 1.0 if safety["undeclared_contact"] else 0.0
+        assert safety["hard_violation"] == max(worst, undeclared)
+        assert set(safety["violated"]) - {"undeclared_contact", "energy_in_contact"} == set(names)
+        violating += worst > 0
+        if terminated or truncated:
+            env.reset(seed=step)
+    assert violating > 10  # the comparison covered steps that break limits

@@ -237,9 +237,14 @@ def test_the_quick_bench_reports_every_measurement(tmp_path):
         assert key in task
     throughput = task["throughput"]
     assert 0 < throughput["physics_us_per_env_step"] < throughput["bare_us_per_env_step"]
-    assert throughput["env_overhead_ratio"] == pytest.approx(
-        throughput["bare_us_per_env_step"] / throughput["physics_us_per_env_step"], rel=0.01)
+    # both ratios are medians of paired repeats: within the spread of the repeats' own ratios
+    assert 1 < throughput["env_overhead_ratio"] < 2 * throughput["bare_us_per_env_step"] / throughput["physics_us_per_env_step"]
+    assert 0 < throughput["wrapped_over_budget"] == task["wrapped_over_budget"]
+    # the budget is the wrapped steps' own mean tick plus twice their physics; the tick is part of the step
+    assert 0 < throughput["wrapped_tick_us"] < throughput["wrapped_us_per_env_step"]
     assert throughput["wrapped_budget_us"] == pytest.approx(
+        throughput["wrapped_tick_us"] + 2 * throughput["wrapped_physics_us_per_env_step"], rel=0.01)
+    assert throughput["wrapped_budget_median_us"] == pytest.approx(
         task["tick_fast"]["median_us"] + 2 * throughput["wrapped_physics_us_per_env_step"], rel=0.01)
     rates = task["train_steps_per_s"]
     assert rates["torch_threads"] == 1 and rates["ppo_train_steps_per_s"] > 0 and rates["sac_train_steps_per_s"] > 0

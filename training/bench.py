@@ -15,10 +15,17 @@ For each Panda task at its default settings (``safety_spec.governor_config()``):
   recorded states (same model, dt and steps); the speed, torque and point differences are listed too.
 * ``throughput``: env steps, bare and CERG-wrapped, on the same recorded actions in the same run, beside the
   physics each contains (its mj_steps stepped again alone on a copy of its data, from the recorded states
-  and controls): ``physics_us_per_env_step``, ``bare_us_per_env_step``, ``env_overhead_ratio`` (their ratio),
-  ``wrapped_us_per_env_step`` and ``wrapped_steps_per_s`` beside ``wrapped_budget_us`` (the fast tick plus
-  twice the wrapped env's physics; ``wrapped_over_budget`` is their ratio); ``wrapped_throughput_ratio`` =
-  wrapped steps per second / bare.
+  and controls): ``physics_us_per_env_step``, ``bare_us_per_env_step``, ``env_overhead_ratio`` (their ratio);
+  the native plant's mj_steps evaluate its sensors, which are its measurement, so ``dynamics_us_per_env_step``
+  is the same physics with MuJoCo's sensor stage off and ``env_over_dynamics_ratio`` the bare step over it;
+  ``wrapped_us_per_env_step`` and ``wrapped_steps_per_s`` beside ``wrapped_budget_us``: the governor's own
+  tick in those very wrapped steps (``wrapped_tick_us``, its mean, the statistic the wrapped step is) plus
+  twice the wrapped env's physics; ``wrapped_over_budget`` is their ratio. ``wrapped_rest_us`` is the
+  wrapped step less its tick and its physics (the env's and the wrapper's Python), ``wrapped_budget_median_us``
+  the fast tick's median from the replayed ticks plus twice the physics (for comparison: a median tick is
+  not the mean of the ticks a wrapped step pays for), ``wrapped_over_dynamics_budget`` the ratio with the
+  dynamics alone in the budget; ``wrapped_throughput_ratio`` = wrapped steps per
+  second / bare.
 * ``train_steps_per_s``: SB3 PPO and SAC training steps per second on the wrapped env as ``cerg-gym train``
   builds it, with its torch thread count.
 * ``batch_scaling``: member ticks per second of a :class:`~cerg_gym.batch.BatchGovernor` of 1, 2 and 8
@@ -240,39 +247,69 @@ class _PhysicsTape:
         data = self.base.data
         self.controls[-1].append((data.ctrl.copy(), data.qfrc_applied.copy()))
 
-    def replay_us_per_env_step(self) -> float:
-        """The recorded physics alone on a copy of the env's data: mean time [us] of an env step's mj_steps."""
+    def replay_us_per_env_step(self, sensors: bool = True) -> float:
+        """The recorded physics alone on a copy of the env's data: mean time [us] of an env step's mj_steps,
+        as the env runs them (its sensors evaluated where it has them on: the native plant's measurement), or
+        with ``sensors=False`` the dynamics alone (MuJoCo's sensor stage disabled)."""
         import mujoco
 
         model = self.base.model
         data = mujoco.MjData(model)
+        flags = model.opt.disableflags
+        if not sensors:
+            model.opt.disableflags = flags | int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
         total = 0.0
-        for state, steps in zip(self.starts, self.controls):
-            mujoco.mj_setState(model, data, state, self.kind)
-            mujoco.mj_forward(model, data)
-            began = time.perf_counter()
-            for ctrl, applied in steps:
-                data.ctrl[:] = ctrl
-                data.qfrc_applied[:] = applied
-                mujoco.mj_step(model, data)
-            total += time.perf_counter() - began
+        try:
+            for state, steps in zip(self.starts, self.controls):
+                mujoco.mj_setState(model, data, state, self.kind)
+                mujoco.mj_forward(model, data)
+                began = time.perf_counter()
+                for ctrl, applied in steps:
+                    data.ctrl[:] = ctrl
+                    data.qfrc_applied[:] = applied
+                    mujoco.mj_step(model, data)
+                total += time.perf_counter() - began
+        finally:
+            model.opt.disableflags = flags
         return total / len(self.starts) * 1e6
+
+
+class _TimedTicks:
+    """Stands in for a wrapped env's governor's ``step`` and adds up the time its ticks take."""
+
+    def __init__(self, governor) -> None:
+        self.governor, self.step_of, self.seconds, self.count = governor, governor.step, 0.0, 0
+        governor.step = self  # an instance attribute: until restore()
+
+    def __call__(self, *args, **kwargs):
+        began = time.perf_counter()
+        try:
+            return self.step_of(*args, **kwargs)
+        finally:
+            self.seconds += time.perf_counter() - began
+            self.count += 1
+
+    def restore(self) -> None:
+        del self.governor.step
 
 
 def _throughput(env_id: str, actions, repeats: int, tick_us: float) -> dict:
     """Env steps, bare and CERG-wrapped, on the same actions, beside the physics each contains.
 
-    Per repeat, each env replays ``actions`` (timed per step), then the physics it fed MuJoCo is stepped
-    alone on a copy of its data (:class:`_PhysicsTape`): the bare env's physics, and the wrapped env's (its
-    filtered references make other physics). Medians over the repeats; ``env_overhead_ratio`` is bare over
-    its physics, ``wrapped_budget_us`` the governor tick (``tick_us``, the fast median) plus twice the wrapped
-    env's physics."""
+    Per repeat, each env replays ``actions`` (timed per step, the wrapped env's governor ticks timed within
+    it), then the physics it fed MuJoCo is stepped alone on a copy of its data (:class:`_PhysicsTape`): the
+    bare env's physics, and the wrapped env's (its filtered references make other physics). Medians over
+    the repeats; ``env_overhead_ratio`` is the median of each repeat's bare step over its physics, and
+    ``wrapped_over_budget`` of each repeat's wrapped step over its budget; ``wrapped_budget_us`` the mean tick of the
+    wrapped steps plus twice their physics, ``wrapped_budget_median_us`` the same with ``tick_us`` (the fast
+    tick's median over the replayed ticks)."""
     import cerg_gym
 
     raw = dict(observe_reference=False, normalize_actions=False)  # the recorded actions are joint references
     envs = {"bare": cerg_gym.make(env_id, filter="none", **raw), "cerg": cerg_gym.make(env_id, filter="cerg", **raw)}
     step_us: dict[str, list[float]] = {"bare": [], "cerg": []}
     physics_us: dict[str, list[float]] = {"bare": [], "cerg": []}
+    dynamics_us: dict[str, list[float]] = {"bare": [], "cerg": []}
     def replay(env, tape=None) -> float:
         env.reset(seed=0)
         began = time.perf_counter()
@@ -287,6 +324,7 @@ def _throughput(env_id: str, actions, repeats: int, tick_us: float) -> dict:
         return (time.perf_counter() - began) / len(actions) * 1e6
 
     python_us: list[float] = []
+    wrapped_tick_us: list[float] = []
     for _ in range(repeats):
         bare = envs["bare"].unwrapped
         if bare.native_plant:  # the same steps on the Python path, side by side (the native plant's gain)
@@ -294,25 +332,46 @@ def _throughput(env_id: str, actions, repeats: int, tick_us: float) -> dict:
             python_us.append(replay(envs["bare"]))
             bare.native_plant = True
         for name, env in envs.items():
+            ticks = _TimedTicks(env.governor) if name == "cerg" else None
             step_us[name].append(replay(env))  # timed without the tape: recording costs time too
+            if ticks is not None:
+                ticks.restore()
+                wrapped_tick_us.append(ticks.seconds / ticks.count * 1e6)
             tape = _PhysicsTape(env)
             replay(env, tape)  # the same steps again (same seed, same actions): the same physics, recorded
             tape.restore()
             physics_us[name].append(tape.replay_us_per_env_step())
+            dynamics_us[name].append(tape.replay_us_per_env_step(sensors=False))
     for env in envs.values():
         env.close()
     bare, wrapped = float(np.median(step_us["bare"])), float(np.median(step_us["cerg"]))
     physics, wrapped_physics = float(np.median(physics_us["bare"])), float(np.median(physics_us["cerg"]))
+    wrapped_tick = float(np.median(wrapped_tick_us))
+    # the ratios pair each repeat's step with its own physics (and tick), measured within a fraction of a
+    # second of each other, then take the median: the machine's speed drifts between repeats, and a ratio
+    # of medians would mix its states
+    bare_over_physics = np.array(step_us["bare"]) / np.array(physics_us["bare"])
+    bare_over_dynamics = np.array(step_us["bare"]) / np.array(dynamics_us["bare"])
+    over_dynamics_budget = np.array(step_us["cerg"]) / (np.array(wrapped_tick_us) + 2.0 * np.array(dynamics_us["cerg"]))
+    over_budget = np.array(step_us["cerg"]) / (np.array(wrapped_tick_us) + 2.0 * np.array(physics_us["cerg"]))
     return {
         "physics_us_per_env_step": round(physics, 1),
         "bare_us_per_env_step": round(bare, 1),
         "bare_python_path_us_per_env_step": round(float(np.median(python_us)), 1) if python_us else None,
-        "env_overhead_ratio": round(bare / physics, 2),
+        "env_overhead_ratio": round(float(np.median(bare_over_physics)), 2),
+        "dynamics_us_per_env_step": round(float(np.median(dynamics_us["bare"])), 1),
+        "env_over_dynamics_ratio": round(float(np.median(bare_over_dynamics)), 2),
+        "wrapped_dynamics_us_per_env_step": round(float(np.median(dynamics_us["cerg"])), 1),
         "wrapped_physics_us_per_env_step": round(wrapped_physics, 1),
         "wrapped_us_per_env_step": round(wrapped, 1),
         "wrapped_steps_per_s": round(1e6 / wrapped, 1),
         "tick_us": round(tick_us, 1),
-        "wrapped_budget_us": round(tick_us + 2.0 * wrapped_physics, 1),
+        "wrapped_tick_us": round(wrapped_tick, 1),
+        "wrapped_rest_us": round(wrapped - wrapped_tick - wrapped_physics, 1),
+        "wrapped_budget_us": round(wrapped_tick + 2.0 * wrapped_physics, 1),
+        "wrapped_budget_median_us": round(tick_us + 2.0 * wrapped_physics, 1),
+        "wrapped_over_budget": round(float(np.median(over_budget)), 3),
+        "wrapped_over_dynamics_budget": round(float(np.median(over_dynamics_budget)), 3),
         "bare_steps_per_s": round(1e6 / bare, 1),
         "cerg_steps_per_s": round(1e6 / wrapped, 1),
         "wrapped_throughput_ratio": round(bare / wrapped, 3),
@@ -427,8 +486,7 @@ def bench_task(env_id: str, quick: bool = False) -> dict:
                                        result["tick_fast"]["median_us"])
     result["wrapped_throughput_ratio"] = result["throughput"]["wrapped_throughput_ratio"]
     result["env_overhead_ratio"] = result["throughput"]["env_overhead_ratio"]
-    result["wrapped_over_budget"] = round(result["throughput"]["wrapped_us_per_env_step"]
-                                          / result["throughput"]["wrapped_budget_us"], 3)
+    result["wrapped_over_budget"] = result["throughput"]["wrapped_over_budget"]
     result["train_steps_per_s"] = _training_rate(env_id, {"ppo": 256, "sac": 150} if quick else {"ppo": 1024, "sac": 400})
     result["batch_scaling"] = _batch_scaling(spec, config, records, 10 if quick else 30, 1 if quick else 5)
     return result
@@ -473,13 +531,21 @@ def format_table(report: dict) -> str:
         ("predictor max |dq| [rad]", lambda t: f"{t['predictor_max_abs_diff']:.1e}"),
         ("physics per env step, bare / wrapped [us]", lambda t: f"{t['throughput']['physics_us_per_env_step']:.0f}"
                                                              f" / {t['throughput']['wrapped_physics_us_per_env_step']:.0f}"),
+        ("of which dynamics alone, no sensors [us]", lambda t: f"{t['throughput']['dynamics_us_per_env_step']:.0f}"
+                                                            f" / {t['throughput']['wrapped_dynamics_us_per_env_step']:.0f}"),
         ("bare env step [us]", lambda t: f"{t['throughput']['bare_us_per_env_step']:.0f}"),
         ("bare env step on the Python path [us]", lambda t: "-" if t["throughput"].get("bare_python_path_us_per_env_step") is None
                                                           else f"{t['throughput']['bare_python_path_us_per_env_step']:.0f}"),
         ("env overhead ratio (bare / its physics)", lambda t: f"{t['env_overhead_ratio']:.2f}"),
+        ("bare / its dynamics alone", lambda t: f"{t['throughput']['env_over_dynamics_ratio']:.2f}"),
         ("wrapped env step [us] (steps/s)", lambda t: f"{t['throughput']['wrapped_us_per_env_step']:.0f}"
                                                   f" ({t['throughput']['wrapped_steps_per_s']:.0f})"),
-        ("budget: tick + 2 x wrapped physics [us]", lambda t: f"{t['throughput']['wrapped_budget_us']:.0f}"),
+        ("wrapped: its mean tick / the rest but physics [us]", lambda t: f"{t['throughput']['wrapped_tick_us']:.0f}"
+                                                                 f" / {t['throughput']['wrapped_rest_us']:.0f}"),
+        ("budget: its tick + 2 x wrapped physics [us]", lambda t: f"{t['throughput']['wrapped_budget_us']:.0f}"),
+        ("the same with the median tick [us]", lambda t: f"{t['throughput']['wrapped_budget_median_us']:.0f}"),
+        ("wrapped over budget, physics / dynamics alone", lambda t: f"{t['wrapped_over_budget']:.3f}"
+                                                                 f" / {t['throughput']['wrapped_over_dynamics_budget']:.3f}"),
         ("wrapped throughput ratio", lambda t: f"{t['wrapped_throughput_ratio']:.2f}"),
         ("train steps/s PPO / SAC (torch threads)", lambda t: f"{t['train_steps_per_s']['ppo_train_steps_per_s']:.0f}"
                                                           f" / {t['train_steps_per_s']['sac_train_steps_per_s']:.0f}"

@@ -27,7 +27,7 @@ path for anything else.
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -38,7 +38,7 @@ from cerg_gym.constraints import (
 from cerg_gym.controllers import JointPD
 from cerg_gym.margins.dsm import Margin
 from cerg_gym.prediction import Trajectory
-from cerg_gym.robot import RobotModel
+from cerg_gym.robot import PointRef, RobotModel
 
 _RANGE, _SPEED, _TORQUE, _HALF_SPACE, _SPHERES, _BOX = 0, 1, 2, 3, 4, 5
 _KINDS = {JointRange: _RANGE, JointSpeed: _SPEED, JointTorque: _TORQUE, HalfSpace: _HALF_SPACE,
@@ -311,10 +311,26 @@ class FusedMargin:
         if packed is None:
             packed = np.array([np.concatenate([extremes.q_min, extremes.qd_min, extremes.u_min]),
                                np.concatenate([extremes.q_max, extremes.qd_max, extremes.u_max])])
+        block, index_in_block = self._points_of(trajectory)
+        return self.candidates_of(packed, block, index_in_block, v, terminal_energy, bound)
+
+    def block_index(self, point_index: Mapping[PointRef, int]) -> np.ndarray:
+        """Where the surfaces' points sit in a block of positions laid out by ``point_index`` (each point's
+        column), for :meth:`candidates_of`; ``KeyError`` for a point the block lacks."""
+        return np.array([point_index[point] for point in self._surface_points], dtype=np.int64)
+
+    def candidates_of(self, packed: np.ndarray, block: np.ndarray, index_in_block: np.ndarray, v: np.ndarray,
+                      terminal_energy: float | None = None,
+                      bound: bool = False) -> tuple[np.ndarray, int, SublevelBound | None]:
+        """:meth:`candidates` of samples given by their extremes ``packed`` (2, 3n: the minima, then the
+        maxima of ``q``, ``qd``, ``u``) and their positions ``block`` (k, P, 3) holding the surfaces'
+        points at ``index_in_block`` (:meth:`block_index`): for a caller that has them without a
+        :class:`Trajectory` (the env's measurement of the plant)."""
         robot = self.robot
         terminal = terminal_energy is not None
         sublevel = terminal or bound
-        block, index_in_block = self._points_of(trajectory)
+        if not self._surface_points:
+            block, index_in_block = self._no_block, self._own_index
         positions_v = self._no_positions
         if sublevel and self._surface_points:
             positions_v = np.empty_like(self._no_positions)
