@@ -246,6 +246,53 @@ def test_a_marker_is_wiped_only_under_the_pressing_pad(wipe):
         assert observation[19] == pytest.approx(wipe.dirty.mean())
 
 
+def test_the_markers_under_the_pad_are_those_inside_its_box(wipe):
+    """The wipe's marker loop against the pad's footprint computed here with numpy, on random eraser poses
+    near the board: a marker is cleared at a pressing step exactly when, in the face's frame, it lies within
+    half the pad's length and width and WIPE_REACH of the face; never at a step that does not press."""
+    rng = np.random.default_rng(4)
+    markers = wipe.markers
+    offset, face_rotation = wipe._face_offset, wipe._face_rotation
+    half = np.array([wp.ERASER_SIZE[0] / 2, wp.ERASER_SIZE[1] / 2, wp.WIPE_REACH])
+    cleared_somewhere = 0
+    for _ in range(200):
+        steps = 10
+        forces = rng.uniform(0.0, 2 * wp.WIPE_FORCE, steps)
+        # eraser bodies over the patch, turned a little about every axis
+        rotations = np.array([_rotation(rng.normal(0.0, 0.3, 3)) @ _rotation(np.array([np.pi, 0.0, 0.0]))
+                              for _ in range(steps)])
+        faces = np.column_stack([rng.uniform(0.35, 0.65, steps), rng.uniform(-0.3, 0.3, steps),
+                                 wp.BOARD_TOP + rng.uniform(-0.01, 0.02, steps)])
+        positions = faces - rotations @ offset
+        dirty = rng.uniform(size=len(markers)) < 0.7
+        expected = np.zeros(len(markers), dtype=bool)
+        for k in np.flatnonzero(forces >= wp.WIPE_FORCE):
+            local = (markers - faces[k]) @ (rotations[k] @ face_rotation)
+            expected |= np.all(np.abs(local) <= half, axis=1)
+        expected &= dirty
+        after, cleared = dirty.copy(), np.zeros(len(markers), dtype=bool)
+        count = wp._clear_under_pad(forces, wp.WIPE_FORCE, positions, rotations, offset, face_rotation, markers,
+                                    wp._PAD_REACH, after, cleared)
+        np.testing.assert_array_equal(cleared, expected)
+        np.testing.assert_array_equal(after, dirty & ~expected)
+        assert count == expected.sum()
+        cleared_somewhere += count
+        point = rng.uniform([0.3, -0.35, 0.0], [0.7, 0.35, 0.2])
+        nearest = np.min(np.linalg.norm(markers[dirty] - point, axis=1)) if dirty.any() else np.inf
+        assert wp._nearest_dirty(markers, dirty, point) == pytest.approx(nearest, rel=1e-12)
+    assert cleared_somewhere > 50  # the poses put the pad over markers often enough to test both answers
+    assert wp._nearest_dirty(markers, np.zeros(len(markers), dtype=bool), np.zeros(3)) == np.inf
+
+
+def _rotation(rotation_vector: np.ndarray) -> np.ndarray:
+    matrix = np.empty(9)
+    quaternion = np.empty(4)
+    mujoco.mju_axisAngle2Quat(quaternion, rotation_vector / max(np.linalg.norm(rotation_vector), 1e-12),
+                              float(np.linalg.norm(rotation_vector)))
+    mujoco.mju_quat2Mat(matrix, quaternion)
+    return matrix.reshape(3, 3)
+
+
 # ------------------------------------------------------------------------------------------------ policies
 def test_wall_slide_scripted_policy_touches_the_wall(wall):
     observation, _ = wall.reset(seed=0)
