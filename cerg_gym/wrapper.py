@@ -70,6 +70,7 @@ class CERGWrapper(gym.Wrapper):
             raise ConfigError(f"sensor must be a callable (q, qd) -> (q, qd) or None, got {sensor!r}")
         self.ticks_per_action = ticks_per_action
         self.nonfinite = nonfinite
+        self._measured_state = base.measured_state  # read every tick: not through the wrapper stack each time
         self.sensor = sensor
         self._n = spec.robot.n
 
@@ -102,7 +103,7 @@ class CERGWrapper(gym.Wrapper):
 
     def _measure(self) -> tuple[np.ndarray, np.ndarray]:
         """The plant's joint state as the governor sees it (through ``sensor``)."""
-        q, qd = self.env.unwrapped.measured_state()
+        q, qd = self._measured_state()
         return (q, qd) if self.sensor is None else self.sensor(q, qd)
 
     def step(self, action):
