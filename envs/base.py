@@ -47,7 +47,7 @@ from cerg_gym.envs.arm import DeclarationWarning, check_declarations, check_plan
 from cerg_gym.envs.contact import Contact, SurfaceContact, geom_mask
 from cerg_gym.controllers import JointPD
 from cerg_gym.envs.native import NativePlant, NativeSteps, has_plant_sensors
-from cerg_gym.envs.plant import PlantRecorder, TrackedSteps
+from cerg_gym.envs.plant import PlantRecorder, TrackedSteps, as_slice
 from cerg_gym.metrics import hard_violations
 from cerg_gym.margins.fused import FUSED_KINDS, FusedMargin
 from cerg_gym.prediction import BlockPoints, Trajectory
@@ -63,12 +63,6 @@ _DIVERGENCE_INDEX = tuple(int(w) for w in _DIVERGENCE_WARNINGS)
 
 _NO_GEOMS = np.zeros(0, dtype=np.int64)
 
-
-def _as_slice(index: np.ndarray) -> slice | np.ndarray:
-    """``index`` as the slice it equals when it counts up by one, else ``index`` itself."""
-    if index.size and np.array_equal(index, np.arange(index[0], index[0] + index.size)):
-        return slice(int(index[0]), int(index[0]) + index.size)
-    return index
 _NOT_STEPPED = np.zeros(0)  # no state: the Python path's next step runs mj_step1 first
 
 # Every task's reset option ``start``: its nominal start or a distant one (a task may have only the first).
@@ -158,7 +152,7 @@ class ArmContactEnv(gym.Env):
         # every arm here): a slice and a copy cost less than gathering by index, and measured_state runs
         # several times per step
         self._qpos_view, self._qvel_view = self.data.qpos, self.data.qvel
-        self._qpos_at, self._qvel_at = _as_slice(self._qpos_index), _as_slice(self._qvel_index)
+        self._qpos_at, self._qvel_at = as_slice(self._qpos_index), as_slice(self._qvel_index)
         self._points = tuple(dict.fromkeys(point for c in spec.constraints() for point in c.points))
         self._recorder = PlantRecorder(model, robot, self._points, capacity=self.frame_skip)
         if model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4:

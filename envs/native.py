@@ -43,6 +43,7 @@ from cerg_gym.errors import ModelError
 from cerg_gym.prediction import chain_kernel
 from cerg_gym.prediction.rollout import state_offset
 from cerg_gym.robot import PointRef, RobotModel
+from cerg_gym.envs.plant import as_slice
 
 PREFIX = "cerg_plant"
 # Contacts a contact sensor reports (the largest normal forces first): a robot touches a task's surfaces
@@ -333,10 +334,7 @@ class NativePlant:
         self._dofs = np.array([int(j.dofadr[0]) for j in joints])
         self._tau = model.jnt_actfrcrange[[int(j.id) for j in joints], 1].copy()
         self._actuators = np.array([_joint_actuator(model, int(j.id)) for j in joints])
-        # the arm's controls as a slice where its actuators are consecutive (cheaper to write than by index)
-        consecutive = np.array_equal(self._actuators, np.arange(self._actuators[0], self._actuators[0] + robot.n))
-        self._actuator_columns = (slice(int(self._actuators[0]), int(self._actuators[0]) + robot.n) if consecutive
-                                  else self._actuators)
+        self._actuator_columns = as_slice(self._actuators)  # where the step writes v into the controls
         self._motor = (model.actuator_gainprm[self._actuators].copy(), model.actuator_biasprm[self._actuators].copy(),
                        model.actuator_biastype[self._actuators].copy(), model.actuator_ctrllimited[self._actuators].copy())
         root = model.body_rootid[int(joints[0].bodyid[0])]

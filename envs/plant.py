@@ -30,6 +30,14 @@ POINT_TOLERANCE = 1e-9
 _CHECK_CONFIGURATIONS = 3
 
 
+def as_slice(index: np.ndarray) -> slice | np.ndarray:
+    """An index array as the slice it equals when it counts up by one (reading or writing through a slice
+    costs less than through the array), else the array itself."""
+    if index.size and np.array_equal(index, np.arange(index[0], index[0] + index.size)):
+        return slice(int(index[0]), int(index[0]) + index.size)
+    return index
+
+
 class PlantRecorder:
     """Records the arm's state on the plant, physics step by physics step, for one env step at a time.
 
