@@ -62,7 +62,6 @@ _DIVERGENCE_INDEX = tuple(int(w) for w in _DIVERGENCE_WARNINGS)
 
 
 _NO_GEOMS = np.zeros(0, dtype=np.int64)
-
 _NOT_STEPPED = np.zeros(0)  # no state: the Python path's next step runs mj_step1 first
 
 # Every task's reset option ``start``: its nominal start or a distant one (a task may have only the first).
@@ -498,8 +497,9 @@ class ArmContactEnv(gym.Env):
         """:func:`cerg_gym.metrics.hard_violations` of the task's hard constraints over the samples (the
         states, torques and point positions (k, m, 3) of the step, with their extremes ``packed`` and whether
         all are ``finite``); computed by the compiled margins' kernel where it applies (each component's
-        largest value, bit for bit the readable one: tests/test_speed_paths.py), which is most of a
-        measurement's cost otherwise."""
+        largest value, bit for bit the readable one: tests/test_speed_paths.py, and the env's measurement
+        equal to ``hard_violations``: tests/test_plant_measurement.py), which is most of a measurement's cost
+        otherwise; where it does not, ``hard_violations`` over the samples as a :class:`Trajectory`."""
         spec = self.safety_spec
         if self._fused_hard is None or self._fused_hard[0] is not spec:  # built once per spec
             fused = labels = block_index = None

@@ -398,7 +398,7 @@ def wipe_cerg_note(results: dict, runs: list[Run]) -> str:
             f"5 N, and with most of that energy spent on the PD's lag behind the moving reference the pad pressed "
             f"with at most {max(forces):.3g} N in these runs. Pressing 5 N holds 2.8-6.3 mJ and moving the pad costs "
             f"about 1.9 mJ per (cm/s)^2, so no policy wipes 95 % of the dirt within the task's 30 s under this limit "
-            f"(more than 52 s at the most: docs/contact.md). The paper's governor does not certify the hard limits "
+            f"(it would take more than 40 s: docs/contact.md). The paper's governor does not certify the hard limits "
             f"in contact.")
 
 
