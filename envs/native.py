@@ -451,7 +451,8 @@ class NativePlant:
         model.actuator_biasprm[actuators, :3] = np.stack([np.zeros_like(kp), -kp, -kd], axis=1)
         model.actuator_biastype[actuators] = int(mujoco.mjtBias.mjBIAS_AFFINE)
         model.actuator_ctrllimited[actuators] = 0
-        self._set_gravcomp(force=True)
+        self._gravcomp_masses = None  # whatever the model's compensation is now, set it for these masses
+        self._set_gravcomp()
 
     def _set_law_constants(self) -> None:
         """What the compiled reading takes of the law and the governor's model: the stiffness and the limits."""
@@ -472,11 +473,11 @@ class NativePlant:
         model.body_gravcomp[self._bodies] = 0.0
         self._gravcomp_masses = None
 
-    def _set_gravcomp(self, force: bool = False) -> None:
+    def _set_gravcomp(self) -> None:
         # the nominal masses' gravity at the plant's centres of mass: exact for a plant whose masses were
         # scaled (the mismatch experiment scales them after construction, so every step checks them)
         seen = self._gravcomp_masses
-        if not force and seen is not None and (self._body_mass == seen).all():
+        if seen is not None and (self._body_mass == seen).all():
             return
         self._gravcomp_masses = self._body_mass.copy()
         mass = self._body_mass[self._bodies]
