@@ -3,11 +3,21 @@ so that a bad action gets the same error wherever it enters."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from cerg_gym.errors import InputError
 
 _REAL_KINDS = frozenset("iuf")  # numpy's signed, unsigned and floating kinds: not bool, complex or text
+
+
+def all_finite(array: np.ndarray) -> bool:
+    """Whether every value of ``array`` (real numbers) is finite.
+
+    An action holds a few numbers, checked at every step (twice behind the filter): Python's ``isfinite``
+    over them as a list takes a fifth of numpy's ufunc and reduction, ``np.isfinite(array).all()``."""
+    return all(map(math.isfinite, array.ravel().tolist()))
 
 
 def check_action(action, shape: tuple[int, ...], *, require_finite: bool = True) -> np.ndarray:
@@ -20,6 +30,6 @@ def check_action(action, shape: tuple[int, ...], *, require_finite: bool = True)
     if array.dtype.kind not in _REAL_KINDS:
         raise InputError(f"action must be real numbers, got dtype {array.dtype}: {action!r}")
     array = array.astype(float)
-    if require_finite and not np.isfinite(array).all():
+    if require_finite and not all_finite(array):
         raise InputError(f"action must be finite, got {array}")
     return array

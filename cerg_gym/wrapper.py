@@ -10,7 +10,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from cerg_gym.checks import check_action
+from cerg_gym.checks import all_finite, check_action
 from cerg_gym.config import MODES, GovernorConfig
 from cerg_gym.errors import ConfigError, InputError, UnsafeStateError
 from cerg_gym.governor import Governor, GovernorResult
@@ -81,7 +81,7 @@ class CERGWrapper(gym.Wrapper):
     def _check_action(self, action) -> tuple[np.ndarray | None, bool]:
         """The reference as floats, or ``None`` with a flag when a non-finite one is to be held."""
         array = check_action(action, (self._n,), require_finite=False)
-        if np.isfinite(array).all():
+        if all_finite(array):
             return array, False
         if self.nonfinite == "raise":
             raise InputError(f"action must be finite, got {array}")

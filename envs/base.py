@@ -517,8 +517,9 @@ class ArmContactEnv(gym.Env):
             samples = Trajectory(qs, qds, us, BlockPoints(positions, self._samples.point_index), spec.physics_dt,
                                  known_extremes=extremes, point_block=positions)
             return hard_violations(spec.robot, spec.hard, samples)
-        candidates = fused.candidates_of(packed, positions, block_index, self._v)[0]  # minus each largest value
-        worst = -float(candidates.min())
+        # minus each largest value, and where the first smallest of them is
+        candidates, smallest, _ = fused.candidates_of(packed, positions, block_index, self._v)
+        worst = -float(candidates[smallest])
         if not worst > 0:
             return max(worst, 0.0), ()
         return worst, tuple(labels[candidates < 0])

@@ -343,7 +343,7 @@ class NativePlant:
         self._gravcomp = np.empty(self._bodies.size)
         # the model's own arrays (views: a mismatch that scales the masses in place shows in them)
         self._body_mass, self._body_inertia, self._gravity = model.body_mass, model.body_inertia, model.opt.gravity
-        self._gravcomp_masses = None  # the plant's masses the gravity compensation was last set for
+        self._gravcomp_masses = None  # the plant's masses (their bytes) the gravity compensation was last set for
         self._armature = model.dof_armature[self._dofs].copy()
         # sensor columns: poses and velocities per robot body, torque per arm joint
         def start(what: str, body: int) -> int:
@@ -428,7 +428,13 @@ class NativePlant:
         self._touching_out = np.empty((self.capacity, len(self.contact_names)), dtype=bool)
         self._forces_out = np.empty((self.capacity, len(self.contact_names)))
         self._contact_views: dict[int, Mapping[str, tuple[np.ndarray, np.ndarray]]] = {}
-        self._step_views: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        # per step length: the buffers' first rows as the rollout takes them (1, steps, ...) and as read (steps, ...)
+        self._step_views: dict[int, tuple[np.ndarray, ...]] = {}
+        # the data's arrays a step reads and writes, viewed once (each attribute access makes a new array; a
+        # step always runs on the data given here), and the rollout's model and data lists
+        self._data_ctrl, self._data_warmstart, self._data_sensordata = data.ctrl, data.qacc_warmstart, data.sensordata
+        self._initial_row = self._initial[0]
+        self._rollout_models, self._rollout_data = [model], [data]
         self._set_law_constants()
         self.packed = np.empty((2, 3 * robot.n))  # the last step's extremes of q, qd, u (when reduced)
         self._flags = np.empty(10)
@@ -476,10 +482,12 @@ class NativePlant:
     def _set_gravcomp(self) -> None:
         # the nominal masses' gravity at the plant's centres of mass: exact for a plant whose masses were
         # scaled (the mismatch experiment scales them after construction, so every step checks them)
-        seen = self._gravcomp_masses
-        if seen is not None and (self._body_mass == seen).all():
+        # compared as bytes: one memcmp of the same bits, where an elementwise comparison and its reduction
+        # cost several times as much at every step
+        masses = self._body_mass.tobytes()
+        if masses == self._gravcomp_masses:
             return
-        self._gravcomp_masses = self._body_mass.copy()
+        self._gravcomp_masses = masses
         mass = self._body_mass[self._bodies]
         self._gravcomp[:] = 0.0  # a massless body has no weight to compensate
         np.divide(self._nominal_mass, mass, out=self._gravcomp, where=mass > 0)
@@ -490,16 +498,18 @@ class NativePlant:
         """``steps`` physics steps (at most ``capacity``) under the reference ``v`` [rad], shape (n,), recorded."""
         model, data = self.model, self.data
         self._set_gravcomp()
-        mujoco.mj_getState(model, data, self._initial[0], _FULLPHYSICS)
-        self._warmstart[0] = data.qacc_warmstart
+        mujoco.mj_getState(model, data, self._initial_row, _FULLPHYSICS)
+        self._warmstart[0] = self._data_warmstart
         views = self._step_views.get(steps)
         if views is None:  # the buffers' first `steps` rows, the same views every step of this length
-            views = self._step_views[steps] = (self._control[:, :steps], self._states[:, :steps], self._rows[:, :steps])
-        control, states, rows = views
-        control[0] = data.ctrl
-        control[0][:, self._actuator_columns] = v
-        self._runner.rollout([model], [data], self._initial, control, control_spec=_CTRL, skip_checks=True,
-                             nstep=steps, initial_warmstart=self._warmstart, state=states, sensordata=rows)
+            control, states, rows = self._control[:, :steps], self._states[:, :steps], self._rows[:, :steps]
+            views = self._step_views[steps] = (control, states, rows, control[0], states[0], rows[0])
+        control, states, rows, controls, states_after, rows_during = views
+        controls[:] = self._data_ctrl
+        controls[:, self._actuator_columns] = v
+        self._runner.rollout(self._rollout_models, self._rollout_data, self._initial, control, control_spec=_CTRL,
+                             skip_checks=True, nstep=steps, initial_warmstart=self._warmstart, state=states,
+                             sensordata=rows)
         # the final state's position and velocity stages and sensors (rows are the states before each step)
         mujoco.mj_kinematics(model, data)
         mujoco.mj_comPos(model, data)
@@ -507,15 +517,15 @@ class NativePlant:
         mujoco.mj_sensorPos(model, data)
         mujoco.mj_sensorVel(model, data)
         self.count = steps
-        self._during = rows[0]  # sensors of each step's own state (its torque and contacts)
-        self._final = data.sensordata  # the state after the last step's
-        torques = self.torques[:steps]
+        self._during = rows_during  # sensors of each step's own state (its torque and contacts)
+        self._final = self._data_sensordata  # the state after the last step's
         if self.compiled:  # the pass also puts the law's torque where the plant saturated
-            self._read(states[0], v)
+            self._read(states_after, v)
             overflow = self._flags[3] > 0
         else:
-            states[0].take(self._qpos_cols, axis=1, out=self.q[:steps])
-            states[0].take(self._qvel_cols, axis=1, out=self.qd[:steps])
+            torques = self.torques[:steps]
+            states_after.take(self._qpos_cols, axis=1, out=self.q[:steps])
+            states_after.take(self._qvel_cols, axis=1, out=self.qd[:steps])
             self._during.take(self._torque, axis=1, out=torques)
             overflow = bool(np.any(self._during[:, self._found_cols] > self._slots))
             saturated = np.flatnonzero(np.any(np.abs(torques) >= self._tau, axis=1))
@@ -543,7 +553,7 @@ class NativePlant:
                    self._point_cols, self._offsets, self._velocity_cols, self._body_mass, self._body_inertia,
                    self._moving, self._armature, self._found_cols,
                    self._found_weights, self._sums, self._slots, self._limits, self._kp, self._kd, v,
-                   self._initial[0], self._joint_cols,
+                   self._initial_row, self._joint_cols,
                    self._joint_axis, self._joint_anchor, self._subtree, self._moving_nominal_mass,
                    self._gravity, self.q, self.qd, self.torques, self._positions_out, self._kinetic_out,
                    self._potential_out, self._touching_out, self._forces_out, self.packed, self._flags)

@@ -97,6 +97,7 @@ TOOL = PointRef(pm.HAND_FRAME, (0.0, 0.0, PROBE_TIP_Z))
 TOOL_BODY = "probe"  # the MuJoCo body and the governor's tool frame (at TOOL)
 WALL_X = 0.2  # [m], the paper's p_x <= 0.2
 EE_REFERENCE = np.array([0.3, 0.0, 0.59])  # [m], the paper's f(r)
+_EE_REFERENCE_POINT = tuple(EE_REFERENCE.tolist())
 WALL_THICKNESS = 0.10  # [m]
 WALL_WIDTH = 1.0  # [m], along y
 WALL_HEIGHT = 0.62  # [m]: 3 cm above the ball centre at the reference, 7.7 cm below the fingertips
@@ -168,8 +169,7 @@ class PandaWallSlideEnv(PandaTaskEnv):
         start = self.task_reference.copy()
         start[0] += START_TURN
         self._set_starts(start, DISTANT_OFFSET)
-        # the reference pushed back onto the wall: where the probe can get closest to f(r)
-        self.goal = np.array([WALL_X - PROBE_TIP_RADIUS, EE_REFERENCE[1], EE_REFERENCE[2]])
+        self._goal_point = (WALL_X - PROBE_TIP_RADIUS, float(EE_REFERENCE[1]), float(EE_REFERENCE[2]))
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(19,), dtype=np.float64)
         self.last_contact = Contact(False, 0.0)
 
@@ -221,6 +221,12 @@ class PandaWallSlideEnv(PandaTaskEnv):
         self.last_contact = Contact(False, 0.0)
         return q, np.zeros(self.safety_spec.robot.n)
 
+    @property
+    def goal(self) -> np.ndarray:
+        """Where the task succeeds [m]: the reference pushed back onto the wall, where the probe's ball centre
+        gets closest to f(r); shape (3,)."""
+        return np.array(self._goal_point)
+
     def tool_position(self) -> np.ndarray:
         """World position [m] of the probe's ball centre (the constrained point); shape (3,)."""
         return self.data.site_xpos[self._tip_site].copy()
@@ -229,11 +235,10 @@ class PandaWallSlideEnv(PandaTaskEnv):
         q, qd = self.measured_state()
         p = self.tool_position()
         penetration = self.wall.distance_of_points(p)
-        return np.concatenate([q, qd, p, [penetration, self.last_contact.force]])
+        return np.concatenate((q, qd, p, (penetration, self.last_contact.force)))
 
     def _reward(self):
-        p = self.tool_position()
-        _, qd = self.measured_state()
-        at_goal = math.dist(p, self.goal) < SUCCESS_RADIUS and self.last_contact.touching
-        success = at_goal and math.hypot(*qd) < SPEED_AT_REST
-        return -math.dist(p, EE_REFERENCE), success, False
+        p = self.tool_position().tolist()  # Python floats: math.dist over a numpy array makes a scalar per item
+        at_goal = math.dist(p, self._goal_point) < SUCCESS_RADIUS and self.last_contact.touching
+        success = at_goal and math.hypot(*self.measured_state()[1].tolist()) < SPEED_AT_REST
+        return -math.dist(p, _EE_REFERENCE_POINT), success, False

@@ -64,6 +64,7 @@ about 17 J unfiltered, so the ERG exceeds all three.
 
 from __future__ import annotations
 
+import math
 from types import MappingProxyType
 
 import gymnasium as gym
@@ -383,9 +384,10 @@ class PandaWipeEnv(PandaTaskEnv):
     def _observation(self):
         q, qd = self.measured_state()
         p = self.tool_position()
+        # the mask joins as 1.0 / 0.0: concatenate casts it, cheaper than an astype copy before
         return np.concatenate(
-            [q, qd, p, [self.board.distance_of_points(p), self.last_contact.force, self.remaining_fraction],
-             self.dirty.astype(float)]
+            (q, qd, p, (self.board.distance_of_points(p), self.last_contact.force, self.remaining_fraction),
+             self.dirty)
         )
 
     def _reward(self):
@@ -396,7 +398,7 @@ class PandaWipeEnv(PandaTaskEnv):
             reward += REWARD_PRESSING
         nearest = _nearest_dirty(self.markers, self.dirty, p)
         if nearest < np.inf:
-            reward -= REWARD_DISTANCE * np.tanh(5.0 * nearest)
+            reward -= REWARD_DISTANCE * math.tanh(5.0 * nearest)
         force = self.last_safety.get("contact_force", 0.0)
         if force > EXCESS_FORCE:
             reward -= REWARD_EXCESS_FORCE * (force - EXCESS_FORCE) / 10.0

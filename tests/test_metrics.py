@@ -45,6 +45,15 @@ def test_a_surface_violation_is_measured_in_its_scale(rr_robot):
     assert worst == pytest.approx(0.3) and names == ("wall",)
 
 
+def test_a_plane_measures_one_point_as_it_measures_many(rng):
+    """One point (a task's observation) takes a path of its own through the projection; it is the same
+    arithmetic as a block of points (the margins' and the measurement's), bit for bit."""
+    wall = HalfSpace(PointRef("tool"), normal=tuple(rng.normal(size=3)), offset=0.3, name="wall")
+    points = rng.normal(size=(2000, 3))
+    one_by_one = np.array([wall.distance_of_points(point) for point in points])
+    np.testing.assert_array_equal(one_by_one, wall.distance_of_points(points))
+
+
 def _step(energy=0.1, in_contact=False, energy_in_contact=0.0, hard=0.0, violated=(), force=0.0):
     return safety_info(energy=energy, energy_limit=1.0, in_contact=in_contact, contact_force=force,
                        energy_in_contact=energy_in_contact, hard_violation=hard, violated=violated)

@@ -11,8 +11,13 @@ def project(points: np.ndarray, unit: np.ndarray) -> np.ndarray:
     """``points . unit`` over the last axis, shape (..., 3) -> (...), as ``(x u0 + y u1) + z u2``.
 
     Written out rather than ``points @ unit`` so the rounding is fixed and no BLAS kernel chooses an
-    order: the compiled margins (``cerg_gym.margins.fused``) form the same expression bit for bit.
+    order: the compiled margins (``cerg_gym.margins.fused``) form the same expression bit for bit. One point
+    (shape (3,), as a task's observation reads every step) is projected in Python floats, the same products
+    and sums in the same order: numpy's arithmetic on 0-d arrays costs about a microsecond per operation.
     """
+    if points.ndim == 1:
+        (x, y, z), (u0, u1, u2) = points.tolist(), unit.tolist()
+        return (x * u0 + y * u1) + z * u2
     return points[..., 0] * unit[0] + points[..., 1] * unit[1] + points[..., 2] * unit[2]
 
 
