@@ -115,6 +115,7 @@ the face, push *through* it (the reference lies beyond the face, so the arm push
 
 from __future__ import annotations
 
+import math
 from types import MappingProxyType
 
 import gymnasium as gym
@@ -307,6 +308,7 @@ class PandaPushEnv(PandaTaskEnv):
         self._pusher_site = model.site("pusher").id
         self._block_bodies = np.array([model.body(name).id for name, _, _ in self._layout])
         self._block_qpos = np.array([model.joint(name).qposadr[0] for name, _, _ in self._layout])
+        self._block_position_index = self._block_qpos[:, None] + np.arange(3)  # each block's x, y, z in qpos
         self._top_qpos = int(self._block_qpos[3 * (self.levels - 1) + 1])  # the top level's middle block
         robot = panda_robot_with_tool(model, TOOL_BODY, frame=pm.FLANGE_FRAME, tip=PUSHER.offset)
         # delta_s must exceed the push distance because the face plane stays where the tower started
@@ -340,7 +342,7 @@ class PandaPushEnv(PandaTaskEnv):
 
     def block_positions(self) -> np.ndarray:
         """World positions [m] of the block centres, bottom level first; shape (3 levels, 3)."""
-        return self.data.qpos[self._block_qpos[:, None] + np.arange(3)].copy()
+        return self.data.qpos[self._block_position_index]
 
     def tower_state(self) -> TowerState:
         """Displacement, top tilt and block separation of the tower now (see :class:`TowerState`)."""
@@ -367,22 +369,27 @@ class PandaPushEnv(PandaTaskEnv):
             self.data.qpos[address : address + 3] = centre + np.append(jitter, 0.0)
             self.data.qpos[address + 3 : address + 7] = (1.0, 0.0, 0.0, 0.0)
         self._tower0 = self.block_positions()
-        self._state = TowerState(np.zeros(3), 0.0, 0.0)
+        self._state = self.tower_state()  # the tower as placed (no displacement, tilt or separation)
         return q, np.zeros(robot.n)
+
+    def _physics_steps(self, steps) -> None:
+        """The tower's state after the step, measured once for the reward, the info and the observation."""
+        self._state = self.tower_state()
 
     def _observation(self):
         q, qd = self.measured_state()
-        state = self._state = self.tower_state()
+        state = self._state
         return np.concatenate(
-            [q, qd, self.pusher_position(), state.displacement, [state.tilt, state.separation, self.last_contact.force]]
+            (q, qd, self.pusher_position(), state.displacement, (state.tilt, state.separation, self.last_contact.force))
         )
 
     def _reward(self):
-        state = self._state = self.tower_state()
+        state = self._state
         failed = state.tilt > self.tilt_limit or state.separation > self.separation_limit
-        progress = float(np.clip(state.displacement[0] / self.push_distance, 0.0, 1.0))
-        success = (not failed) and state.displacement[0] >= self.push_distance
-        reach = min(float(np.linalg.norm(self.pusher_position() - self.contact_point(state))) / 0.1, 1.0)
+        pushed = float(state.displacement[0])
+        progress = min(max(pushed / self.push_distance, 0.0), 1.0)  # in floats: np.clip costs microseconds
+        success = (not failed) and pushed >= self.push_distance
+        reach = min(math.dist(self.pusher_position().tolist(), self.contact_point(state).tolist()) / 0.1, 1.0)
         reward = 2.0 * progress - reach - state.tilt / self.tilt_limit + (1.0 if success else 0.0)
         reward -= 10.0 if failed else 0.0
         return reward, success, failed
@@ -390,7 +397,7 @@ class PandaPushEnv(PandaTaskEnv):
     def _task_info(self):
         """``info["tower"]``: ``displacement`` [m] (3,), ``tilt`` [rad], ``separation`` [m], and whether the
         tower counts as ``toppled`` or ``separated``."""
-        state = self._state = self.tower_state()
+        state = self._state
         return {
             "tower": {
                 "displacement": state.displacement.copy(),

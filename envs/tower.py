@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -69,9 +70,11 @@ class TowerState:
         """From the block centres now and at reset [m], both (k, 3), and the top block's unit quaternion
         ``(w, x, y, z)``."""
         moved = positions - at_reset
-        displacement = moved.mean(axis=0)
-        separation = float(np.max(np.linalg.norm((moved - displacement)[:, :2], axis=1)))
-        _, qx, qy, _ = top_quaternion
+        displacement = moved.sum(axis=0) / len(moved)  # the mean, as numpy's mean forms it, without its wrapper
+        horizontal = (moved - displacement)[:, :2]
+        # the largest norm as the root of the largest square (the root is monotonic): one root, not one per block
+        separation = math.sqrt(float((horizontal * horizontal).sum(axis=1).max()))
+        _, qx, qy, _ = np.asarray(top_quaternion, dtype=float).tolist()  # Python floats: measured every env step
         # the z-z entry of the block's rotation matrix, from its unit quaternion
-        tilt = float(np.arccos(np.clip(1.0 - 2.0 * (qx * qx + qy * qy), -1.0, 1.0)))
+        tilt = math.acos(min(max(1.0 - 2.0 * (qx * qx + qy * qy), -1.0), 1.0))
         return cls(displacement, tilt, separation)

@@ -265,3 +265,27 @@ def test_cerg_pushes_the_tower_without_toppling_it(start):
     assert summary["max_hard_violation"] == 0.0
     assert summary["contact_steps"] > 0 and summary["contact_steps_over_limit"] == 0
     environment.close()
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_the_tower_is_measured_once_per_step_as_it_stands_after_it(native):
+    """The reward, ``info["tower"]`` and the observation read the tower's state measured once per step (the
+    step's last hook): on either path it is the state a fresh measurement finds after the step, while the
+    tower moves."""
+    environment = PandaPushEnv()
+    environment.native_plant = native
+    policy = scripted_policy(environment)
+    observation, _ = environment.reset(seed=0)
+    policy.reset()
+    largest = 0.0
+    for _ in range(300):
+        observation, _, terminated, truncated, info = environment.step(policy(observation))
+        fresh = environment.tower_state()
+        np.testing.assert_array_equal(info["tower"]["displacement"], fresh.displacement)
+        assert (info["tower"]["tilt"], info["tower"]["separation"]) == (fresh.tilt, fresh.separation)
+        np.testing.assert_array_equal(observation[17:20], fresh.displacement)
+        largest = max(largest, float(np.abs(fresh.displacement).max()))
+        if terminated or truncated:
+            break
+    assert largest > 1e-3, "the tower must move for the comparison to mean something"
+    environment.close()
