@@ -5,16 +5,17 @@ factories (the defaults here, :data:`DEFAULT`):
 
 * :func:`make_predictor`: the predictor ``GovernorConfig.predictor`` asks for. ``"auto"`` takes the
   fastest that computes the law exactly: the compiled :class:`~cerg_gym.prediction.chain.ChainPredictor`
-  (JointPD on a revolute chain), else the native :class:`~cerg_gym.prediction.rollout.RolloutPredictor`
-  (JointPD on a robot built from a file: trees, prismatic joints), else the readable
+  (JointPD or EndEffectorPD on a revolute chain), else the native
+  :class:`~cerg_gym.prediction.rollout.RolloutPredictor` (JointPD on a robot built from a file: trees,
+  prismatic joints), else the readable
   :class:`~cerg_gym.prediction.reference.ReferencePredictor`, which computes any law.
 * :func:`make_margin`: the reduction of a constraint list to its margin and sublevel bound, the compiled
   :class:`~cerg_gym.margins.fused.FusedMargin` where it applies (JointPD and this package's five
   constraints), else :class:`ReadableMargin`, the same numbers constraint by constraint.
 
-The native paths compute JointPD's law and these constraints' own formulas; a subclass may change them, so
-a subclass is never handed to them. It runs on the readable path instead, and a
-:class:`SlowPathWarning` says so.
+The native paths compute JointPD's law (the chain kernel EndEffectorPD's too) and these constraints' own
+formulas; a subclass may change them, so a subclass is never handed to them. It runs on the readable path
+instead, and a :class:`SlowPathWarning` says so.
 
 Both native predictors are kept: the chain kernel is the fast one (about 3x MuJoCo's step), the rollout
 covers the JointPD robots the kernel refuses (a tree, a prismatic joint) without a Python loop per step.
@@ -30,7 +31,7 @@ import numpy as np
 
 from cerg_gym.config import GovernorConfig
 from cerg_gym.constraints import Constraint, SublevelBound
-from cerg_gym.controllers import ControllerLaw, JointPD
+from cerg_gym.controllers import ControllerLaw, EndEffectorPD, JointPD
 from cerg_gym.errors import ConfigError, ModelError
 from cerg_gym.margins.dsm import Margin, sublevel_bounds, trajectory_margin
 from cerg_gym.margins.fused import FUSED_KINDS, FusedMargin
@@ -105,20 +106,24 @@ def make_margin(robot: RobotModel, law: ControllerLaw, constraints: Sequence[Con
 def make_predictor(robot: RobotModel, law: ControllerLaw, config: GovernorConfig, points: Sequence[PointRef],
                    nthread: int | None = 1) -> Predictor:
     """The predictor ``config.predictor`` asks for, at ``config.prediction_dt`` over ``config.horizon``,
-    recording ``points``. ``"chain"`` and ``"rollout"`` insist on that native predictor (and need the law
-    to be exactly :class:`JointPD`), ``"reference"`` takes the readable one, ``"auto"`` the fastest that
-    applies (module docstring). ``nthread`` is the native predictors' thread count for ``predict_batch``."""
+    recording ``points``. ``"chain"`` and ``"rollout"`` insist on that native predictor (the chain needs the
+    law to be exactly :class:`JointPD` or :class:`EndEffectorPD`, the rollout exactly :class:`JointPD`),
+    ``"reference"`` takes the readable one, ``"auto"`` the fastest that applies (module docstring).
+    ``nthread`` is the native predictors' thread count for ``predict_batch``."""
     dt, steps = config.prediction_dt, config.prediction_steps
     pd = type(law) is JointPD
-    if config.predictor in ("chain", "rollout") and not pd:
-        raise ConfigError(f"the {config.predictor} predictor computes a JointPD law exactly, got {law!r}")
+    chained = pd or type(law) is EndEffectorPD
+    if config.predictor == "chain" and not chained:
+        raise ConfigError(f"the chain predictor computes a JointPD or an EndEffectorPD law exactly, got {law!r}")
+    if config.predictor == "rollout" and not pd:
+        raise ConfigError(f"the rollout predictor computes a JointPD law exactly, got {law!r}")
     if config.predictor == "rollout" and robot.source is None:
         raise ConfigError("the rollout predictor compiles the robot's file, and this robot has none (robot.source)")
     if config.predictor == "chain":
         if not chain_kernel.AVAILABLE:
             raise ConfigError("the chain predictor needs numba, which is not importable here")
         return ChainPredictor(robot, law, dt, steps, points, nthread=nthread)
-    if config.predictor == "auto" and pd and chain_kernel.AVAILABLE:
+    if config.predictor == "auto" and chained and chain_kernel.AVAILABLE:
         try:
             return ChainPredictor(robot, law, dt, steps, points, nthread=nthread)
         except ModelError:  # not a revolute chain: the next predictor down
@@ -127,6 +132,7 @@ def make_predictor(robot: RobotModel, law: ControllerLaw, config: GovernorConfig
         return RolloutPredictor(robot, law, dt, steps, points, nthread=nthread)
     if config.predictor == "auto":
         _warn_subclass(law, JointPD, "native predictors")
+        _warn_subclass(law, EndEffectorPD, "chain predictor")
     return ReferencePredictor(robot, law, dt, steps, points)
 
 

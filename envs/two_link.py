@@ -44,15 +44,17 @@ FRAME_SKIP = 10  # physics steps per action: a 10 ms control step
 
 
 # delta_s: 0.1 m of reference depth gives F_ss = 1.6 N with kp = 16 N/m (eq. 20). A 1.5 s horizon
-# lets the slow joint-1 mode (time constant about 1 s) settle before the terminal closure. The joint law
-# predicts at the physics step, so prediction and plant coincide in free motion; the end-effector law
-# has only the (slower) reference predictor and predicts at 2 ms.
+# lets the slow joint-1 mode (time constant about 1 s) settle before the terminal closure. Both laws
+# predict at the physics step (the chain kernel computes both), so prediction and plant coincide in free
+# motion: at 2 ms the end-effector law's free-motion certificate held only to discretisation error, and a
+# held v went uncertified for a few ticks before the first touch (3 in the 60 s episode, peak force 5.8 N
+# against 3.1 N at 1 ms).
 # No robustness margin (the paper's governor): the wall's spring energy, which it gives back after an
 # impact, is counted exactly from its stiffness (the wall HalfSpace's ``stiffness``: 1/2 K s^2 is the
 # storage of eq. 19's Hunt-Crossley force, whose damping only dissipates).
 TWO_LINK_GOVERNOR = {
     "joint": {"delta_s": 0.1, "horizon": 1.5, "prediction_dt": PHYSICS_DT},
-    "end_effector": {"delta_s": 0.1, "horizon": 1.5, "prediction_dt": 0.002},
+    "end_effector": {"delta_s": 0.1, "horizon": 1.5, "prediction_dt": PHYSICS_DT},
 }
 
 

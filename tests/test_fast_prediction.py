@@ -281,26 +281,44 @@ def _assert_energy_and_extremes(fast, law, robot, v):
         np.testing.assert_array_equal(getattr(extremes, f"{name}_max"), values.max(axis=0))
 
 
+def _assert_the_chain_agrees(robot, law, dt, steps, points, seed, count, speed):
+    """The chain kernel against the reference predictor at seeded states: trajectories, energy, extremes."""
+    fast = ChainPredictor(robot, law, dt, steps, points, nthread=0)
+    reference = ReferencePredictor(robot, law, dt, steps, points)
+    for q, qd, v in _states(robot, np.random.default_rng(seed), count=count, speed=speed):
+        predicted = fast.predict(q, qd, v)
+        _assert_agree(predicted, reference.predict(q, qd, v))
+        _assert_energy_and_extremes(predicted, law, robot, v)
+
+
 @needs_numba
 @pytest.mark.parametrize("dt, steps", [(0.001, 1500), (0.01, 200)])
 def test_chain_kernel_agrees_with_the_reference_on_the_rr_arm(rr, dt, steps):
-    law = two_link_law("joint")
-    fast = ChainPredictor(rr, law, dt, steps, RR_POINTS, nthread=0)
-    reference = ReferencePredictor(rr, law, dt, steps, RR_POINTS)
-    for q, qd, v in _states(rr, np.random.default_rng(1), count=4, speed=1.0):
-        predicted = fast.predict(q, qd, v)
-        _assert_agree(predicted, reference.predict(q, qd, v))
-        _assert_energy_and_extremes(predicted, law, rr, v)
+    _assert_the_chain_agrees(rr, two_link_law("joint"), dt, steps, RR_POINTS, seed=1, count=4, speed=1.0)
+
+
+@needs_numba
+@pytest.mark.parametrize("point", [TOOL, RR_POINTS[1]], ids=["tool", "off-axis"])
+def test_chain_kernel_agrees_with_the_reference_under_the_end_effector_law(rr, point):
+    """The kernel's end-effector PD (its point's Jacobian from the motion subspace, f(v) by its own kinematics)
+    against the law on Pinocchio, on the RR arm's turned frames, for its tool and a point off a link's axis;
+    at the experiment's 2 ms and at the plant's 1 ms."""
+    law = EndEffectorPD(point=point, kp=16.0, kd=10.0)
+    for dt, steps in ((0.002, 750), (0.001, 400)):
+        _assert_the_chain_agrees(rr, law, dt, steps, RR_POINTS, seed=3, count=3, speed=1.0)
+
+
+@needs_numba
+def test_chain_kernel_agrees_with_the_reference_under_the_end_effector_law_on_the_panda(panda):
+    """A point on link 4: the joints beyond it only damp (their Jacobian column is zero); and the TCP."""
+    for point in (PointRef("panda_link4", (0.05, -0.02, 0.1)), pm.TCP):
+        law = EndEffectorPD(point=point, kp=400.0, kd=[20, 20, 20, 20, 10, 10, 5])
+        _assert_the_chain_agrees(panda, law, 0.002, 300, PANDA_POINTS, seed=4, count=2, speed=0.5)
 
 
 @needs_numba
 def test_chain_kernel_agrees_with_the_reference_on_the_panda(panda):
-    fast = ChainPredictor(panda, PANDA_LAW, 0.001, 1000, PANDA_POINTS, nthread=0)
-    reference = ReferencePredictor(panda, PANDA_LAW, 0.001, 1000, PANDA_POINTS)
-    for q, qd, v in _states(panda, np.random.default_rng(2), count=2, speed=0.5):
-        predicted = fast.predict(q, qd, v)
-        _assert_agree(predicted, reference.predict(q, qd, v))
-        _assert_energy_and_extremes(predicted, PANDA_LAW, panda, v)
+    _assert_the_chain_agrees(panda, PANDA_LAW, 0.001, 1000, PANDA_POINTS, seed=2, count=2, speed=0.5)
 
 
 @needs_numba
@@ -344,7 +362,7 @@ def test_chain_kernel_diverges_into_nan_and_certifies_nothing(panda):
 def test_chain_kernel_stops_where_the_mass_matrix_is_not_positive_definite(panda):
     """A negative armature makes M indefinite: the articulated-body pivots D_i say so, the sample taken
     there is kept and every later one, and the extremes, are nan (nothing is integrated through it)."""
-    params = [np.array(p) for p in chain_parameters(panda, PANDA_LAW, (pm.TCP,))]
+    params = list(chain_parameters(panda, PANDA_LAW, (pm.TCP,)))
     params[6] = params[6] - 50.0  # the armature
     q = 0.5 * (panda.q_lower + panda.q_upper)
     rows, extremes = np.empty((1, 11, 3 * 7 + 1 + 3)), np.empty((1, 2, 3 * 7))
@@ -371,8 +389,13 @@ def test_chain_kernel_sine_and_cosine_are_the_library_ones():
 
 @needs_numba
 def test_chain_kernel_refuses_what_it_cannot_integrate(rr, tmp_path):
-    with pytest.raises(ModelError, match="JointPD"):
-        ChainPredictor(rr, EndEffectorPD(point=TOOL, kp=16, kd=10), 0.001, 100, (TOOL,))
+    class Stiffer(EndEffectorPD):  # a subclass may change the torque the kernel computes
+        pass
+
+    with pytest.raises(ModelError, match="EndEffectorPD laws only"):
+        ChainPredictor(rr, Stiffer(point=TOOL, kp=16, kd=10), 0.001, 100, (TOOL,))
+    with pytest.raises(ModelError, match="fixed to the base"):
+        ChainPredictor(rr, EndEffectorPD(point=PointRef("base"), kp=16, kd=10), 0.001, 100, (TOOL,))
     path = tmp_path / "slider.urdf"
     path.write_text(SLIDER_URDF)
     slider = RobotModel.from_urdf(path)
@@ -382,6 +405,12 @@ def test_chain_kernel_refuses_what_it_cannot_integrate(rr, tmp_path):
     config = GovernorConfig(prediction_dt=0.001, horizon=0.01)
     assert isinstance(make_predictor(slider, JointPD(kp=10.0, kd=2.0), config, ()), RolloutPredictor)
     assert isinstance(make_predictor(rr, two_link_law("joint"), config, (TOOL,)), ChainPredictor)
+    assert isinstance(make_predictor(rr, two_link_law("end_effector"), config, (TOOL,)), ChainPredictor)
+    with pytest.warns(SlowPathWarning, match="Stiffer"):  # the default takes the readable one, and says so
+        assert isinstance(make_predictor(rr, Stiffer(point=TOOL, kp=16, kd=10), config, (TOOL,)), ReferencePredictor)
+    with pytest.raises(ConfigError, match="rollout predictor computes a JointPD"):
+        make_predictor(rr, two_link_law("end_effector"), GovernorConfig(prediction_dt=0.001, horizon=0.01,
+                                                                        predictor="rollout"), (TOOL,))
 
 
 def test_a_subclass_of_the_pd_law_is_predicted_by_the_reference_and_told_so(rr):
@@ -417,7 +446,7 @@ def test_chain_kernel_refuses_a_model_it_would_predict_wrongly(rr, monkeypatch):
     real = chain_module.chain_parameters
 
     def corrupted(robot, law, points):
-        params = [np.array(p) for p in real(robot, law, points)]
+        params = list(real(robot, law, points))
         params[3] = params[3] * 1.01  # the link masses
         return tuple(params)
 

@@ -21,8 +21,7 @@ ENERGY_TOLERANCE = 1e-6
 
 @pytest.fixture(scope="module")
 def cases():
-    # long enough for v to come to rest: 25 s (joint law), 45 s (end-effector law, predicted by the slower
-    # reference predictor); the report runs both 60 s
+    # long enough for v to come to rest: 25 s (joint law), 45 s (end-effector law); the report runs both 60 s
     return {
         "cerg_joint": run_case("joint", "cerg", steps=3000),
         "cerg_end_effector": run_case("end_effector", "cerg", steps=4500),
@@ -32,12 +31,11 @@ def cases():
     }
 
 
-@pytest.mark.parametrize(("name", "unfeasible"), [("cerg_joint", 0), ("cerg_end_effector", 10)])
-def test_cerg_keeps_hard_constraints_and_energy_in_contact(cases, name, unfeasible):
-    """No hard violation; V in contact within the contact energy limit E_c <= E_max. The joint law predicts
-    at the plant's step (exact free motion: every applied v certified); the end-effector law predicts at
-    2 ms, and the plant's free motion drifts from it enough for a few held ticks just before the first
-    touch (the fail-safe, not a violation)."""
+@pytest.mark.parametrize("name", ["cerg_joint", "cerg_end_effector"])
+def test_cerg_keeps_hard_constraints_and_energy_in_contact(cases, name):
+    """No hard violation; V in contact within the contact energy limit E_c <= E_max. Both laws predict at
+    the plant's step, so the prediction is the plant's free motion and every applied v is certified (at
+    2 ms the end-effector law's drift from the plant left a few held ticks before the first touch)."""
     result = cases[name]
     summary = result["summary"]
     assert summary["contact_steps"] > 100  # the arm does lean on the wall
@@ -45,7 +43,7 @@ def test_cerg_keeps_hard_constraints_and_energy_in_contact(cases, name, unfeasib
     assert summary["max_energy_in_contact"] <= summary["contact_energy_limit"] * (1 + ENERGY_TOLERANCE)
     assert summary["contact_energy_limit"] < result["E_max"]  # joint 2's torque sets it (docs/contact.md)
     assert summary["contact_energy_binding"] == "joint_torque[joint2]"
-    assert summary["unfeasible_steps"] <= unfeasible
+    assert summary["unfeasible_steps"] == 0
 
 
 @pytest.mark.parametrize("name", ["cerg_joint", "cerg_end_effector"])
@@ -91,9 +89,8 @@ def test_where_the_contact_limit_allows_it_eq_20_holds_at_delta_s():
     from cerg_gym import GovernorConfig
     from cerg_gym.envs.two_link import FRAME_SKIP, PHYSICS_DT, TWO_LINK_GOVERNOR
 
-    # (a 0.75 s horizon, half the task's, to halve the reference predictor's time; the closure covers the rest)
     shallower = GovernorConfig(E_max=0.5, dt=FRAME_SKIP * PHYSICS_DT,
-                               **{**TWO_LINK_GOVERNOR["end_effector"], "delta_s": 0.07, "horizon": 0.75})
+                               **{**TWO_LINK_GOVERNOR["end_effector"], "delta_s": 0.07})
     result = run_case("end_effector", "cerg", config=shallower, steps=5000)
     summary = result["summary"]
     assert summary["final_reference_depth"] == pytest.approx(0.07, abs=1e-5)

@@ -1,4 +1,4 @@
-"""``ChainPredictor``: the JointPD closed loop of a revolute chain in a compiled kernel
+"""``ChainPredictor``: the JointPD (or EndEffectorPD) closed loop of a revolute chain in a compiled kernel
 (:mod:`cerg_gym.prediction.chain_kernel`, numba), with the law's energy and the per-joint extremes recorded
 along the trajectory; about 3x faster than MuJoCo's step here, and the default where it applies
 (:mod:`cerg_gym.backends`). It is checked against Pinocchio at construction and refuses a model it would
@@ -21,7 +21,7 @@ import numpy as np
 import pinocchio as pin
 
 from cerg_gym.prediction import chain_kernel
-from cerg_gym.controllers import ControllerLaw, JointPD
+from cerg_gym.controllers import ControllerLaw, EndEffectorPD, JointPD
 from cerg_gym.errors import ConfigError, InputError, ModelError
 from cerg_gym.prediction.base import (
     CHECK_POSITION_TOL, CHECK_RTOL, CHECK_STATES,
@@ -41,7 +41,7 @@ def _rotation_to_axis(axis: np.ndarray) -> np.ndarray:
     return np.column_stack([x, np.cross(axis, x), axis])
 
 
-def chain_parameters(robot: RobotModel, law: JointPD, points: Sequence[PointRef]) -> tuple:
+def chain_parameters(robot: RobotModel, law: JointPD | EndEffectorPD, points: Sequence[PointRef]) -> tuple:
     """The kernel's description of ``robot`` under ``law`` recording ``points`` (see ``chain_kernel``).
 
     Each joint frame is turned by a constant rotation ``A_i`` taking its local ``z`` onto the joint axis,
@@ -78,32 +78,47 @@ def chain_parameters(robot: RobotModel, law: JointPD, points: Sequence[PointRef]
         mass[i] = body.mass
         lever[i] = turns[i].T @ body.lever
         inertia[i] = turns[i].T @ body.inertia @ turns[i]
+
+    def placed(point: PointRef) -> tuple[int, np.ndarray]:  # its joint, and its offset in the turned frame
+        frame = model.frames[robot.frame_id(point.frame)]
+        joint = frame.parentJoint - 1
+        local = frame.placement.act(np.asarray(point.offset, dtype=float))
+        return joint, (turns[joint].T @ local if joint >= 0 else local)
+
     point_joint = np.empty(len(points), dtype=np.int64)
     point_offset = np.empty((len(points), 3))
     for index, point in enumerate(points):
-        frame = model.frames[robot.frame_id(point.frame)]
-        point_joint[index] = frame.parentJoint - 1
-        local = frame.placement.act(np.asarray(point.offset, dtype=float))
-        point_offset[index] = turns[point_joint[index]].T @ local if point_joint[index] >= 0 else local
-    kp, kd = (np.ascontiguousarray(np.broadcast_to(gain, (n,)), dtype=float) for gain in law.gains(robot))
+        point_joint[index], point_offset[index] = placed(point)
+    if isinstance(law, JointPD):
+        kp, kd = (np.ascontiguousarray(np.broadcast_to(gain, (n,)), dtype=float) for gain in law.gains(robot))
+        control = None
+    elif type(law) is EndEffectorPD:
+        joint, offset = placed(law.point)
+        if joint < 0:
+            raise ModelError(f"the end-effector law's point {law.point} is fixed to the base: no joint moves it")
+        kp, kd = np.zeros(n), np.ascontiguousarray(np.broadcast_to(np.asarray(law.kd, dtype=float), (n,)))
+        control = np.array([joint, law.kp, *offset], dtype=float)
+    else:
+        raise ModelError(f"the chain kernel computes the JointPD and EndEffectorPD laws only, got {law!r}")
     gravity = np.array(model.gravity.linear, dtype=float)
     params = (parent, rotation, translation, mass, lever, inertia, np.array(robot.armature, dtype=float),
-              gravity, kp, kd, point_joint, point_offset)
+              gravity, kp, kd, control, point_joint, point_offset)
     for array in params:
-        array.setflags(write=False)
+        if array is not None:
+            array.setflags(write=False)
     return params
 
 
 class ChainPredictor(RebuiltWhenUnpickled, Predictor):
     """The reference predictor's trajectories from a compiled kernel (:mod:`cerg_gym.prediction.chain_kernel`).
 
-    Symplectic Euler of the JointPD closed loop on a revolute chain, with the law's energy ``V(x_k, v)``
-    recorded at every sample (``Trajectory.energy``), so the governor needs no Pinocchio call for it.
+    Symplectic Euler of the JointPD (or EndEffectorPD) closed loop on a revolute chain, with the law's energy
+    ``V(x_k, v)`` recorded at every sample (``Trajectory.energy``), so the governor needs no Pinocchio call for it.
     Needs ``numba``; works from the Pinocchio model alone (no robot file, no MuJoCo).
 
     Args:
         robot: the governor's model: a fixed-base tree of 1-DoF revolute joints.
-        law: a :class:`JointPD` (others raise ``ModelError``).
+        law: a :class:`JointPD` or an :class:`EndEffectorPD` (others raise ``ModelError``).
         dt: integration step [s] > 0.
         steps: number of steps ``N`` >= 1; trajectories have ``N + 1`` samples.
         points: the points whose world positions [m] are recorded.
@@ -128,9 +143,10 @@ class ChainPredictor(RebuiltWhenUnpickled, Predictor):
         super().__init__(robot, law, dt, steps, points)
         if not chain_kernel.AVAILABLE:
             raise ModelError("ChainPredictor needs the numba package (pip install numba)")
-        if not isinstance(law, JointPD):
+        if not (isinstance(law, JointPD) or type(law) is EndEffectorPD):  # a subclass could change its torque
             raise ModelError(
-                f"ChainPredictor supports the JointPD law only, got {law!r}; use ReferencePredictor for it"
+                f"ChainPredictor supports the JointPD and EndEffectorPD laws only, got {law!r}; "
+                "use ReferencePredictor for it"
             )
         law.check_robot(robot)
         if nthread is None:

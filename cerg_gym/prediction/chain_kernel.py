@@ -25,6 +25,13 @@ taken about the world origin, so nothing is transformed between a body and its p
 * the Lyapunov function of the law, ``V = 1/2 qd' M qd + 1/2 (q - v)' Kp (q - v)`` (eq. 5), and the
   world positions of requested points, at every sample.
 
+The end-effector law of the paper's Sec. 5.1 (``cerg_gym.controllers.EndEffectorPD``) replaces the PD part
+with ``-kp J(q)' (f(q) - f(v)) - Kd qd`` and the potential with ``1/2 kp |f(q) - f(v)|^2``, ``f`` the
+position of its point (``control`` an array; ``None`` selects the joint-space law, and numba compiles that
+case without the end-effector code, as a branch on ``is None`` of an argument it prunes): ``f(v)`` by the same
+kinematics once per prediction, and the point's Jacobian column of joint ``i`` on its path to the base
+``z_i x f(q) + o_i x z_i`` from the motion subspace the kinematics pass has made.
+
 One row per sample ``k = 0 .. N``: ``q`` (n), ``qd`` (n), ``u`` (n), ``V`` (1), then 3 per point. A
 non-finite sample (a diverging prediction) and every later one are ``nan``, and so are the extremes.
 
@@ -101,11 +108,50 @@ def _sincos(x):  # pragma: no cover
 
 
 @_jit
+def _point_at(parent, placement_rotation, placement_translation, joint, offset, q):  # pragma: no cover
+    """World position of the point ``offset`` in joint ``joint``'s (turned) frame at ``q``: the rollout's
+    kinematics, base out, for that joint's path alone."""
+    n = q.shape[0]
+    rot = np.empty((n, 3, 3))
+    org = np.empty((n, 3))
+    for i in range(joint + 1):  # a parent's index is below its child's
+        c, s = _sincos(q[i])
+        local = np.empty((3, 3))
+        for a in range(3):  # L = P_i Rz(q_i)
+            local[a, 0] = c * placement_rotation[i, a, 0] + s * placement_rotation[i, a, 1]
+            local[a, 1] = c * placement_rotation[i, a, 1] - s * placement_rotation[i, a, 0]
+            local[a, 2] = placement_rotation[i, a, 2]
+        p = parent[i]
+        for a in range(3):
+            if p < 0:
+                org[i, a] = placement_translation[i, a]
+                for b in range(3):
+                    rot[i, a, b] = local[a, b]
+            else:
+                org[i, a] = org[p, a] + (rot[p, a, 0] * placement_translation[i, 0]
+                                         + rot[p, a, 1] * placement_translation[i, 1]
+                                         + rot[p, a, 2] * placement_translation[i, 2])
+                for b in range(3):
+                    rot[i, a, b] = rot[p, a, 0] * local[0, b] + rot[p, a, 1] * local[1, b] + rot[p, a, 2] * local[2, b]
+    position = np.empty(3)
+    for a in range(3):
+        position[a] = (org[joint, a] + rot[joint, a, 0] * offset[0] + rot[joint, a, 1] * offset[1]
+                       + rot[joint, a, 2] * offset[2])
+    return position
+
+
+@_jit
 def _rollout(parent, placement_rotation, placement_translation, mass, lever, inertia, armature,
-             gravity, kp, kd, point_joint, point_offset, q0, qd0, v, dt, out, extremes):  # pragma: no cover
+             gravity, kp, kd, control, point_joint, point_offset, q0, qd0, v, dt, out, extremes):  # pragma: no cover
     """Fill ``out`` (N + 1, 3n + 1 + 3P) with the trajectory from ``(q0, qd0)`` under constant ``v``, and
-    ``extremes`` (2, 3n) with the smallest and largest ``q``, ``qd``, ``u`` over the samples."""
+    ``extremes`` (2, 3n) with the smallest and largest ``q``, ``qd``, ``u`` over the samples. The law is the
+    joint-space PD (gains ``kp``, ``kd``) when ``control`` is ``None``, else the end-effector PD with ``kd`` of the
+    point ``control[2:5]`` in the (turned) frame of joint ``int(control[0])``, stiffness ``control[1]``."""
     n = q0.shape[0]
+    controlled, point_kp, target = -1, 0.0, np.zeros(3)
+    if control is not None:  # f(v), the end-effector law's set point
+        controlled, point_kp = int(control[0]), control[1]
+        target = _point_at(parent, placement_rotation, placement_translation, controlled, control[2:5], v)
     rows = out.shape[0]
     npoints = point_joint.shape[0]
     # Per-body work arrays, each overwritten before it is read, every step; 3x3 matrices row-major.
@@ -248,6 +294,27 @@ def _rollout(parent, placement_rotation, placement_translation, mass, lever, ine
             art[i, 12], art[i, 13], art[i, 14] = -hy, hx, 0.0
             art[i, 15], art[i, 16], art[i, 17], art[i, 18], art[i, 19], art[i, 20] = m, 0.0, 0.0, m, 0.0, m
             weight[i, 0], weight[i, 1], weight[i, 2], weight[i, 3] = m, hx, hy, hz
+
+        # ------------------------------------------ the end-effector law: -kp J' (f(q) - f(v)) - Kd qd
+        # (in place of the joint-space law, which the loop above computed with zero gains)
+        if control is not None:
+            offx, offy, offz = control[2], control[3], control[4]
+            b = controlled
+            tipx = org[b, 0] + rot[b, 0] * offx + rot[b, 1] * offy + rot[b, 2] * offz
+            tipy = org[b, 1] + rot[b, 3] * offx + rot[b, 4] * offy + rot[b, 5] * offz
+            tipz = org[b, 2] + rot[b, 6] * offx + rot[b, 7] * offy + rot[b, 8] * offz
+            errx, erry, errz = tipx - target[0], tipy - target[1], tipz - target[2]
+            potential = point_kp * (errx * errx + erry * erry + errz * errz)
+            for i in range(n):
+                law[i] = -kd[i] * qd[i]
+            i = controlled
+            while i >= 0:  # the joints that move the point: its Jacobian column z_i x f + o_i x z_i
+                zx, zy, zz = axis[i, 0], axis[i, 1], axis[i, 2]
+                jx = (zy * tipz - zz * tipy) + axis[i, 3]
+                jy = (zz * tipx - zx * tipz) + axis[i, 4]
+                jz = (zx * tipy - zy * tipx) + axis[i, 5]
+                law[i] -= point_kp * (jx * errx + jy * erry + jz * errz)
+                i = parent[i]
 
         # ------------------------------------------ articulated bodies, from the leaves in
         singular = False
@@ -414,12 +481,13 @@ def _rollout(parent, placement_rotation, placement_translation, mass, lever, ine
 
 @_jit
 def _rollout_batch(parent, placement_rotation, placement_translation, mass, lever, inertia, armature,
-                   gravity, kp, kd, point_joint, point_offset, qs, qds, vs, dt, out, extremes):  # pragma: no cover
+                   gravity, kp, kd, control, point_joint, point_offset, qs, qds, vs, dt, out,
+                   extremes):  # pragma: no cover
     """``_rollout`` for every row of ``qs``, ``qds``, ``vs`` (B, n) into ``out`` (B, N + 1, columns) and
     ``extremes`` (B, 2, 3n)."""
     for b in range(qs.shape[0]):
         _rollout(parent, placement_rotation, placement_translation, mass, lever, inertia, armature,
-                 gravity, kp, kd, point_joint, point_offset, qs[b], qds[b], vs[b], dt, out[b], extremes[b])
+                 gravity, kp, kd, control, point_joint, point_offset, qs[b], qds[b], vs[b], dt, out[b], extremes[b])
 
 
 def rollout_batch(params: tuple, qs: np.ndarray, qds: np.ndarray, vs: np.ndarray, dt: float,
