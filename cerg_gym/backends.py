@@ -5,7 +5,7 @@ factories (the defaults here, :data:`DEFAULT`):
 
 * :func:`make_predictor`: the predictor ``GovernorConfig.predictor`` asks for. ``"auto"`` takes the
   fastest that computes the law exactly: the compiled :class:`~cerg_gym.prediction.chain.ChainPredictor`
-  (JointPD or EndEffectorPD on a revolute chain), else the native
+  (JointPD or EndEffectorPD on a tree of revolute joints), else the native
   :class:`~cerg_gym.prediction.rollout.RolloutPredictor` (JointPD on a robot built from a file: trees,
   prismatic joints), else the readable
   :class:`~cerg_gym.prediction.reference.ReferencePredictor`, which computes any law.
@@ -18,7 +18,8 @@ formulas; a subclass may change them, so a subclass is never handed to them. It 
 instead, and a :class:`SlowPathWarning` says so.
 
 Both native predictors are kept: the chain kernel is the fast one (about 3x MuJoCo's step), the rollout
-covers the JointPD robots the kernel refuses (a tree, a prismatic joint) without a Python loop per step.
+covers the JointPD robots the kernel refuses (a prismatic joint, a tree out of order) without a Python loop
+per step.
 """
 
 from __future__ import annotations

@@ -302,7 +302,7 @@ def test_chain_kernel_agrees_with_the_reference_on_the_rr_arm(rr, dt, steps):
 def test_chain_kernel_agrees_with_the_reference_under_the_end_effector_law(rr, point):
     """The kernel's end-effector PD (its point's Jacobian from the motion subspace, f(v) by its own kinematics)
     against the law on Pinocchio, on the RR arm's turned frames, for its tool and a point off a link's axis;
-    at the experiment's 2 ms and at the plant's 1 ms."""
+    at 2 ms and at the plant's 1 ms."""
     law = EndEffectorPD(point=point, kp=16.0, kd=10.0)
     for dt, steps in ((0.002, 750), (0.001, 400)):
         _assert_the_chain_agrees(rr, law, dt, steps, RR_POINTS, seed=3, count=3, speed=1.0)
