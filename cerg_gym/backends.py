@@ -10,12 +10,11 @@ factories (the defaults here, :data:`DEFAULT`):
   prismatic joints), else the readable
   :class:`~cerg_gym.prediction.reference.ReferencePredictor`, which computes any law.
 * :func:`make_margin`: the reduction of a constraint list to its margin and sublevel bound, the compiled
-  :class:`~cerg_gym.margins.fused.FusedMargin` where it applies (JointPD and this package's five
-  constraints), else :class:`ReadableMargin`, the same numbers constraint by constraint.
+  :class:`~cerg_gym.margins.fused.FusedMargin` where it applies (every constraint with its compiled form,
+  under any governed law), else :class:`ReadableMargin`, the same numbers constraint by constraint.
 
-The native paths compute JointPD's law (the chain kernel EndEffectorPD's too) and these constraints' own
-formulas; a subclass may change them, so a subclass is never handed to them. It runs on the readable path
-instead, and a :class:`SlowPathWarning` says so.
+Which applies is :mod:`cerg_gym.registry`'s answer; where a part sends a spec to the readable path, a
+:class:`SlowPathWarning` names it.
 
 Both native predictors are kept: the chain kernel is the fast one (about 3x MuJoCo's step), the rollout
 covers the JointPD robots the kernel refuses (a prismatic joint, a tree out of order) without a Python loop
@@ -24,27 +23,23 @@ per step.
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 from typing import Callable, Protocol, Sequence
 
 import numpy as np
 
+from cerg_gym import registry
 from cerg_gym.config import GovernorConfig
 from cerg_gym.constraints import Constraint, SublevelBound
-from cerg_gym.controllers import ControllerLaw, EndEffectorPD, JointPD
+from cerg_gym.controllers import ControllerLaw, GovernedLaw
 from cerg_gym.errors import ConfigError, ModelError
 from cerg_gym.margins.dsm import Margin, sublevel_bounds, trajectory_margin
-from cerg_gym.margins.fused import FUSED_KINDS, FusedMargin
-from cerg_gym.prediction import Predictor, ReferencePredictor, Trajectory, chain_kernel
+from cerg_gym.margins.fused import FusedMargin
+from cerg_gym.prediction import Predictor, ReferencePredictor, Trajectory
 from cerg_gym.prediction.chain import ChainPredictor
 from cerg_gym.prediction.rollout import RolloutPredictor
+from cerg_gym.registry import SlowPathWarning  # noqa: F401  (re-exported: the seam's warning)
 from cerg_gym.robot import PointRef, RobotModel
-
-
-class SlowPathWarning(UserWarning):
-    """A law or constraint runs on the readable path where its base class would run natively (a subclass may
-    change what the native code computes)."""
 
 
 class MarginBackend(Protocol):
@@ -72,7 +67,7 @@ class CompiledMargin:
     """:class:`MarginBackend` by :class:`FusedMargin`, with :class:`ReadableMargin` for a prediction that is
     not finite (where a non-finite value must count as the worst violation, sample by sample)."""
 
-    def __init__(self, robot: RobotModel, law: JointPD, constraints: Sequence[Constraint]) -> None:
+    def __init__(self, robot: RobotModel, law: GovernedLaw, constraints: Sequence[Constraint]) -> None:
         self.fused = FusedMargin(robot, law, constraints)
         self.readable = ReadableMargin(robot, law, constraints)
 
@@ -81,59 +76,45 @@ class CompiledMargin:
         return self.readable(trajectory, v, terminal_energy, kappa, bound) if result is None else result
 
 
-def _warn_subclass(thing: object, base: type, path: str) -> None:
-    if isinstance(thing, base) and type(thing) is not base:
-        warnings.warn(f"{type(thing).__name__} is a subclass of {base.__name__}, which the {path} computes as "
-                      f"{base.__name__}'s own; it runs on the readable path instead (slower)", SlowPathWarning,
-                      stacklevel=4)
-
-
 def make_margin(robot: RobotModel, law: ControllerLaw, constraints: Sequence[Constraint]) -> MarginBackend:
-    """The margin backend of ``constraints`` under ``law``: :class:`CompiledMargin` where it applies (the law
-    exactly :class:`JointPD`, each constraint exactly one of the fused kinds, numba importable), else
-    :class:`ReadableMargin`, with a :class:`SlowPathWarning` when a subclass is the reason."""
-    exact = (chain_kernel.AVAILABLE and type(law) is JointPD and constraints
-             and all(type(c) in FUSED_KINDS for c in constraints))
-    if exact:
+    """The margin backend of ``constraints`` under ``law``: :class:`CompiledMargin` where
+    :func:`cerg_gym.registry.margin_path` allows it, else :class:`ReadableMargin`, with a
+    :class:`SlowPathWarning` naming the part that is the reason."""
+    choice = registry.margin_path(law, constraints)
+    if choice:
         return CompiledMargin(robot, law, constraints)
-    if chain_kernel.AVAILABLE:
-        _warn_subclass(law, JointPD, "compiled margin")
-        for constraint in constraints:
-            for kind in FUSED_KINDS:
-                _warn_subclass(constraint, kind, "compiled margin")
+    if constraints:
+        registry.warn_slow(choice, "the margin of these constraints")
     return ReadableMargin(robot, law, constraints)
 
 
 def make_predictor(robot: RobotModel, law: ControllerLaw, config: GovernorConfig, points: Sequence[PointRef],
                    nthread: int | None = 1) -> Predictor:
     """The predictor ``config.predictor`` asks for, at ``config.prediction_dt`` over ``config.horizon``,
-    recording ``points``. ``"chain"`` and ``"rollout"`` insist on that native predictor (the chain needs the
-    law to be exactly :class:`JointPD` or :class:`EndEffectorPD`, the rollout exactly :class:`JointPD`),
-    ``"reference"`` takes the readable one, ``"auto"`` the fastest that applies (module docstring).
-    ``nthread`` is the native predictors' thread count for ``predict_batch``."""
+    recording ``points``. ``"chain"`` and ``"rollout"`` insist on that native predictor (the laws each computes:
+    :func:`cerg_gym.registry.chain_law`, :func:`~cerg_gym.registry.rollout_law`), ``"reference"`` takes the
+    readable one, ``"auto"`` the fastest that applies (module docstring), with a :class:`SlowPathWarning`
+    when the law is the reason it takes the readable one. ``nthread`` is the native predictors' thread count
+    for ``predict_batch``."""
     dt, steps = config.prediction_dt, config.prediction_steps
-    pd = type(law) is JointPD
-    chained = pd or type(law) is EndEffectorPD
+    chained, rolled = registry.chain_law(law), registry.rollout_law(law)
     if config.predictor == "chain" and not chained:
-        raise ConfigError(f"the chain predictor computes a JointPD or an EndEffectorPD law exactly, got {law!r}")
-    if config.predictor == "rollout" and not pd:
-        raise ConfigError(f"the rollout predictor computes a JointPD law exactly, got {law!r}")
+        raise ConfigError(f"the chain predictor cannot take {law!r}: {chained.reason}")
+    if config.predictor == "rollout" and not rolled:
+        raise ConfigError(f"the rollout predictor cannot take {law!r}: {rolled.reason}")
     if config.predictor == "rollout" and robot.source is None:
         raise ConfigError("the rollout predictor compiles the robot's file, and this robot has none (robot.source)")
     if config.predictor == "chain":
-        if not chain_kernel.AVAILABLE:
-            raise ConfigError("the chain predictor needs numba, which is not importable here")
         return ChainPredictor(robot, law, dt, steps, points, nthread=nthread)
-    if config.predictor == "auto" and chained and chain_kernel.AVAILABLE:
+    if config.predictor == "auto" and chained:
         try:
             return ChainPredictor(robot, law, dt, steps, points, nthread=nthread)
         except ModelError:  # not a revolute chain: the next predictor down
             pass
-    if config.predictor == "rollout" or (config.predictor == "auto" and pd and robot.source is not None):
+    if config.predictor == "rollout" or (config.predictor == "auto" and rolled and robot.source is not None):
         return RolloutPredictor(robot, law, dt, steps, points, nthread=nthread)
     if config.predictor == "auto":
-        _warn_subclass(law, JointPD, "native predictors")
-        _warn_subclass(law, EndEffectorPD, "chain predictor")
+        registry.warn_slow(chained, "the prediction")
     return ReferencePredictor(robot, law, dt, steps, points)
 
 

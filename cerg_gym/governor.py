@@ -46,7 +46,7 @@ import numpy as np
 
 from cerg_gym.backends import DEFAULT, Backends, MarginBackend
 from cerg_gym.config import GovernorConfig
-from cerg_gym.constraints import SOFT_KINDS, Constraint, HalfSpace, SoftSurface, SublevelBound
+from cerg_gym.constraints import Constraint, HalfSpace, SoftSurface, SublevelBound
 from cerg_gym.controllers import ControllerLaw, GovernedLaw
 from cerg_gym.errors import ConfigError, ModelError
 from cerg_gym.info import CergInfo
@@ -197,9 +197,9 @@ class Governor:
         if not hard:
             raise ConfigError("a governor needs at least one hard constraint (joint speed, say)")
         for surface in soft:
-            if not isinstance(surface, SOFT_KINDS):
-                raise ConfigError(
-                    f"soft constraints must be HalfSpace, SphereHalfSpace or SphereBox surfaces, got {surface!r}")
+            if not isinstance(surface, SoftSurface):
+                raise ConfigError(f"soft constraints must be SoftSurfaces (constraints that count the energy they store "
+                                  f"when pressed: HalfSpace, SphereHalfSpace, SphereBox, ...), got {surface!r}")
         law.check_robot(robot)
         self.robot, self.law = robot, law
         self.soft_surfaces = tuple(soft)

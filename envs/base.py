@@ -45,14 +45,10 @@ from cerg_gym.errors import ConfigError, InputError
 from cerg_gym.info import SafetyInfo, safety_info
 from cerg_gym.envs.arm import DeclarationWarning, check_declarations, check_plant
 from cerg_gym.envs.contact import Contact, SurfaceContact, geom_mask
-from cerg_gym.controllers import JointPD
-from cerg_gym.envs.native import NativePlant, NativeSteps, has_plant_sensors
+from cerg_gym.registry import native_plant_law
+from cerg_gym.envs.native import NativePlant, NativeSteps, has_plant_sensors, python_path_plant
 from cerg_gym.envs.plant import PlantRecorder, TrackedSteps, as_slice
-from cerg_gym.metrics import hard_violations
-from cerg_gym.margins.fused import FUSED_KINDS, FusedMargin
-from cerg_gym.prediction import BlockPoints, Trajectory
-from cerg_gym.prediction.base import Extremes
-from cerg_gym.prediction.chain_kernel import AVAILABLE as FUSED_AVAILABLE
+from cerg_gym.metrics import HardConstraintMeter
 from cerg_gym.robot import RobotModel
 from cerg_gym.spec import SafetySpec
 
@@ -171,19 +167,18 @@ class ArmContactEnv(gym.Env):
         self._tracked = TrackedSteps(scene.tracked_bodies, pairs, self.frame_skip)
         self._samples = self._recorder
         self.last_contact = Contact(False, 0.0)
-        # the native plant (one rollout per env step) where the scene compiled its sensors; used whenever the
-        # plant's law is exactly JointPD and the task adds no Python forces or contact model of its own
-        self._native = None
-        if has_plant_sensors(model):
-            if set(pairs) != set(NativePlant.sensed_pairs(model)):
-                raise ConfigError(f"the scene's contact pairs {sorted(pairs)} are not those its plant sensors "
-                                  f"measure {sorted(NativePlant.sensed_pairs(model))}")
-            law = spec.law if type(spec.law) is JointPD else JointPD(kp=1.0, kd=1.0)  # gains set when enabled
-            self._native = NativePlant(model, self.data, robot, law, self._points, self._soft_geoms, others,
-                                       capacity=self.frame_skip)
+        # the native plant (one rollout per env step) where the scene compiled its sensors, built once per spec
+        # whose law it runs (cerg_gym.registry.native_plant_law); used when the task adds no Python forces or
+        # contact model of its own
+        self._sensed = has_plant_sensors(model)
+        if self._sensed and set(pairs) != set(NativePlant.sensed_pairs(model)):
+            raise ConfigError(f"the scene's contact pairs {sorted(pairs)} are not those its plant sensors "
+                              f"measure {sorted(NativePlant.sensed_pairs(model))}")
+        self._undeclared_geoms = others
+        self._native = self._native_plant_for(spec)
         self._native_on = False
         self.native_plant = self.native_plant_available
-        self._fused_hard = None  # (spec, FusedMargin or None, its labels) of the hard constraints, built on first use
+        self._hard_meter = None  # (spec, HardConstraintMeter of its hard constraints), built on first use
         if self.DECLARATION_SAMPLES:
             problems = check_declarations(self, samples=self.DECLARATION_SAMPLES)
             if problems:
@@ -255,14 +250,25 @@ class ArmContactEnv(gym.Env):
             raise ConfigError(f"a new safety spec must keep the arm {mine.robot.joint_names} and the time steps "
                               f"{mine.control_dt}, {mine.physics_dt}; got {spec.robot.joint_names}, "
                               f"{spec.control_dt}, {spec.physics_dt}")
+        self.native_plant = False  # the old spec's plant gives the motors back before the new one is built
         self._safety_spec = spec
+        self._native = self._native_plant_for(spec)
         self.native_plant = self.native_plant_available
+
+    def _native_plant_for(self, spec: SafetySpec) -> NativePlant | None:
+        """The native plant of ``spec`` (its robot and law, fixed for the plant's life), or ``None`` where the
+        scene has no plant sensors or the native plant cannot run the law."""
+        if not (self._sensed and native_plant_law(spec.law)):
+            return None
+        return NativePlant(self.model, self.data, spec.robot, spec.law, self._points, self._soft_geoms,
+                           self._undeclared_geoms, capacity=self.frame_skip)
 
     @property
     def native_plant_available(self) -> bool:
-        """Whether the native plant can run this env now: the scene compiled its sensors, the plant's law is
-        exactly :class:`JointPD`, and the task adds no Python forces or contact model of its own."""
-        return (self._native is not None and type(self._safety_spec.law) is JointPD
+        """Whether the native plant can run this env now: the scene compiled its sensors, the native plant runs
+        the plant's law (:func:`cerg_gym.registry.native_plant_law`), and the task adds no Python forces or
+        contact model of its own."""
+        return (self._native is not None
                 and type(self)._apply_external is ArmContactEnv._apply_external
                 and type(self)._contact is ArmContactEnv._contact)
 
@@ -276,13 +282,13 @@ class ArmContactEnv(gym.Env):
     @native_plant.setter
     def native_plant(self, on: bool) -> None:
         if on and not self.native_plant_available:
+            reason = native_plant_law(self._safety_spec.law).reason
             raise ConfigError(f"{type(self).__name__} cannot run on the native plant: it needs the scene's plant "
-                              f"sensors (cerg_gym.envs.native.add_plant_sensors), a JointPD law (this one is "
-                              f"{type(self._safety_spec.law).__name__}) and no task forces or contact model")
+                              f"sensors (cerg_gym.envs.native.add_plant_sensors), a law it runs"
+                              f"{f' ({reason})' if reason else ''} and no task forces or contact model")
         native = self._native
         if native is not None:
             if on:
-                native.law, native.robot = self._safety_spec.law, self._safety_spec.robot
                 native.enable()
             else:
                 native.disable()
@@ -290,6 +296,8 @@ class ArmContactEnv(gym.Env):
             sensors = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
             self.model.opt.disableflags = (self.model.opt.disableflags & ~sensors) if on else (
                 self.model.opt.disableflags | sensors)
+        elif self._sensed:  # a law the native plant does not run: the scene as the Python path steps it
+            python_path_plant(self.model, self._safety_spec.robot)
         self._native_on = bool(on)
 
     @property
@@ -494,35 +502,15 @@ class ArmContactEnv(gym.Env):
         )
 
     def _hard_violations(self, qs, qds, us, positions, packed, finite) -> tuple[float, tuple[str, ...]]:
-        """:func:`cerg_gym.metrics.hard_violations` of the task's hard constraints over the samples (the
-        states, torques and point positions (k, m, 3) of the step, with their extremes ``packed`` and whether
-        all are ``finite``); computed by the compiled margins' kernel where it applies (each component's
-        largest value, bit for bit the readable one: tests/test_speed_paths.py, and the env's measurement
-        equal to ``hard_violations``: tests/test_plant_measurement.py), which is most of a measurement's cost
-        otherwise; where it does not, ``hard_violations`` over the samples as a :class:`Trajectory`."""
+        """The hard constraints' worst violation over the step's samples (the states, torques and point
+        positions (k, m, 3), with their extremes ``packed`` and whether all are ``finite``), by the core's
+        :class:`~cerg_gym.metrics.HardConstraintMeter` (compiled where the constraints allow: most of a
+        measurement's cost otherwise), built once per spec; equal to ``hard_violations``
+        (tests/test_plant_measurement.py)."""
         spec = self.safety_spec
-        if self._fused_hard is None or self._fused_hard[0] is not spec:  # built once per spec
-            fused = labels = block_index = None
-            if FUSED_AVAILABLE and type(spec.law) is JointPD and spec.hard and all(
-                    type(c) in FUSED_KINDS for c in spec.hard):
-                fused = FusedMargin(spec.robot, spec.law, spec.hard)
-                labels = np.array(fused.labels, dtype=object)
-                block_index = fused.block_index(self._samples.point_index)  # both paths lay points out alike
-            self._fused_hard = (spec, fused, labels, block_index)
-        _, fused, labels, block_index = self._fused_hard
-        if fused is None or not finite:
-            n = spec.robot.n
-            extremes = Extremes(finite, packed[0, :n], packed[1, :n], packed[0, n:2 * n], packed[1, n:2 * n],
-                                packed[0, 2 * n:], packed[1, 2 * n:], packed=packed)
-            samples = Trajectory(qs, qds, us, BlockPoints(positions, self._samples.point_index), spec.physics_dt,
-                                 known_extremes=extremes, point_block=positions)
-            return hard_violations(spec.robot, spec.hard, samples)
-        # minus each largest value, and where the first smallest of them is
-        candidates, smallest, _ = fused.candidates_of(packed, positions, block_index, self._v)
-        worst = -float(candidates[smallest])
-        if not worst > 0:
-            return max(worst, 0.0), ()
-        return worst, tuple(labels[candidates < 0])
+        if self._hard_meter is None or self._hard_meter[0] is not spec:  # built once per spec
+            self._hard_meter = (spec, HardConstraintMeter(spec.robot, spec.hard, self._samples.point_index))
+        return self._hard_meter[1](qs, qds, us, positions, packed, finite, spec.physics_dt)
 
     def _measure_still(self) -> SafetyInfo:
         """``info["safety"]`` of the current state alone (after ``reset``): its torque, contacts and energy."""

@@ -38,10 +38,11 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
+from cerg_gym import registry
 from cerg_gym.controllers import JointPD
 from cerg_gym.errors import ModelError
-from cerg_gym.prediction import chain_kernel
-from cerg_gym.prediction.rollout import state_offset
+from cerg_gym.compiled import AVAILABLE as COMPILED, exact_jit
+from cerg_gym.mujoco_state import FULL_PHYSICS, state_offset
 from cerg_gym.robot import PointRef, RobotModel
 from cerg_gym.envs.plant import as_slice
 
@@ -55,14 +56,13 @@ ROBOT_CONTACT_SLOTS = 128
 # at the construction check: both compute the same sums in another order (rounding ~1e-15).
 CHECK_RTOL = 1e-9
 _CHECK_STATES = 3
-_FULLPHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS
 _CTRL = int(mujoco.mjtState.mjSTATE_CTRL)
 _SENSOR, _OBJ = mujoco.mjtSensor, mujoco.mjtObj
 _FOUND_AND_FORCE = 1 | 2  # the contact sensor's data bits: the number found and each contact's force
 _MAXFORCE = 2  # the contact sensor's reduction: the largest forces first
 
 
-@chain_kernel.exact_jit
+@exact_jit
 def _read_rows(during, final, states, qpos_cols, qvel_cols, torque_cols, point_cols, offsets, velocity_cols,
                body_mass, body_inertia, moving, armature, found_cols, found_weights, sums, slots, limits,
                kp, kd, v, initial, joint_cols, joint_axis, joint_anchor, subtree, nominal_mass,
@@ -304,6 +304,20 @@ class _ContactSensor:
         self.other = int(sensor.refid[0]) if int(sensor.reftype[0]) == int(_OBJ.mjOBJ_GEOM) else -1
 
 
+def arm_bodies(model: mujoco.MjModel, robot: RobotModel) -> np.ndarray:
+    """The bodies of the arm's kinematic tree (every body under its first joint's root), ids."""
+    root = model.body_rootid[int(model.joint(robot.joint_names[0]).bodyid[0])]
+    return np.flatnonzero((model.body_rootid == root) & (np.arange(model.nbody) > 0))
+
+
+def python_path_plant(model: mujoco.MjModel, robot: RobotModel) -> None:
+    """Leave a scene with plant sensors to the Python path when no native plant runs it: the arm's bodies
+    without MuJoCo's gravity compensation (the law computes ``g`` itself) and the sensors off (only the native
+    plant reads them). The motors keep the torque control they were compiled with."""
+    model.body_gravcomp[arm_bodies(model, robot)] = 0.0
+    model.opt.disableflags = model.opt.disableflags | int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+
+
 class NativePlant:
     """The env's plant under a :class:`JointPD` law, stepped and measured natively (module docstring).
 
@@ -323,8 +337,9 @@ class NativePlant:
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, robot: RobotModel, law: JointPD,
                  points: Sequence[PointRef], soft_geoms: np.ndarray, undeclared_geoms: np.ndarray,
                  capacity: int) -> None:
-        if type(law) is not JointPD:
-            raise ModelError(f"the native plant runs the JointPD law, got {law!r}")
+        runs = registry.native_plant_law(law)
+        if not runs:
+            raise ModelError(f"the native plant cannot run {law!r}: {runs.reason}")
         self.model, self.data, self.robot, self.law = model, data, robot, law
         self.points = tuple(points)
         self.point_index = MappingProxyType({point: i for i, point in enumerate(self.points)})
@@ -338,7 +353,7 @@ class NativePlant:
         self._motor = (model.actuator_gainprm[self._actuators].copy(), model.actuator_biasprm[self._actuators].copy(),
                        model.actuator_biastype[self._actuators].copy(), model.actuator_ctrllimited[self._actuators].copy())
         root = model.body_rootid[int(joints[0].bodyid[0])]
-        self._bodies = np.flatnonzero((model.body_rootid == root) & (np.arange(model.nbody) > 0))
+        self._bodies = arm_bodies(model, robot)
         self._nominal_mass = model.body_mass[self._bodies].copy()
         self._gravcomp = np.empty(self._bodies.size)
         # the model's own arrays (views: a mismatch that scales the masses in place shows in them)
@@ -413,7 +428,7 @@ class NativePlant:
         self._subtree = np.array([[_descends(model, int(b), int(model.jnt_bodyid[j])) for b in self._moving]
                                   for j in joint_ids], dtype=np.bool_).reshape(len(joint_ids), self._moving.size)
         self._moving_nominal_mass = model.body_mass[self._moving].copy()
-        nstate = mujoco.mj_stateSize(model, _FULLPHYSICS)
+        nstate = mujoco.mj_stateSize(model, FULL_PHYSICS)
         self._qpos_cols = state_offset(model, mujoco.mjtState.mjSTATE_QPOS) + self._qpos_index
         self._qvel_cols = state_offset(model, mujoco.mjtState.mjSTATE_QVEL) + self._dofs
         self._initial = np.empty((1, nstate))
@@ -421,7 +436,7 @@ class NativePlant:
         self._control = np.empty((1, self.capacity, model.nu))
         self._states = np.empty((1, self.capacity, nstate))
         self._rows = np.empty((1, self.capacity, model.nsensordata))
-        self.compiled = chain_kernel.AVAILABLE  # the measurement by _read_rows (else the readable methods)
+        self.compiled = COMPILED  # the measurement by _read_rows (else the readable methods)
         self._positions_out = np.empty((self.capacity, len(self.points), 3))
         self._kinetic_out = np.empty(self.capacity)
         self._potential_out = np.empty(self.capacity)
@@ -498,7 +513,7 @@ class NativePlant:
         """``steps`` physics steps (at most ``capacity``) under the reference ``v`` [rad], shape (n,), recorded."""
         model, data = self.model, self.data
         self._set_gravcomp()
-        mujoco.mj_getState(model, data, self._initial_row, _FULLPHYSICS)
+        mujoco.mj_getState(model, data, self._initial_row, FULL_PHYSICS)
         self._warmstart[0] = self._data_warmstart
         views = self._step_views.get(steps)
         if views is None:  # the buffers' first `steps` rows, the same views every step of this length
@@ -665,6 +680,8 @@ class NativePlant:
         gains = (model.actuator_gainprm.copy(), model.actuator_biasprm.copy(), model.actuator_biastype.copy(),
                  model.actuator_ctrllimited.copy(), model.body_gravcomp.copy())
         saved_data, self.data = self.data, data
+        flags = model.opt.disableflags  # the check reads the sensors, which an env switches off while not native
+        model.opt.disableflags = flags & ~int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
         rng = np.random.default_rng(0)
         lower, upper = np.maximum(robot.q_lower, -np.pi), np.minimum(robot.q_upper, np.pi)
         try:
@@ -692,7 +709,7 @@ class NativePlant:
                                          f"model at q = {np.round(q, 4).tolist()}")
                 if self.compiled:  # the compiled reading against the readable one
                     state = np.empty((1, self._initial.shape[1]))
-                    mujoco.mj_getState(model, data, state[0], _FULLPHYSICS)
+                    mujoco.mj_getState(model, data, state[0], FULL_PHYSICS)
                     self._final = data.sensordata
                     self._initial[0] = state[0]  # the state "before the step" too: its sensors are the row
                     self._read(state, v)
@@ -706,6 +723,7 @@ class NativePlant:
              model.actuator_ctrllimited[:], model.body_gravcomp[:]) = gains
             self._gravcomp_masses = None  # the compensation restored is not the one enable() set
             self.data, self.count = saved_data, 0
+            model.opt.disableflags = flags
 
     @staticmethod
     def _compare(what: str, native, reference, q) -> None:

@@ -73,7 +73,7 @@ import numpy as np
 
 from cerg_gym.constraints import HalfSpace, SphereHalfSpace
 from cerg_gym.errors import ConfigError
-from cerg_gym.prediction.chain_kernel import exact_jit
+from cerg_gym.compiled import exact_jit
 from cerg_gym.robot import PointRef
 from cerg_gym.envs import panda_model as pm
 from cerg_gym.envs.native import add_plant_sensors

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from types import MappingProxyType
 
 import numpy as np
@@ -10,7 +11,7 @@ import pytest
 from cerg_gym import GovernorConfig, HalfSpace, JointRange, JointSpeed, JointTorque, SphereBox, SphereHalfSpace
 from cerg_gym.backends import CompiledMargin, ReadableMargin, SlowPathWarning, make_margin
 from cerg_gym.prediction import chain_kernel
-from cerg_gym.controllers import JointPD
+from cerg_gym.controllers import EndEffectorPD, JointPD
 from cerg_gym.margins.fused import FusedMargin
 from cerg_gym.prediction.chain import ChainPredictor
 from cerg_gym.governor import Governor
@@ -165,22 +166,54 @@ def test_the_fused_margin_leaves_a_non_finite_prediction_to_the_per_sample_path(
     assert evaluation.delta_hard == -np.inf and evaluation.delta < 0.0
 
 
-def test_the_fused_margin_applies_only_to_what_it_reproduces_and_says_when_not(panda):
-    from cerg_gym.controllers import EndEffectorPD
+@needs_numba
+def test_the_fused_margin_applies_only_to_what_it_reproduces_and_says_when_not(panda, rng):
+    """Fused: every constraint whose own class carries a compiled form, under any governed law (the fused
+    margin reads the law's bounds through its readable methods, so a law subclass that changes them is
+    reproduced too: compared here, exactly). Readable, with a SlowPathWarning naming the constraint: a
+    subclass that does not define its own compiled form, and a constraint without one."""
+    from cerg_gym.constraints import Constraint
 
     class Tightened(JointSpeed):  # a subclass may change any method: not fused
         pass
 
-    class MyPD(JointPD):
-        pass
+    class Halved(JointPD):  # its bounds are its own: the fused margin reads them
+        def speed_slope(self, robot):
+            return 0.5 * super().speed_slope(robot)
 
+        def point_offset_slopes(self, robot, points):
+            return 0.5 * super().point_offset_slopes(robot, points)
+
+    class Uncompiled(Constraint):  # the readable methods only
+        name = "uncompiled"
+        labels = JointSpeed.labels
+        values = JointSpeed.values
+        steady_state = JointSpeed.steady_state
+        repulsion = JointSpeed.repulsion
+        sublevel = JointSpeed.sublevel
+
+    halved = Halved(kp=PANDA_LAW.kp, kd=PANDA_LAW.kd)
     assert isinstance(make_margin(panda, PANDA_LAW, HARD), CompiledMargin)
     assert isinstance(make_margin(panda, PANDA_LAW, ()), ReadableMargin)
-    assert isinstance(make_margin(panda, EndEffectorPD(pm.TCP, kp=100.0, kd=10.0), HARD), ReadableMargin)
+    assert isinstance(make_margin(panda, EndEffectorPD(pm.TCP, kp=100.0, kd=10.0), (JointSpeed(), WALL)),
+                      CompiledMargin)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SlowPathWarning)
+        fused = make_margin(panda, halved, (*HARD, WALL, BOX))
+    assert isinstance(fused, CompiledMargin)
+    chain = ChainPredictor(panda, PANDA_LAW, 0.002, 100, (*BOX.points, pm.TCP), nthread=0)
+    for _ in range(5):
+        q = rng.uniform(np.maximum(panda.q_lower, -np.pi), np.minimum(panda.q_upper, np.pi))
+        trajectory = chain.predict(q, rng.uniform(-1.0, 1.0, panda.n) * panda.qd_max, q)
+        got = fused(trajectory, q, 0.3, 2.0, bound=True)
+        expected = ReadableMargin(panda, halved, (*HARD, WALL, BOX))(trajectory, q, 0.3, 2.0, bound=True)
+        assert got[0] == expected[0]
+        np.testing.assert_array_equal(got[1].slope, expected[1].slope)
+        np.testing.assert_array_equal(got[1].offset, expected[1].offset)
     with pytest.warns(SlowPathWarning, match="Tightened"):
         assert isinstance(make_margin(panda, PANDA_LAW, (JointSpeed(), Tightened())), ReadableMargin)
-    with pytest.warns(SlowPathWarning, match="MyPD"):
-        assert isinstance(make_margin(panda, MyPD(kp=PANDA_LAW.kp, kd=PANDA_LAW.kd), HARD), ReadableMargin)
+    with pytest.warns(SlowPathWarning, match="'uncompiled': Uncompiled has no compiled form"):
+        assert isinstance(make_margin(panda, PANDA_LAW, (JointSpeed(), Uncompiled())), ReadableMargin)
 
 
 @needs_numba

@@ -12,10 +12,11 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
+from cerg_gym.errors import ConfigError
 from cerg_gym.robot import PointRef, RobotModel
 
 if TYPE_CHECKING:
@@ -61,8 +62,65 @@ def concatenate_bounds(bounds) -> SublevelBound:
     return SublevelBound(np.concatenate([b.offset for b in bounds]), np.concatenate([b.slope for b in bounds]))
 
 
+@dataclass(frozen=True, eq=False)
+class CompiledTerm:
+    """A constraint's compiled form: its constants and the compiled function the fused margins call
+    (:class:`cerg_gym.margins.fused.FusedMargin`, one call per constraint, in the list's order).
+
+    The function reduces the constraint over a finite prediction exactly as its readable methods do
+    (``values`` reduced to their largest over the samples, then ``sublevel``), the same IEEE operations in
+    the same order, so that the two forms agree bit for bit. Its arguments, the same for every constraint::
+
+        k, t = function(constants, first, v, extremes, block, columns, positions_v, torque_offset,
+                        root, terminal, bounds, out, k, bound_offset, bound_slope, t)
+
+    * ``constants`` (c,): this term's :attr:`constants`;
+    * ``first``: where this term's :attr:`points` start in ``columns`` and ``positions_v``;
+    * ``v`` (n,): the reference [rad];
+    * ``extremes`` (2, 3n): the smallest, then the largest ``q``, ``qd``, ``u`` over the samples;
+    * ``block`` (K, P, 3): the samples' recorded positions [m]; point ``p`` of this term is
+      ``block[:, columns[first + p]]``;
+    * ``positions_v`` (points, 3): the points' positions at ``v`` [m] (read only when ``terminal or bounds``);
+    * ``torque_offset`` (n,): the law's torque bound at ``v``, ``GovernedLaw.torque_bound(robot, v)[0]``
+      [N m] (filled only when :attr:`reads_torque_offset`);
+    * ``root``: ``sqrt(max(E, 0))`` of the terminal energy;
+    * ``out``: the candidates, minus each component's largest value along the trajectory, written from
+      index ``k``, then (when ``terminal``) minus each component's terminal bound ``offset + slope root``;
+    * ``bound_offset``, ``bound_slope``: with ``bounds``, the components' :class:`SublevelBound` from index ``t``.
+
+    It returns the next free ``k`` and ``t``. NaN may be written; the caller reads it as ``-inf``.
+
+    Attributes:
+        function: the compiled reduction (:func:`cerg_gym.compiled.exact_jit`).
+        constants: its constants, 1-D float64, read-only (the layout is the constraint's own, documented
+            beside its function).
+        points: the robot points it reads (block columns and positions at ``v``), in order.
+        placed_alone: its points at ``v`` by :meth:`RobotModel.position`, one call each (the readable form's
+            own call); else by one :meth:`RobotModel.positions` for every such point of the list.
+        reads_torque_offset: whether it reads ``torque_offset``.
+    """
+
+    function: Callable
+    constants: np.ndarray
+    points: tuple[PointRef, ...] = ()
+    placed_alone: bool = False
+    reads_torque_offset: bool = False
+
+    def __post_init__(self) -> None:
+        constants = np.ascontiguousarray(self.constants, dtype=float)
+        if constants.ndim != 1:
+            raise ConfigError(f"a compiled term's constants are one-dimensional, got shape {constants.shape}")
+        constants.setflags(write=False)
+        object.__setattr__(self, "constants", constants)
+        object.__setattr__(self, "points", tuple(self.points))
+
+
 class Constraint(ABC):
-    """A constraint ``c(q, qd, u) <= 0`` with ``m`` dimensionless components."""
+    """A constraint ``c(q, qd, u) <= 0`` with ``m`` dimensionless components.
+
+    Besides its readable methods, a constraint may carry its compiled form (:meth:`compiled`); the fused
+    margins then reduce it in compiled code (:mod:`cerg_gym.registry` decides, and says why not).
+    """
 
     name: str
 
@@ -97,5 +155,21 @@ class Constraint(ABC):
     def points(self) -> tuple[PointRef, ...]:
         """The robot points whose predicted positions the constraint reads (none for joint constraints)."""
         return ()
+
+    def compiled(self, robot: RobotModel, law: GovernedLaw) -> CompiledTerm | None:
+        """Its compiled form under ``law`` (a :class:`CompiledTerm`), or ``None`` for none (the readable
+        path). Only the class that defines this method is compiled: a subclass that changes the readable
+        methods must define its own (:mod:`cerg_gym.registry` checks)."""
+        return None
+
+
+class SoftSurface(Constraint):
+    """A constraint usable as a soft surface: besides the constraint, the energy it stores when pressed."""
+
+    stiffness: float | None
+
+    @abstractmethod
+    def stored_energy(self, robot: RobotModel, q: np.ndarray) -> float:
+        """Energy [J] the surface holds at ``q`` by its ``stiffness`` (0 when it is ``None``)."""
 
 

@@ -25,7 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cerg_gym.constraints.base import Constraint, SublevelBound, unit_rows
+from cerg_gym.compiled import exact_jit
+from cerg_gym.constraints.base import CompiledTerm, SoftSurface, SublevelBound, unit_rows
 from cerg_gym.constraints.plane import set_stiffness
 from cerg_gym.constraints.spheres import SphereSet, set_spheres
 from cerg_gym.errors import ConfigError
@@ -38,8 +39,8 @@ IDENTITY_AXES = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 def box_coordinates(points: np.ndarray, centre: np.ndarray, axes: np.ndarray) -> np.ndarray:
     """``l_j = a_j . (p - c)``: world points (..., 3) in the box's frame, (..., 3).
 
-    Written out term by term (as :func:`cerg_gym.constraints.project`), so that the compiled margins
-    (``cerg_gym.margins.fused``) form the same numbers bit for bit."""
+    Written out term by term (as :func:`cerg_gym.constraints.project`), so that the compiled form
+    (:func:`box_parts`) forms the same numbers bit for bit."""
     x, y, z = points[..., 0] - centre[0], points[..., 1] - centre[1], points[..., 2] - centre[2]
     return np.stack([x * axes[j, 0] + y * axes[j, 1] + z * axes[j, 2] for j in range(3)], axis=-1)
 
@@ -69,8 +70,72 @@ def box_outward(points: np.ndarray, centre: np.ndarray, axes: np.ndarray, half: 
     return gradient_local @ axes
 
 
+@exact_jit
+def box_parts(x, y, z, box):  # pragma: no cover - compiled
+    """:func:`box_signed_distance`'s two parts for the point ``(x, y, z)``, its operations in its order: the
+    squared distance outside the box (0 inside) and the largest ``d_j`` (negative inside). ``box``: the
+    centre (3), the axes row by row (9), the half extents (3)."""
+    x, y, z = x - box[0], y - box[1], z - box[2]
+    d0 = abs(x * box[3] + y * box[4] + z * box[5]) - box[12]
+    d1 = abs(x * box[6] + y * box[7] + z * box[8]) - box[13]
+    d2 = abs(x * box[9] + y * box[10] + z * box[11]) - box[14]
+    e0 = d0 if d0 > 0.0 else 0.0
+    e1 = d1 if d1 > 0.0 else 0.0
+    e2 = d2 if d2 > 0.0 else 0.0
+    largest = d0 if d0 > d1 else d1
+    largest = largest if largest > d2 else d2
+    return e0 * e0 + e1 * e1 + e2 * e2, largest
+
+
+@exact_jit
+def _reduce(constants, first, v, extremes, block, columns, positions_v, torque_offset, root, terminal, bounds,
+            out, k, bound_offset, bound_slope, t):  # pragma: no cover - compiled
+    """:class:`~cerg_gym.constraints.base.CompiledTerm`'s function of :class:`SphereBox`. ``constants``: the
+    box as :func:`box_parts` reads it (15), ``scale`` [m], the ``m`` radii [m], the law's ``m`` displacement
+    slopes [m/sqrt(J)].
+
+    ``(r - sd) / scale`` falls with ``sd``, and ``sqrt`` rises with its argument (both rounded
+    monotonically), so the largest value over the samples is the one at the smallest ``sd``: outside the
+    box the smallest squared distance, one ``sqrt``; inside (``sd < 0 <=`` any outside ``sd``) the largest
+    ``d_j``, the deepest."""
+    scale = constants[15]
+    m = (constants.shape[0] - 16) // 2
+    for p in range(m):
+        column = columns[first + p]
+        nearest_outside, deepest_inside = np.inf, np.inf
+        for sample in range(block.shape[0]):
+            squared, largest = box_parts(block[sample, column, 0], block[sample, column, 1],
+                                         block[sample, column, 2], constants)
+            if squared > 0.0:
+                if squared < nearest_outside:
+                    nearest_outside = squared
+            elif largest < deepest_inside:
+                deepest_inside = largest
+        if deepest_inside < np.inf:
+            distance = deepest_inside if deepest_inside < 0.0 else 0.0
+        else:
+            distance = np.sqrt(nearest_outside)
+        out[k + p] = -((constants[16 + p] - distance) / scale)
+    k += m
+    if terminal or bounds:
+        for p in range(m):
+            squared, largest = box_parts(positions_v[first + p, 0], positions_v[first + p, 1],
+                                         positions_v[first + p, 2], constants)
+            distance = np.sqrt(squared) + (largest if largest < 0.0 else 0.0)
+            offset = (constants[16 + p] - distance) / scale
+            slope = constants[16 + m + p] / scale
+            if bounds:
+                bound_offset[t + p], bound_slope[t + p] = offset, slope
+            if terminal:
+                out[k + p] = -(offset + slope * root)
+        t += m
+        if terminal:
+            k += m
+    return k, t
+
+
 @dataclass(frozen=True)
-class SphereBox(SphereSet, Constraint):
+class SphereBox(SphereSet, SoftSurface):
     """Spheres fixed on the robot stay outside an oriented box: ``c_i = (r_i - sd(p_i(q))) / scale``.
 
     The finite form of :class:`~cerg_gym.constraints.SphereHalfSpace`, with all it has: as a hard
@@ -154,3 +219,8 @@ class SphereBox(SphereSet, Constraint):
     def sublevel(self, robot, law, v):
         # sd is 1-Lipschitz: over the set, each value exceeds its value at v by at most the displacement's bound
         return SublevelBound(self.depths(robot, v) / self.scale, law.point_offset_slopes(robot, self.points) / self.scale)
+
+    def compiled(self, robot, law):
+        constants = np.concatenate([self._centre, self._axes.ravel(), self._half, [self.scale], self._radii,
+                                    law.point_offset_slopes(robot, self.points)])
+        return CompiledTerm(_reduce, constants, self.points)

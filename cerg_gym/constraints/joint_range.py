@@ -6,8 +6,38 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cerg_gym.constraints.base import Constraint, SublevelBound
+from cerg_gym.compiled import exact_jit
+from cerg_gym.constraints.base import CompiledTerm, Constraint, SublevelBound
 from cerg_gym.errors import ConfigError, ModelError
+
+
+@exact_jit
+def _reduce(constants, first, v, extremes, block, columns, positions_v, torque_offset, root, terminal, bounds,
+            out, k, bound_offset, bound_slope, t):  # pragma: no cover - compiled
+    """:class:`~cerg_gym.constraints.base.CompiledTerm`'s function of :class:`JointRange`. ``constants``: the
+    ``n`` upper limits, the ``n`` lower limits [rad], the law's ``n`` joint offset slopes [rad/sqrt(J)], then
+    ``scale`` [rad]."""
+    n = (constants.shape[0] - 1) // 3
+    scale = constants[3 * n]
+    for i in range(n):
+        out[k + i] = -((extremes[1, i] - constants[i]) / scale)
+        out[k + n + i] = -((constants[n + i] - extremes[0, i]) / scale)
+    k += 2 * n
+    if terminal or bounds:
+        for i in range(n):
+            upper = (v[i] - constants[i]) / scale
+            lower = (constants[n + i] - v[i]) / scale
+            slope = constants[2 * n + i] / scale
+            if bounds:
+                bound_offset[t + i], bound_offset[t + n + i] = upper, lower
+                bound_slope[t + i], bound_slope[t + n + i] = slope, slope
+            if terminal:
+                out[k + i] = -(upper + slope * root)
+                out[k + n + i] = -(lower + slope * root)
+        t += 2 * n
+        if terminal:
+            k += 2 * n
+    return k, t
 
 
 @dataclass(frozen=True)
@@ -43,6 +73,13 @@ class JointRange(Constraint):
     def sublevel(self, robot, law, v):
         slope = law.joint_offset_slope(robot)
         return SublevelBound(self._of_q(robot, v), np.concatenate([slope, slope]) / self.scale)
+
+    def compiled(self, robot, law):
+        slope = law.joint_offset_slope(robot)
+        if slope is None:  # a law that bounds no joint offset closes nothing: NaN, read as the worst candidate
+            slope = np.full(robot.n, np.nan)
+        constants = np.concatenate([robot.q_upper, robot.q_lower, slope, [self.scale]])
+        return CompiledTerm(_reduce, constants)
 
     def check(self, robot, law):
         if law.joint_offset_slope(robot) is None:

@@ -6,7 +6,32 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cerg_gym.constraints.base import Constraint, SublevelBound, unit_rows
+from cerg_gym.compiled import exact_jit
+from cerg_gym.constraints.base import CompiledTerm, Constraint, SublevelBound, unit_rows
+
+
+@exact_jit
+def _reduce(constants, first, v, extremes, block, columns, positions_v, torque_offset, root, terminal, bounds,
+            out, k, bound_offset, bound_slope, t):  # pragma: no cover - compiled
+    """:class:`~cerg_gym.constraints.base.CompiledTerm`'s function of :class:`JointTorque`. ``constants``: the
+    ``n`` torque limits [N m], then the slopes of the law's torque bound [N m/sqrt(J)]; its offset at ``v`` is
+    ``torque_offset``."""
+    n = constants.shape[0] // 2
+    for i in range(n):
+        out[k + i] = -(max(extremes[1, 2 * n + i], -extremes[0, 2 * n + i]) / constants[i] - 1.0)
+    k += n
+    if terminal or bounds:
+        for i in range(n):
+            offset = torque_offset[i] / constants[i] - 1.0
+            slope = constants[n + i] / constants[i]
+            if bounds:
+                bound_offset[t + i], bound_slope[t + i] = offset, slope
+            if terminal:
+                out[k + i] = -(offset + slope * root)
+        t += n
+        if terminal:
+            k += n
+    return k, t
 
 
 @dataclass(frozen=True)
@@ -32,3 +57,8 @@ class JointTorque(Constraint):
     def sublevel(self, robot, law, v):
         offset, slope = law.torque_bound(robot, v)
         return SublevelBound(offset / robot.tau_max - 1.0, slope / robot.tau_max)
+
+    def compiled(self, robot, law):
+        # the bound's slope is a constant of the robot and the law (GovernedLaw.torque_bound), its offset is read at v
+        slope = law.torque_bound(robot, np.zeros(robot.n))[1]
+        return CompiledTerm(_reduce, np.concatenate([robot.tau_max, slope]), reads_torque_offset=True)

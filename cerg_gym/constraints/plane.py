@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from cerg_gym.compiled import exact_jit
 from cerg_gym.errors import ConfigError
 
 
@@ -19,6 +20,28 @@ def project(points: np.ndarray, unit: np.ndarray) -> np.ndarray:
         (x, y, z), (u0, u1, u2) = points.tolist(), unit.tolist()
         return (x * u0 + y * u1) + z * u2
     return points[..., 0] * unit[0] + points[..., 1] * unit[1] + points[..., 2] * unit[2]
+
+
+@exact_jit
+def largest_projections(unit, block, columns, first, count, out, k):  # pragma: no cover - compiled
+    """Into ``out[k + p]``, the largest :func:`project` of point ``p`` (``block[:, columns[first + p]]``,
+    ``p < count``) onto ``unit[0:3]`` over the samples; sample by sample, the block's memory order."""
+    u0, u1, u2 = unit[0], unit[1], unit[2]
+    for p in range(count):
+        column = columns[first + p]
+        out[k + p] = block[0, column, 0] * u0 + block[0, column, 1] * u1 + block[0, column, 2] * u2
+    for sample in range(1, block.shape[0]):
+        for p in range(count):
+            column = columns[first + p]
+            value = block[sample, column, 0] * u0 + block[sample, column, 1] * u1 + block[sample, column, 2] * u2
+            if value > out[k + p]:
+                out[k + p] = value
+
+
+@exact_jit
+def projection(unit, positions, row):  # pragma: no cover - compiled
+    """:func:`project` of ``positions[row]`` onto ``unit[0:3]``."""
+    return positions[row, 0] * unit[0] + positions[row, 1] * unit[1] + positions[row, 2] * unit[2]
 
 
 def set_plane(surface) -> None:

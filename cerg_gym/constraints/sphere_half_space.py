@@ -6,15 +6,42 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cerg_gym.constraints.base import Constraint, SublevelBound, unit_rows
-from cerg_gym.constraints.plane import project, set_plane
+from cerg_gym.compiled import exact_jit
+from cerg_gym.constraints.base import CompiledTerm, SoftSurface, SublevelBound, unit_rows
+from cerg_gym.constraints.plane import largest_projections, project, projection, set_plane
 from cerg_gym.constraints.spheres import SphereSet, set_spheres
 from cerg_gym.prediction.base import stacked_points
 from cerg_gym.robot import PointRef, RobotModel
 
 
+@exact_jit
+def _reduce(constants, first, v, extremes, block, columns, positions_v, torque_offset, root, terminal, bounds,
+            out, k, bound_offset, bound_slope, t):  # pragma: no cover - compiled
+    """:class:`~cerg_gym.constraints.base.CompiledTerm`'s function of :class:`SphereHalfSpace`. ``constants``:
+    the unit normal (3), ``offset`` [m], ``scale`` [m], the ``m`` radii [m], the law's ``m`` displacement
+    slopes [m/sqrt(J)]."""
+    plane, scale = constants[3], constants[4]
+    m = (constants.shape[0] - 5) // 2
+    largest_projections(constants, block, columns, first, m, out, k)
+    for p in range(m):
+        out[k + p] = -((out[k + p] + constants[5 + p] - plane) / scale)
+    k += m
+    if terminal or bounds:
+        for p in range(m):
+            offset = (projection(constants, positions_v, first + p) + constants[5 + p] - plane) / scale
+            slope = constants[5 + m + p] / scale
+            if bounds:
+                bound_offset[t + p], bound_slope[t + p] = offset, slope
+            if terminal:
+                out[k + p] = -(offset + slope * root)
+        t += m
+        if terminal:
+            k += m
+    return k, t
+
+
 @dataclass(frozen=True)
-class SphereHalfSpace(SphereSet, Constraint):
+class SphereHalfSpace(SphereSet, SoftSurface):
     """Spheres fixed on the robot stay on one side of a plane: ``c_i = (n . p_i(q) + r_i - offset) / scale``.
 
     The whole-arm form of :class:`HalfSpace`: spheres that together contain the robot's parts near a
@@ -70,3 +97,8 @@ class SphereHalfSpace(SphereSet, Constraint):
 
     def sublevel(self, robot, law, v):
         return SublevelBound(self.depths(robot, v) / self.scale, law.point_offset_slopes(robot, self.points) / self.scale)
+
+    def compiled(self, robot, law):
+        constants = np.concatenate([self._unit, [self.offset, self.scale], self._radii,
+                                    law.point_offset_slopes(robot, self.points)])
+        return CompiledTerm(_reduce, constants, self.points)

@@ -20,6 +20,7 @@ from typing import Iterator, Sequence
 import numpy as np
 import pinocchio as pin
 
+from cerg_gym import registry
 from cerg_gym.prediction import chain_kernel
 from cerg_gym.controllers import ControllerLaw, EndEffectorPD, JointPD
 from cerg_gym.errors import ConfigError, InputError, ModelError
@@ -92,7 +93,7 @@ def chain_parameters(robot: RobotModel, law: JointPD | EndEffectorPD, points: Se
     if isinstance(law, JointPD):
         kp, kd = (np.ascontiguousarray(np.broadcast_to(gain, (n,)), dtype=float) for gain in law.gains(robot))
         control = None
-    elif type(law) is EndEffectorPD:
+    elif isinstance(law, EndEffectorPD):
         joint, offset = placed(law.point)
         if joint < 0:
             raise ModelError(f"the end-effector law's point {law.point} is fixed to the base: no joint moves it")
@@ -143,7 +144,9 @@ class ChainPredictor(RebuiltWhenUnpickled, Predictor):
         super().__init__(robot, law, dt, steps, points)
         if not chain_kernel.AVAILABLE:
             raise ModelError("ChainPredictor needs the numba package (pip install numba)")
-        if not (isinstance(law, JointPD) or type(law) is EndEffectorPD):  # a subclass could change its torque
+        # a JointPD subclass is checked against Pinocchio below (its torque and energy are its own); an
+        # EndEffectorPD subclass is refused (registry.chain_law: it may change what the kernel computes)
+        if not (isinstance(law, JointPD) or registry.chain_law(law)):
             raise ModelError(
                 f"ChainPredictor supports the JointPD and EndEffectorPD laws only, got {law!r}; "
                 "use ReferencePredictor for it"

@@ -35,40 +35,15 @@ kinematics once per prediction, and the point's Jacobian column of joint ``i`` o
 One row per sample ``k = 0 .. N``: ``q`` (n), ``qd`` (n), ``u`` (n), ``V`` (1), then 3 per point. A
 non-finite sample (a diverging prediction) and every later one are ``nan``, and so are the extremes.
 
-``numba`` compiles the kernel (cached on disk next to this file); without it ``AVAILABLE`` is False and
-callers fall back to another predictor. Functions release the GIL, so threads run batches in parallel.
+``numba`` compiles the kernel (:func:`cerg_gym.compiled.fast_jit`, cached on disk next to this file); without it
+``AVAILABLE`` is False and callers fall back to another predictor. Functions release the GIL, so threads run batches in parallel.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-try:  # an optional accelerator: the package works (more slowly) without it
-    import numba
-
-    AVAILABLE = True
-except ImportError:  # pragma: no cover - exercised only where numba is missing
-    numba = None
-    AVAILABLE = False
-
-
-def _jit(function=None, **options):
-    """``numba.njit`` with the kernel's options (plus ``options``); usable bare or with arguments."""
-    if function is None:
-        return lambda f: _jit(f, **options)
-    if not AVAILABLE:
-        return function
-    # "contract" lets LLVM fuse a * b + c into one FMA (about 10 % faster, differences ~1e-15); none of
-    # the flags that assume finite values, so a diverging prediction is still seen as non-finite
-    return numba.njit(cache=True, nogil=True, fastmath={"contract"}, error_model="numpy", **options)(function)
-
-
-def exact_jit(function):
-    """``numba.njit`` with no fast-math flag at all, so that every value is the numpy expression's bit for bit
-    (the fused margins, the native plant's sensor reading); the function itself without numba."""
-    if not AVAILABLE:
-        return function
-    return numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")(function)
+from cerg_gym.compiled import AVAILABLE, fast_jit as _jit, numba  # noqa: F401  (AVAILABLE, numba: read by callers)
 
 
 # sin and cos of one angle from one argument reduction (fdlibm's: pi/2 in 33-bit parts, so j * part is

@@ -54,8 +54,8 @@ from cerg_gym.prediction.base import (
     Predictor, RebuiltWhenUnpickled, Trajectory,
 )
 from cerg_gym.robot import PointRef, RobotModel
+from cerg_gym.mujoco_state import FULL_PHYSICS, state_offset
 
-_FULLPHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS
 _CTRL = int(mujoco.mjtState.mjSTATE_CTRL)
 _DISABLE = mujoco.mjtDisableBit
 # contacts (and collision detection), all constraints (limits, equalities, friction loss), auto-reset
@@ -63,18 +63,6 @@ _DISABLED = int(_DISABLE.mjDSBL_CONTACT) | int(_DISABLE.mjDSBL_CONSTRAINT) | int
 _LIMITED_FALSE = mujoco.mjtLimited.mjLIMITED_FALSE
 _ONE_DOF_JOINTS = (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE)
 _SITE_PREFIX = "cerg_prediction_point_"
-
-
-def state_offset(model: mujoco.MjModel, component: mujoco.mjtState) -> int:
-    """Index of ``component`` (one mjtState bit) in a ``mjSTATE_FULLPHYSICS`` state vector."""
-    offset = 0
-    for bit in range(int(mujoco.mjtState.mjNSTATE)):
-        flag = 1 << bit
-        if flag == int(component):
-            return offset
-        if flag & int(_FULLPHYSICS):
-            offset += mujoco.mj_stateSize(model, flag)
-    raise ModelError(f"state component {component!r} is not a single mjtState bit")
 
 
 class RolloutPredictor(RebuiltWhenUnpickled, Predictor):
@@ -125,7 +113,7 @@ class RolloutPredictor(RebuiltWhenUnpickled, Predictor):
         qpos = np.array([model.joint(name).qposadr[0] for name in robot.joint_names])
         qvel = np.array([model.joint(name).dofadr[0] for name in robot.joint_names])
         self._dofs = qvel
-        self._nstate = mujoco.mj_stateSize(model, _FULLPHYSICS)
+        self._nstate = mujoco.mj_stateSize(model, FULL_PHYSICS)
         self._qpos_cols = state_offset(model, mujoco.mjtState.mjSTATE_QPOS) + qpos
         self._qvel_cols = state_offset(model, mujoco.mjtState.mjSTATE_QVEL) + qvel
         # sensor row: q (n), qd (n), u (n), time (1), then 3 per point, as added in _compile
@@ -141,7 +129,7 @@ class RolloutPredictor(RebuiltWhenUnpickled, Predictor):
 
         data = mujoco.MjData(model)
         self._initial_template = np.empty(self._nstate)
-        mujoco.mj_getState(model, data, self._initial_template, _FULLPHYSICS)
+        mujoco.mj_getState(model, data, self._initial_template, FULL_PHYSICS)
         self._serial = mj_rollout.Rollout(nthread=0)
         self._serial_data = [data]
         self._pool: mj_rollout.Rollout | None = None  # started by the first threaded predict_batch
@@ -260,7 +248,7 @@ class RolloutPredictor(RebuiltWhenUnpickled, Predictor):
             qd = rng.uniform(-1.0, 1.0, robot.n) * np.minimum(robot.qd_max, 1.0)
             state = self._initial_template.copy()
             state[self._qpos_cols], state[self._qvel_cols] = q, qd
-            mujoco.mj_setState(model, data, state, _FULLPHYSICS)
+            mujoco.mj_setState(model, data, state, FULL_PHYSICS)
             data.ctrl[:] = v
             mujoco.mj_forward(model, data)
             u = law.torque(robot, q, qd, v)
