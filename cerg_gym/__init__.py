@@ -6,7 +6,7 @@ from cerg_gym import rendering
 rendering.BACKEND_NOTE = rendering.choose_gl_backend()
 
 from cerg_gym.config import MODES, GovernorConfig
-from cerg_gym.constraints import Constraint, HalfSpace, JointRange, JointSpeed, JointTorque, SphereBox, SphereHalfSpace
+from cerg_gym.constraints import Constraint, HalfSpace, JointRange, JointSpeed, JointTorque, SphereBox, SphereCapsule, SphereHalfSpace
 from cerg_gym.backends import Backends
 from cerg_gym.controllers import ControllerLaw, EndEffectorPD, GovernedLaw, JointPD
 from cerg_gym.errors import CERGError, ConfigError, InputError, ModelError, UnsafeStateError
@@ -17,7 +17,7 @@ from cerg_gym.spec import SafetySpec
 from cerg_gym.wrapper import CERGWrapper, make
 
 __all__ = [
-    "MODES", "GovernorConfig", "Constraint", "HalfSpace", "JointRange", "JointSpeed", "JointTorque", "SphereBox",
+    "MODES", "GovernorConfig", "Constraint", "HalfSpace", "JointRange", "JointSpeed", "JointTorque", "SphereBox", "SphereCapsule",
     "SphereHalfSpace",
     "Backends", "ControllerLaw", "EndEffectorPD", "GovernedLaw", "JointPD", "CERGError", "ConfigError", "InputError", "ModelError",
     "UnsafeStateError", "Evaluation", "Governor", "GovernorResult", "Predictor", "ReferencePredictor",

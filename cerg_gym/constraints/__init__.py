@@ -15,7 +15,8 @@ physical value divided by the constraint's scale). Every constraint gives
 
 ``HalfSpace`` (one point) and ``SphereHalfSpace`` (spheres covering robot parts, the whole-arm form)
 keep the robot on one side of a plane; ``SphereBox`` keeps spheres on the robot outside an oriented box
-(a finite wall, board, tower or table top: exact signed distances). They are the :class:`SoftSurface` s, usable as soft, and may declare the
+(a finite wall, board, tower or table top: exact signed distances), ``SphereCapsule`` outside a capsule
+(a post, a pipe, a bar). They are the :class:`SoftSurface` s, usable as soft, and may declare the
 surface's ``stiffness``, from which the energy it stores (and can give back) is counted. ``points`` names
 the robot points a constraint reads from the prediction, and ``compiled`` gives a constraint's compiled
 form (:class:`CompiledTerm`), which the fused margins call.
@@ -23,6 +24,7 @@ form (:class:`CompiledTerm`), which the fused margins call.
 
 from cerg_gym.constraints.base import CompiledTerm, Constraint, SoftSurface, SublevelBound, concatenate_bounds
 from cerg_gym.constraints.box import SphereBox
+from cerg_gym.constraints.capsule import SphereCapsule
 from cerg_gym.constraints.half_space import HalfSpace
 from cerg_gym.constraints.joint_range import JointRange
 from cerg_gym.constraints.joint_speed import JointSpeed
@@ -31,4 +33,4 @@ from cerg_gym.constraints.plane import project
 from cerg_gym.constraints.sphere_half_space import SphereHalfSpace
 
 __all__ = ["CompiledTerm", "Constraint", "SublevelBound", "concatenate_bounds", "HalfSpace", "JointRange",
-           "JointSpeed", "JointTorque", "SoftSurface", "SphereBox", "SphereHalfSpace", "project"]
+           "JointSpeed", "JointTorque", "SoftSurface", "SphereBox", "SphereCapsule", "SphereHalfSpace", "project"]
