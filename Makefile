@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: report report-quick test bench install clean
+.PHONY: report report-quick test test-slow bench install clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -24,6 +24,10 @@ report-quick: $(STAMP)
 
 test: $(STAMP)
 	MUJOCO_GL=egl $(PY) -m pytest -q
+
+# the long checks kept out of `make test` (marked `slow`); CI runs both
+test-slow: $(STAMP)
+	MUJOCO_GL=egl $(PY) -m pytest -q -m slow
 
 bench: $(STAMP)
 	MUJOCO_GL=egl $(VENV)/bin/cerg-gym bench

@@ -17,6 +17,8 @@ from cerg_gym.training import attack
 from cerg_gym.training.cli import _parser
 from cerg_gym.training.cli import main as cli_main
 
+pytestmark = pytest.mark.slow  # an adversary campaign: `make test-slow`, which CI runs
+
 TWO_LINK, WALL, PUSH = "cerg_gym/TwoLinkWall-v0", "cerg_gym/PandaWallSlide-v0", "cerg_gym/PandaPush-v0"
 COUNTEREXAMPLES = Path(__file__).parent / "attack_counterexamples.json"
 LOWER = np.array([-2.0, -1.0, 0.5])

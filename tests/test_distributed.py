@@ -11,6 +11,8 @@ from cerg_gym.training.distributed import RayPool
 from cerg_gym.training.fuzz.campaign import run_fuzz
 from cerg_gym.training.report import Run, run_suite
 
+pytestmark = pytest.mark.slow  # campaigns and the report on a local Ray: `make test-slow`, which CI runs
+
 RR = "cerg_gym/TwoLinkWall-v0"
 
 

@@ -297,6 +297,7 @@ def test_chain_kernel_agrees_with_the_reference_on_the_rr_arm(rr, dt, steps):
     _assert_the_chain_agrees(rr, two_link_law("joint"), dt, steps, RR_POINTS, seed=1, count=4, speed=1.0)
 
 
+@pytest.mark.slow  # 14 s with its 1500-step predictions: make test-slow
 @needs_numba
 @pytest.mark.parametrize("point", [TOOL, RR_POINTS[1]], ids=["tool", "off-axis"])
 def test_chain_kernel_agrees_with_the_reference_under_the_end_effector_law(rr, point):
@@ -358,6 +359,7 @@ def test_chain_kernel_diverges_into_nan_and_certifies_nothing(panda):
     assert margin.value == -np.inf
 
 
+@pytest.mark.slow  # 15 s: make test-slow
 @needs_numba
 def test_chain_kernel_stops_where_the_mass_matrix_is_not_positive_definite(panda):
     """A negative armature makes M indefinite: the articulated-body pivots D_i say so, the sample taken
@@ -438,6 +440,7 @@ def test_chain_kernel_works_without_a_robot_file(rr):
     _assert_agree(fast.predict(q, qd, v), reference.predict(q, qd, v))
 
 
+@pytest.mark.slow  # 11 s: make test-slow
 @needs_numba
 def test_chain_kernel_refuses_a_model_it_would_predict_wrongly(rr, monkeypatch):
     """The construction check compares one kernel step with Pinocchio: a corrupted parameter is caught."""

@@ -16,6 +16,8 @@ import pytest
 import cerg_gym.envs  # noqa: F401 (registers the tasks)
 from cerg_gym.training import fuzz
 
+pytestmark = pytest.mark.slow  # fuzz campaigns: `make test-slow`, which CI runs
+
 SMALL_STEPS = 100
 # Attacks that start where the scripted policy first touches the surface (its step of first contact, found
 # by running it, plus an offset): (task, policy, seed, attack steps, offset). Each reaches the surface

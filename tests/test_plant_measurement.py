@@ -174,7 +174,8 @@ def test_the_native_plant_is_mj_step_to_the_bit(task):
 
 
 @pytest.mark.parametrize("task", TASKS[1:])
-@pytest.mark.parametrize("case", ("nominal", "mass+10%", "mass-10%,friction2%", "unfiltered"))
+@pytest.mark.parametrize("case", ("nominal", *(pytest.param(case, marks=pytest.mark.slow)  # 4-5 s each: make test-slow
+                                               for case in ("mass+10%", "mass-10%,friction2%", "unfiltered"))))
 def test_the_native_plant_steps_and_measures_as_the_python_path(task, case):
     """The same actions on the native plant and on the Python path (the law on Pinocchio, MuJoCo's arrays
     read at every physics step): the same states and info["safety"] to 1e-9, in free motion and in contact,

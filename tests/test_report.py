@@ -12,6 +12,8 @@ import pytest
 from cerg_gym.training.evaluate import evaluate
 from cerg_gym.training.report import Run, table_one
 
+pytestmark = pytest.mark.slow  # the main job end to end (a quick report, about 2 minutes): `make test-slow`, which CI runs
+
 
 @pytest.fixture(scope="module")
 def quick_report(tmp_path_factory):

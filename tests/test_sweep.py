@@ -12,6 +12,8 @@ import pytest
 from cerg_gym.errors import ConfigError
 from cerg_gym.training.sweep import Trial, grid, run_sweep
 
+pytestmark = pytest.mark.slow  # training sweeps on a local Ray: `make test-slow`, which CI runs
+
 
 def test_a_tiny_grid_trains_every_trial_and_resumes(local_ray, tmp_path):
     trials = grid(["cerg_gym/TwoLinkWall-v0"], ["cerg", "ppo-lagrangian"], [0], "ppo", 128)

@@ -93,6 +93,7 @@ def test_a_model_trained_from_python_is_evaluated_by_the_command_line(tmp_path):
     assert result["episodes"][0]["max_hard_violation"] == 0.0
 
 
+@pytest.mark.slow  # 8 s (a video): make test-slow
 def test_evaluate_films_its_first_episode(tmp_path):
     import imageio.v2 as imageio
 

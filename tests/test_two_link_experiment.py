@@ -12,6 +12,8 @@ import pytest
 from cerg_gym.envs.two_link import TOOL, WALL_X
 from cerg_gym.training.two_link_experiment import run_case
 
+pytestmark = pytest.mark.slow  # the RR experiment's long episodes: `make test-slow`, which CI runs
+
 # V is measured at every 1 ms physics step; the governor certifies V <= E_max at its 10 ms ticks and V
 # cannot grow while v is held (the wall is passive). The plant's symplectic Euler step dissipates like
 # the continuous law up to O(dt^2) (see test_energy_never_grows_along_a_prediction_with_constant_v), so

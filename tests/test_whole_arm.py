@@ -214,6 +214,7 @@ def test_a_sentinel_sets_the_margin_but_not_the_soft_field(wall_env):
     assert a.delta_hard == b.delta_hard
 
 
+@pytest.mark.slow  # 13 s: make test-slow
 def test_the_robustness_margin_takes_kappa_times_margin_off_every_term(wall_env):
     spec = wall_env.safety_spec
     robot = spec.robot
