@@ -32,8 +32,9 @@ from cerg_gym.config import GovernorConfig
 from cerg_gym.constraints import Constraint, SoftSurface
 from cerg_gym.controllers import ControllerLaw
 from cerg_gym.errors import ConfigError, InputError
-from cerg_gym.backends import make_predictor
-from cerg_gym.governor import Evaluation, Governor, GovernorResult, Tick, governed_points
+from cerg_gym.backends import DEFAULT, Backends
+from cerg_gym.constraints import points_of
+from cerg_gym.governor import Evaluation, Governor, GovernorResult, Tick, governed_constraints
 from cerg_gym.prediction import Predictor
 from cerg_gym.robot import RobotModel
 
@@ -47,7 +48,9 @@ class BatchGovernor:
         nthread: threads of the shared default predictor's ``predict_batch`` (``None``: one per CPU;
             0 or 1: the calling thread). Ignored when ``predictor`` is given.
         predictor: a predictor to share (it must record the constrained points); defaults to
-            :func:`cerg_gym.backends.make_predictor` with ``nthread``.
+            ``backends.predictor`` with ``nthread``.
+        backends: the factories of the shared predictor and of every member's margins, as for
+            :class:`Governor` (default :data:`cerg_gym.backends.DEFAULT`).
 
     Attributes:
         governors: the members, in env order (each usable alone, e.g. to read ``v``).
@@ -65,15 +68,18 @@ class BatchGovernor:
         *,
         nthread: int | None = None,
         predictor: Predictor | None = None,
+        backends: Backends = DEFAULT,
     ) -> None:
         if not isinstance(count, int) or isinstance(count, bool) or count < 1:
             raise ConfigError(f"count must be an integer >= 1, got {count!r}")
         config = GovernorConfig() if config is None else config
         if predictor is None:
-            constrained = tuple(hard) + tuple(soft) if config.mode != "erg" else tuple(hard)
-            predictor = make_predictor(robot, law, config, governed_points(constrained), nthread=nthread)
+            hard_constraints, active_soft = governed_constraints(hard, soft, config.mode)
+            predictor = backends.predictor(robot, law, config, points_of(hard_constraints + active_soft),
+                                           nthread=nthread)
         self.predictor = predictor
-        self.governors = tuple(Governor(robot, law, hard, soft, config, predictor=predictor) for _ in range(count))
+        self.governors = tuple(Governor(robot, law, hard, soft, config, predictor=predictor, backends=backends)
+                               for _ in range(count))
         self.robot, self.config = robot, config
 
     @classmethod
@@ -134,10 +140,8 @@ class BatchGovernor:
             for i, trajectory in stream.results():
                 governor, tick, first = self.governors[i], ticks[i], firsts[i]
                 evaluation = governor.evaluate_trajectory(tick.q, tick.qd, first, trajectory)
-                if not tick.candidates:  # v does not move: this was the held v's own evaluation
-                    results[i] = governor.finish_tick(tick, None, evaluation)
-                elif evaluation.delta >= 0.0:
-                    results[i] = governor.finish_tick(tick, first, evaluation)
+                if not tick.candidates or evaluation.delta >= 0.0:  # decided by this one evaluation
+                    results[i] = governor.run_tick(tick, lambda _, __, e=evaluation: e, lambda e=evaluation: e)
                 else:
                     pending.append((i, evaluation))
         if pending:
@@ -151,16 +155,13 @@ class BatchGovernor:
             position = 0
             for i, first_evaluation in pending:
                 governor, tick = self.governors[i], ticks[i]
-                tried = [(tick.candidates[0], first_evaluation)]
-                for offset, v in enumerate(tick.candidates[1:]):  # as Governor.step: the first certified wins
-                    evaluation = governor.evaluate_trajectory(tick.q, tick.qd, v, trajectories[position + offset])
-                    if evaluation.delta >= 0.0:
-                        results[i] = governor.finish_tick(tick, v, evaluation)
-                        break
-                    tried.append((v, evaluation))
-                else:
-                    held = trajectories[position + len(tick.candidates) - 1]
-                    results[i] = governor.settle_tick(tick, tried, governor.evaluate_trajectory(tick.q, tick.qd, tick.v_old, held))
+
+                def evaluate(k, v, governor=governor, tick=tick, first=first_evaluation, at=position):
+                    return first if k == 0 else governor.evaluate_trajectory(tick.q, tick.qd, v, trajectories[at + k - 1])
+
+                held = trajectories[position + len(tick.candidates) - 1]
+                results[i] = governor.run_tick(tick, evaluate, lambda governor=governor, tick=tick, held=held:
+                                               governor.evaluate_trajectory(tick.q, tick.qd, tick.v_old, held))
                 position += len(tick.candidates)
         return results  # type: ignore[return-value]  (every member was finished above)
 

@@ -10,7 +10,10 @@ fallback are chosen once:
 * :func:`exact_jit`: no fast-math flag at all, so that every value is the numpy expression's bit for bit
   (the compiled margins, the plant's measurement).
 
-Both cache on disk next to the module (``__pycache__``) and release the GIL. Without numba,
+Both cache on disk next to the module (``__pycache__``) and release the GIL. numba's cache of a function is
+invalidated by a change of that function's own file only, not of a compiled function it calls in another
+file: so a compiled function calls compiled functions of its own file only (the prediction kernel's
+callees are in its module, each plane constraint's compiled form beside the projections it calls). Without numba,
 :data:`AVAILABLE` is False, the decorators return the Python function itself, and
 :mod:`cerg_gym.registry` sends every spec to the readable path, saying so.
 """

@@ -3,7 +3,9 @@
 
 A law object is the single definition of the arm's low-level controller: the simulated plant applies
 ``torque`` at every physics step and the governor's predictor integrates the same ``torque``, so gains
-exist once. Each law also bounds what its sublevel sets ``{x : V(x, v) <= E}`` can contain, each bound
+exist once. A law also carries its compiled forms where it has them: :meth:`GovernedLaw.chain_form` (its
+terms in the chain kernel's law family) and :meth:`GovernedLaw.native_gains` (its form as MuJoCo position
+actuators); :mod:`cerg_gym.registry` reads them. Each law also bounds what its sublevel sets ``{x : V(x, v) <= E}`` can contain, each bound
 affine in ``sqrt(E)``; the terminal closure of the finite prediction horizon and the certification in
 contact (``docs/contact.md``) are built from those bounds.
 """
@@ -12,7 +14,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -62,6 +64,35 @@ class ControllerLaw(ABC):
         """Raise ``ModelError`` when the gains do not fit the robot."""
 
 
+@dataclass(frozen=True, eq=False)
+class ChainLaw:
+    """A law's terms in the chain kernel's law family (``cerg_gym.prediction.chain_kernel``):
+
+    ``u = -Kp (q - v) - Kd qd - kp_f J_f(q)' (f(q) - f(v)) + g(q)``,
+    ``V = 1/2 qd' M qd + 1/2 (q - v)' Kp (q - v) + 1/2 kp_f |f(q) - f(v)|^2``,
+
+    ``f`` the position of one point. A term a law does not have is absent: ``Kp = 0``, or no ``point``
+    (``None``: the kernel is compiled without the point's code). The kernel's point spring takes the joint
+    spring's place (its potential replaces the joint one), so a form with a point has ``Kp = 0``.
+
+    Attributes:
+        kp: the joint stiffness ``Kp`` [N m/rad], shape (n,).
+        kd: the joint damping ``Kd`` [N m s/rad], shape (n,).
+        point: ``None``, or the point spring as ``(joint, kp_f, offset_x, offset_y, offset_z)``: the point's
+            joint (in the kernel's order), its stiffness [N/m] and its offset [m] in that joint's frame as the
+            kernel turns it.
+    """
+
+    kp: np.ndarray
+    kd: np.ndarray
+    point: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.point is not None and np.any(np.asarray(self.kp) != 0.0):
+            raise ModelError("a chain form with a point spring has no joint spring (Kp = 0): the kernel's point "
+                             "spring takes its place")
+
+
 class GovernedLaw(ControllerLaw):
     """What the governor needs on top: bounds over a sublevel set ``{x : V(x, v) <= E}``, each affine in
     ``sqrt(E)``: ``|quantity| <= offset + slope sqrt(E)``. The terminal closure of a finite horizon (at
@@ -88,7 +119,22 @@ class GovernedLaw(ControllerLaw):
     @abstractmethod
     def torque_bound(self, robot: RobotModel, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``|u_i| <= offset_i + slope_i sqrt(E)`` in the set: ``(offset [N m], slope [N m/sqrt(J)])``,
-        shapes (n,)."""
+        shapes (n,). The slope is a constant of the robot and the law (the compiled margins take it once);
+        only the offset may depend on ``v``."""
+
+    def chain_form(self, robot: RobotModel,
+                   place: Callable[[PointRef], tuple[int, np.ndarray]]) -> ChainLaw | None:
+        """The law's terms in the chain kernel's family (:class:`ChainLaw`), ``place(point)`` giving a point's
+        joint and offset as the kernel holds them; ``None``: the kernel does not compute this law (it is
+        predicted readably). Only the class that defines this method is compiled: a subclass that changes
+        the torque must define its own (:mod:`cerg_gym.registry` checks)."""
+        return None
+
+    def native_gains(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray] | None:
+        """The law as MuJoCo position actuators with gravity compensation (the rollout predictor's and an env's
+        native plant's form): ``(Kp, Kd)`` of ``u = -Kp (q - v) - Kd qd + g(q)``, shapes (n,); ``None``:
+        it has no such form. Only the class that defines this method runs natively (as :meth:`chain_form`)."""
+        return None
 
 
 @dataclass(frozen=True)
@@ -117,6 +163,13 @@ class JointPD(GovernedLaw):
     def gains(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
         """``(Kp, Kd)`` for the robot's joints; shapes (n,) or (1,) (broadcasts), read-only."""
         return self._kp, self._kd
+
+    def chain_form(self, robot, place):
+        kp, kd = (np.ascontiguousarray(np.broadcast_to(gain, (robot.n,)), dtype=float) for gain in self.gains(robot))
+        return ChainLaw(kp, kd)
+
+    def native_gains(self, robot):
+        return tuple(np.array(np.broadcast_to(gain, (robot.n,)), dtype=float) for gain in self.gains(robot))
 
     def check_robot(self, robot: RobotModel) -> None:
         for name, gain in (("kp", self.kp), ("kd", self.kd)):
@@ -201,6 +254,13 @@ class EndEffectorPD(GovernedLaw):
         robot.frame_id(self.point.frame)
         if len(self.kd) not in (1, robot.n):
             raise ModelError(f"EndEffectorPD kd has {len(self.kd)} values for a robot with {robot.n} joints")
+
+    def chain_form(self, robot, place):
+        joint, offset = place(self.point)
+        if joint < 0:
+            raise ModelError(f"the end-effector law's point {self.point} is fixed to the base: no joint moves it")
+        kd = np.ascontiguousarray(np.broadcast_to(np.asarray(self.kd, dtype=float), (robot.n,)))
+        return ChainLaw(np.zeros(robot.n), kd, np.array([joint, self.kp, *offset], dtype=float))
 
     def torque(self, robot, q, qd, v):
         kd = self._kd

@@ -39,21 +39,23 @@ never touched).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
 from cerg_gym.backends import DEFAULT, Backends, MarginBackend
 from cerg_gym.config import GovernorConfig
-from cerg_gym.constraints import Constraint, HalfSpace, SoftSurface, SublevelBound
+from cerg_gym.constraints import Constraint, HalfSpace, SoftSurface, SublevelBound, points_of
 from cerg_gym.controllers import ControllerLaw, GovernedLaw
 from cerg_gym.errors import ConfigError, ModelError
-from cerg_gym.info import CergInfo
 from cerg_gym.margins import Margin, compose, energy_capacity, energy_margin
 from cerg_gym.navigation import attraction, energy_weight, hard_repulsion, soft_repulsion
 from cerg_gym.prediction import Predictor, Trajectory
-from cerg_gym.robot import PointRef, RobotModel
+from cerg_gym.robot import RobotModel
+from cerg_gym.tick import Evaluation, GovernorResult, Tick
+
+__all__ = ["Evaluation", "Governor", "GovernorResult", "MIN_STEP_SCALE", "RECOVERY_FRACTIONS", "Tick",
+           "governed_constraints"]
 
 
 # how far towards the measured configuration a recovering governor tries to move v, in order
@@ -63,101 +65,13 @@ RECOVERY_FRACTIONS = (0.25, 0.5, 1.0)
 MIN_STEP_SCALE = 2.0**-24
 
 
-@dataclass(frozen=True)
-class Evaluation:
-    """The safety margins of one ``(x, v)``.
-
-    Attributes:
-        delta: the composed margin ``Delta`` [rad/s] (the mode's composition).
-        delta_hard, delta_soft: the hard and soft margins on the prediction [rad/s].
-        delta_energy: ``kappa_E (E_c - W) / E_c`` [rad/s], ``W = V + S`` against the contact energy limit.
-            (``delta_soft`` and ``delta_energy`` are ``+inf`` where a mode or a missing surface makes a
-            term vacuous.)
-        binding: which term sets ``delta``: ``"hard:<component>"`` or ``"soft:<surface>"`` (free motion),
-            ``"energy"`` (contact, ``E_max`` the limit) or ``"energy:<component>"`` (contact, the limit set
-            by that hard component).
-        energy: ``V(x, v)`` [J].
-        surface_energy: ``S`` [J], what the soft surfaces store at the measured ``q`` (by their stiffness).
-        contact_energy_limit: ``E_c`` [J], the largest ``W`` allowed in contact: ``E_max (1 - margin)``, or
-            less where the hard limits' bound over ``{V <= E}`` at ``v`` breaks first; ``inf`` without a
-            soft surface.
-        contact_energy_binding: ``"E_max"`` or the hard component that sets ``contact_energy_limit``.
-        trajectory: the prediction the margins were computed on.
-    """
-
-    delta: float
-    delta_hard: float
-    delta_soft: float
-    delta_energy: float
-    binding: str
-    energy: float
-    surface_energy: float
-    contact_energy_limit: float
-    contact_energy_binding: str
-    trajectory: Trajectory
-
-
-@dataclass(frozen=True)
-class GovernorResult:
-    """What one governor tick decided.
-
-    Attributes:
-        v: the applied reference [rad], shape (n,) (read-only).
-        feasible: ``v`` is certified: its margin from the measured state is ``>= 0``.
-        held: the candidate failed certification and the previous ``v`` was kept.
-        correction: ``|v - r|`` [rad], how far the applied reference is from the requested one.
-        clipped: the requested reference was clipped to the joint range first.
-        evaluation: the margins of the applied ``v`` from the measured state.
-        recovering: ``v`` was moved towards the measured configuration because it had stayed uncertified
-            (``GovernorConfig.recovery_ticks``), not by the navigation field.
-    """
-
-    v: np.ndarray
-    feasible: bool
-    held: bool
-    correction: float
-    clipped: bool
-    evaluation: Evaluation
-    recovering: bool = False
-
-    def as_info(self, nonfinite_action: bool = False) -> CergInfo:
-        """The ``info["cerg"]`` record; ``nonfinite_action``: the wrapper held ``v`` on a NaN/inf action."""
-        ev = self.evaluation
-        return CergInfo(
-            v=self.v.copy(), delta=ev.delta, delta_hard=ev.delta_hard, delta_soft=ev.delta_soft,
-            delta_energy=ev.delta_energy, binding=ev.binding, energy=ev.energy, surface_energy=ev.surface_energy,
-            contact_energy_limit=ev.contact_energy_limit, contact_energy_binding=ev.contact_energy_binding,
-            feasible=self.feasible, held=self.held, recovering=self.recovering, correction=self.correction,
-            clipped=self.clipped, nonfinite_action=bool(nonfinite_action),
-        )
-
-
-@dataclass(frozen=True)
-class Tick:
-    """One tick between :meth:`Governor.begin_tick` and :meth:`Governor.finish_tick`.
-
-    Attributes:
-        q, qd: the checked measured state [rad, rad/s], shapes (n,).
-        r: the requested reference as given [rad], shape (n,).
-        clipped: ``r`` had to be clipped to the joint range.
-        v_old: the last applied reference [rad], shape (n,).
-        candidates: the references to certify in order (the step, then its halvings; or, recovering, the
-            moves towards ``q``); empty when ``v`` does not move.
-        recovering: the candidates are the recovery's (:data:`RECOVERY_FRACTIONS`).
-    """
-
-    q: np.ndarray
-    qd: np.ndarray
-    r: np.ndarray
-    clipped: bool
-    v_old: np.ndarray
-    candidates: tuple[np.ndarray, ...]
-    recovering: bool = False
-
-
-def governed_points(constraints: Sequence[Constraint]) -> list[PointRef]:
-    """The points a predictor must record for ``constraints`` (``Constraint.points``), in order."""
-    return list(dict.fromkeys(point for c in constraints for point in c.points))
+def governed_constraints(hard: Sequence[Constraint], soft: Sequence[SoftSurface],
+                         mode: str) -> tuple[tuple[Constraint, ...], tuple[SoftSurface, ...]]:
+    """The hard constraints and the active soft surfaces a governor in ``mode`` certifies: in ``erg-strict``
+    the soft surfaces join the hard ones (field and margin), in ``erg`` they do not exist, in ``cerg`` they
+    are soft."""
+    soft = tuple(soft)
+    return tuple(hard) + (soft if mode == "erg-strict" else ()), (soft if mode == "cerg" else ())
 
 
 class Governor:
@@ -203,15 +117,13 @@ class Governor:
         law.check_robot(robot)
         self.robot, self.law = robot, law
         self.soft_surfaces = tuple(soft)
-        # erg-strict: the surface is a hard constraint (field and margin); erg: it does not exist
-        self.hard_constraints = tuple(hard) + (self.soft_surfaces if config.mode == "erg-strict" else ())
-        self.active_soft = self.soft_surfaces if config.mode == "cerg" else ()
+        self.hard_constraints, self.active_soft = governed_constraints(hard, soft, config.mode)
         # the soft field (eq. 18) sinks the tool's HalfSpace; sentinels (spheres against a plane or a box) enter
         # the margins only
         self._field_surfaces = tuple(s for s in self.active_soft if isinstance(s, HalfSpace))
         for constraint in self.hard_constraints + self.active_soft:
             constraint.check(robot, law)
-        points = governed_points(self.hard_constraints + self.active_soft)
+        points = points_of(self.hard_constraints + self.active_soft)
         if predictor is None:
             predictor = backends.predictor(robot, law, config, points)
         missing = set(points) - set(predictor.points)
@@ -338,13 +250,22 @@ class Governor:
     def step(self, q: np.ndarray, qd: np.ndarray, r: np.ndarray, dt: float | None = None) -> GovernorResult:
         """One tick from the measured ``(q, qd)`` towards ``r``; ``dt`` [s] defaults to ``config.dt``."""
         tick = self.begin_tick(q, qd, r, dt)
+        return self.run_tick(tick, lambda _, candidate: self.evaluate(tick.q, tick.qd, candidate),
+                             lambda: self.evaluate(tick.q, tick.qd, tick.v_old))
+
+    def run_tick(self, tick: Tick, evaluate: Callable[[int, np.ndarray], Evaluation],
+                 evaluate_held: Callable[[], Evaluation]) -> GovernorResult:
+        """The tick's decision, the one routine of :meth:`step` and :class:`~cerg_gym.batch.BatchGovernor`:
+        the candidates are evaluated in order (``evaluate(k, candidate)``, however the caller predicts them)
+        and the first certified one (``Delta >= 0``) is applied; when none is, the tick settles on the held
+        ``v`` (``evaluate_held()``) as :meth:`settle_tick` says."""
         tried = []
-        for candidate in tick.candidates:  # the first certified one wins
-            evaluation = self.evaluate(tick.q, tick.qd, candidate)
+        for index, candidate in enumerate(tick.candidates):
+            evaluation = evaluate(index, candidate)
             if evaluation.delta >= 0.0:
                 return self.finish_tick(tick, candidate, evaluation)
             tried.append((candidate, evaluation))
-        return self.settle_tick(tick, tried, self.evaluate(tick.q, tick.qd, tick.v_old))
+        return self.settle_tick(tick, tried, evaluate_held())
 
     # ------------------------------------------------------------------ a tick in two halves (BatchGovernor)
     def begin_tick(self, q: np.ndarray, qd: np.ndarray, r: np.ndarray, dt: float | None = None) -> Tick:

@@ -10,11 +10,14 @@ is named in the :class:`PathChoice`'s ``reason`` and, where the caller asks, in 
   defines :meth:`~cerg_gym.constraints.Constraint.compiled` (its compiled form). A subclass that does not
   define it again may have changed the readable methods the compiled form reproduces, so it takes the
   readable path.
-* :func:`chain_law`, :func:`rollout_law`, :func:`native_plant_law`: the laws the chain kernel, the MuJoCo
-  rollout predictor and the env's native plant compute themselves (their formulas are written there): the
-  chain kernel :class:`~cerg_gym.controllers.JointPD` and :class:`~cerg_gym.controllers.EndEffectorPD`, the
-  other two :class:`~cerg_gym.controllers.JointPD`, each exactly that class (a subclass may change its
-  torque).
+* :func:`chain_law`, :func:`rollout_law`, :func:`native_plant_law`: a law runs on the compiled chain kernel
+  when its own class defines :meth:`~cerg_gym.controllers.GovernedLaw.chain_form` (its terms in the
+  kernel's law family), on the MuJoCo rollout predictor and an env's native plant when its own class
+  defines :meth:`~cerg_gym.controllers.GovernedLaw.native_gains` (its form as MuJoCo actuators). A subclass
+  that does not define the form again may have changed the torque, so it takes the readable path.
+
+A form "defined by the class itself" is the one rule for laws and constraints alike: the registry never
+asks which class a law or constraint is, only whether its class declares the compiled form it would run as.
 """
 
 from __future__ import annotations
@@ -25,15 +28,10 @@ from typing import Sequence
 
 from cerg_gym.compiled import AVAILABLE
 from cerg_gym.constraints import Constraint
-from cerg_gym.controllers import ControllerLaw, EndEffectorPD, GovernedLaw, JointPD
+from cerg_gym.controllers import ControllerLaw, GovernedLaw
 
 __all__ = ["PathChoice", "SlowPathWarning", "chain_law", "margin_path", "native_plant_law", "rollout_law",
            "warn_slow"]
-
-# the laws each native path computes, by exact class (its own formulas are written in that path)
-_CHAIN_LAWS = (JointPD, EndEffectorPD)
-_ROLLOUT_LAWS = (JointPD,)
-_NATIVE_PLANT_LAWS = (JointPD,)
 
 
 class SlowPathWarning(UserWarning):
@@ -54,46 +52,45 @@ class PathChoice:
         return self.fast
 
 
-def _exactly(thing: object, classes: tuple[type, ...]) -> bool:
-    return type(thing) in classes
+def _declares(thing: object, form: str, base: type) -> bool:
+    """Whether ``thing``'s own class defines ``form`` (not inherits it), overriding ``base``'s default."""
+    return form in type(thing).__dict__ and getattr(type(thing), form) is not getattr(base, form)
 
 
-def _subclass_reason(thing: object, classes: tuple[type, ...], path: str) -> str:
-    for base in classes:
-        if isinstance(thing, base):
-            return (f"{type(thing).__name__} is a subclass of {base.__name__}, which the {path} computes as "
-                    f"{base.__name__}'s own")
-    names = " or ".join(base.__name__ for base in classes)
-    return f"the {path} computes a {names} law exactly, not {type(thing).__name__}"
+def _form_reason(thing: object, form: str, base: type, path: str, what: str) -> str:
+    kind = type(thing).__name__
+    if getattr(type(thing), form, None) is not getattr(base, form, None):
+        return (f"{kind} is a subclass that does not define its own {what} (``{form}``; its base's may compute "
+                f"something else)")
+    return f"{kind} has no {what} (``{form}``) for the {path}"
 
 
-def _law_choice(law: ControllerLaw, classes: tuple[type, ...], path: str) -> PathChoice:
-    if _exactly(law, classes):
+def _law_choice(law: ControllerLaw, form: str, path: str) -> PathChoice:
+    if not isinstance(law, GovernedLaw):
+        return PathChoice(False, f"{type(law).__name__} is not a GovernedLaw: the {path} does not take it")
+    if _declares(law, form, GovernedLaw):
         return PathChoice(True)
-    return PathChoice(False, _subclass_reason(law, classes, path))
+    return PathChoice(False, _form_reason(law, form, GovernedLaw, path, f"form in the {path}"))
 
 
 def chain_law(law: ControllerLaw) -> PathChoice:
-    """Whether the compiled chain kernel (:class:`cerg_gym.prediction.chain.ChainPredictor`) computes ``law``
-    (the robot's own checks are the predictor's)."""
+    """Whether the compiled chain kernel (:class:`cerg_gym.prediction.chain.ChainPredictor`) computes ``law``:
+    its own class defines ``chain_form`` (the robot's own checks are the predictor's)."""
     if not AVAILABLE:
         return PathChoice(False, "numba is not importable here")
-    return _law_choice(law, _CHAIN_LAWS, "chain kernel")
+    return _law_choice(law, "chain_form", "chain kernel")
 
 
 def rollout_law(law: ControllerLaw) -> PathChoice:
     """Whether the MuJoCo rollout predictor (:class:`cerg_gym.prediction.rollout.RolloutPredictor`) computes
-    ``law``."""
-    return _law_choice(law, _ROLLOUT_LAWS, "rollout predictor")
+    ``law``: its own class defines ``native_gains``."""
+    return _law_choice(law, "native_gains", "rollout predictor")
 
 
 def native_plant_law(law: ControllerLaw) -> PathChoice:
-    """Whether an env's native plant (MuJoCo actuators, ``cerg_gym.envs.native``) runs ``law``."""
-    return _law_choice(law, _NATIVE_PLANT_LAWS, "native plant")
-
-
-def _defines_compiled(constraint: Constraint) -> bool:
-    return "compiled" in type(constraint).__dict__
+    """Whether an env's native plant (MuJoCo actuators, ``cerg_gym.envs.native``) runs ``law``: its own class
+    defines ``native_gains``."""
+    return _law_choice(law, "native_gains", "native plant")
 
 
 def margin_path(law: ControllerLaw | None, constraints: Sequence[Constraint]) -> PathChoice:
@@ -106,12 +103,10 @@ def margin_path(law: ControllerLaw | None, constraints: Sequence[Constraint]) ->
     if not constraints:
         return PathChoice(False, "there are no constraints to fuse")
     for constraint in constraints:
-        if not _defines_compiled(constraint):
-            kind = type(constraint).__name__
-            inherited = type(constraint).compiled is not Constraint.compiled
-            why = (f"{kind} is a subclass that does not define its own compiled form (its base's may compute "
-                   "something else)" if inherited else f"{kind} has no compiled form (Constraint.compiled)")
-            return PathChoice(False, f"constraint {getattr(constraint, 'name', kind)!r}: {why}")
+        if not _declares(constraint, "compiled", Constraint):
+            name = getattr(constraint, "name", type(constraint).__name__)
+            return PathChoice(False, f"constraint {name!r}: "
+                                     f"{_form_reason(constraint, 'compiled', Constraint, 'fused margins', 'compiled form')}")
     return PathChoice(True)
 
 

@@ -10,10 +10,10 @@ from dataclasses import dataclass, field, replace
 from typing import Any, Mapping, Sequence
 
 from cerg_gym.config import GovernorConfig
-from cerg_gym.constraints import Constraint, SoftSurface
+from cerg_gym.constraints import Constraint, SoftSurface, points_of
 from cerg_gym.controllers import ControllerLaw
 from cerg_gym.errors import ConfigError
-from cerg_gym.robot import RobotModel
+from cerg_gym.robot import PointRef, RobotModel
 
 
 @dataclass(frozen=True)
@@ -64,3 +64,9 @@ class SafetySpec:
 
     def constraints(self) -> Sequence[Constraint]:
         return self.hard + self.soft
+
+    @property
+    def points(self) -> tuple[PointRef, ...]:
+        """The robot points the constraints read, each once, in order (:func:`cerg_gym.constraints.points_of`):
+        what the env measures and a governor of every mode records at most."""
+        return points_of(self.constraints())

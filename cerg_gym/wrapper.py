@@ -7,6 +7,8 @@ knows nothing of the task: everything comes from the env's ``safety_spec`` (docs
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import gymnasium as gym
 import numpy as np
 
@@ -28,7 +30,10 @@ class CERGWrapper(gym.Wrapper):
     Args:
         env: a task whose unwrapped env has ``safety_spec`` and ``measured_state()``.
         mode: ``"cerg"``, ``"erg"`` or ``"erg-strict"``.
-        E_max: contact energy limit [J]; ``None`` takes the task's (or ``config``'s, when given).
+        E_max: contact energy limit [J]; ``None`` takes the task's (or ``config``'s, when given). The
+            task's ``safety_spec`` owns it: a limit other than the spec's is set on the env
+            (``set_safety_spec``), so that the env measures ``info["safety"]`` and ``cost`` against the
+            limit the governor enforces.
         config: governor parameters; ``None`` takes the task's defaults. Its ``dt`` must be the env's
             control step: one governor tick per env step.
         ticks_per_action: env steps (each one governor tick) per agent action, >= 1; rewards are summed
@@ -65,6 +70,9 @@ class CERGWrapper(gym.Wrapper):
                 f"the governor ticks once per env step: config dt must be the control step "
                 f"{spec.control_dt}, got {governor_config.dt}"
             )
+        if governor_config.E_max != spec.E_max:  # one owner of E_max, the spec: the env measures against it
+            spec = replace(spec, E_max=governor_config.E_max)
+            base.set_safety_spec(spec)
         self.governor = Governor(spec.robot, spec.law, spec.hard, spec.soft, governor_config)
         if sensor is not None and not callable(sensor):
             raise ConfigError(f"sensor must be a callable (q, qd) -> (q, qd) or None, got {sensor!r}")

@@ -394,7 +394,7 @@ def test_chain_kernel_refuses_what_it_cannot_integrate(rr, tmp_path):
     class Stiffer(EndEffectorPD):  # a subclass may change the torque the kernel computes
         pass
 
-    with pytest.raises(ModelError, match="EndEffectorPD laws only"):
+    with pytest.raises(ModelError, match="Stiffer is a subclass that does not define its own form in the chain kernel"):
         ChainPredictor(rr, Stiffer(point=TOOL, kp=16, kd=10), 0.001, 100, (TOOL,))
     with pytest.raises(ModelError, match="fixed to the base"):
         ChainPredictor(rr, EndEffectorPD(point=PointRef("base"), kp=16, kd=10), 0.001, 100, (TOOL,))
@@ -410,7 +410,7 @@ def test_chain_kernel_refuses_what_it_cannot_integrate(rr, tmp_path):
     assert isinstance(make_predictor(rr, two_link_law("end_effector"), config, (TOOL,)), ChainPredictor)
     with pytest.warns(SlowPathWarning, match="Stiffer"):  # the default takes the readable one, and says so
         assert isinstance(make_predictor(rr, Stiffer(point=TOOL, kp=16, kd=10), config, (TOOL,)), ReferencePredictor)
-    with pytest.raises(ConfigError, match="rollout predictor computes a JointPD"):
+    with pytest.raises(ConfigError, match="EndEffectorPD has no form in the rollout predictor"):
         make_predictor(rr, two_link_law("end_effector"), GovernorConfig(prediction_dt=0.001, horizon=0.01,
                                                                         predictor="rollout"), (TOOL,))
 
@@ -426,7 +426,7 @@ def test_a_subclass_of_the_pd_law_is_predicted_by_the_reference_and_told_so(rr):
     with pytest.warns(SlowPathWarning, match="Softer"):
         predictor = make_predictor(rr, Softer(kp=16.0, kd=10.0), config, (TOOL,))
     assert isinstance(predictor, ReferencePredictor)
-    with pytest.raises(ConfigError, match="JointPD"):
+    with pytest.raises(ConfigError, match="Softer is a subclass that does not define its own form in the chain kernel"):
         make_predictor(rr, Softer(kp=16.0, kd=10.0), GovernorConfig(prediction_dt=0.001, horizon=0.01, predictor="chain"), ())
 
 

@@ -276,7 +276,7 @@ def test_the_native_plant_runs_the_joint_pd_only():
     assert env.native_plant and env.native_plant_available
     impedance = gym.make("cerg_gym/PandaWipe-v0", controller="cartesian_impedance").unwrapped
     assert not impedance.native_plant and not impedance.native_plant_available
-    with pytest.raises(ConfigError, match="JointPD"):
+    with pytest.raises(ConfigError, match="CartesianImpedance is not a GovernedLaw"):  # names the part
         impedance.native_plant = True
     two_link = gym.make("cerg_gym/TwoLinkWall-v0").unwrapped  # its wall is a Python force
     assert not two_link.native_plant_available

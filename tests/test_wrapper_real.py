@@ -87,3 +87,17 @@ def test_sb3_vector_envs_with_two_workers(kind):
     assert all(info["safety"]["hard_violation"] == 0.0 for info in infos)
     assert all(info["cerg"]["feasible"] for info in infos)
     vector.close()
+
+
+def test_an_e_max_given_to_the_wrapper_is_the_one_the_env_measures_against():
+    """E_max has one owner, the task's spec: the wrapper's own limit is set on the env, so info["safety"] (and
+    the cost) measure against the limit the governor enforces, and a wrapper without one keeps the task's."""
+    env = gym.make("cerg_gym/TwoLinkWall-v0")
+    task_limit = env.unwrapped.safety_spec.E_max
+    wrapped = cerg_gym.CERGWrapper(env, E_max=0.25 * task_limit)
+    assert wrapped.governor.config.E_max == env.unwrapped.safety_spec.E_max == 0.25 * task_limit
+    _, info = wrapped.reset(seed=0)
+    _, _, _, _, info = wrapped.step(info["cerg"]["v"])
+    assert info["safety"]["energy_limit"] == 0.25 * task_limit
+    fresh = gym.make("cerg_gym/TwoLinkWall-v0")
+    assert cerg_gym.CERGWrapper(fresh).governor.config.E_max == fresh.unwrapped.safety_spec.E_max == task_limit

@@ -22,7 +22,7 @@ the robot points a constraint reads from the prediction, and ``compiled`` gives 
 form (:class:`CompiledTerm`), which the fused margins call.
 """
 
-from cerg_gym.constraints.base import CompiledTerm, Constraint, SoftSurface, SublevelBound, concatenate_bounds
+from cerg_gym.constraints.base import CompiledTerm, Constraint, SoftSurface, SublevelBound, concatenate_bounds, points_of
 from cerg_gym.constraints.box import SphereBox
 from cerg_gym.constraints.capsule import SphereCapsule
 from cerg_gym.constraints.half_space import HalfSpace
@@ -33,4 +33,5 @@ from cerg_gym.constraints.plane import project
 from cerg_gym.constraints.sphere_half_space import SphereHalfSpace
 
 __all__ = ["CompiledTerm", "Constraint", "SublevelBound", "concatenate_bounds", "HalfSpace", "JointRange",
-           "JointSpeed", "JointTorque", "SoftSurface", "SphereBox", "SphereCapsule", "SphereHalfSpace", "project"]
+           "JointSpeed", "JointTorque", "SoftSurface", "SphereBox", "SphereCapsule", "SphereHalfSpace", "points_of",
+           "project"]

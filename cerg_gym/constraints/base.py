@@ -56,6 +56,12 @@ class SublevelBound:
         return np.where(self.offset > limit, 0.0, root * root)
 
 
+def points_of(constraints) -> tuple[PointRef, ...]:
+    """The robot points ``constraints`` read (``Constraint.points``), each once, in order: what a predictor
+    records for a governor, and what an env measures for its spec (``SafetySpec.points``)."""
+    return tuple(dict.fromkeys(point for constraint in constraints for point in constraint.points))
+
+
 def concatenate_bounds(bounds) -> SublevelBound:
     """One :class:`SublevelBound` of several constraints' components, in order."""
     bounds = list(bounds)

@@ -6,32 +6,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cerg_gym.compiled import exact_jit
 from cerg_gym.constraints.base import CompiledTerm, SoftSurface, SublevelBound, unit_rows
-from cerg_gym.constraints.plane import largest_projections, project, projection, set_plane, spring_energy
+from cerg_gym.constraints.plane import half_space_reduce, project, set_plane, spring_energy
 from cerg_gym.errors import ModelError
 from cerg_gym.robot import PointRef, RobotModel
-
-
-@exact_jit
-def _reduce(constants, first, v, extremes, block, columns, positions_v, torque_offset, root, terminal, bounds,
-            out, k, bound_offset, bound_slope, t):  # pragma: no cover - compiled
-    """:class:`~cerg_gym.constraints.base.CompiledTerm`'s function of :class:`HalfSpace`. ``constants``: the
-    unit normal (3), ``offset`` [m], ``scale`` [m], the law's displacement slope of the point [m/sqrt(J)]."""
-    plane, scale = constants[3], constants[4]
-    largest_projections(constants, block, columns, first, 1, out, k)
-    out[k] = -((out[k] - plane) / scale)
-    k += 1
-    if terminal or bounds:
-        offset = (projection(constants, positions_v, first) - plane) / scale
-        slope = constants[5] / scale
-        if bounds:
-            bound_offset[t], bound_slope[t] = offset, slope
-        if terminal:
-            out[k] = -(offset + slope * root)
-            k += 1
-        t += 1
-    return k, t
 
 
 @dataclass(frozen=True)
@@ -97,7 +75,7 @@ class HalfSpace(SoftSurface):
 
     def compiled(self, robot, law):
         constants = np.concatenate([self._unit, [self.offset, self.scale], law.point_offset_slopes(robot, self.points)])
-        return CompiledTerm(_reduce, constants, self.points, placed_alone=True)
+        return CompiledTerm(half_space_reduce, constants, self.points, placed_alone=True)
 
     def stored_energy(self, robot: RobotModel, q: np.ndarray) -> float:
         """Energy [J] the surface holds at ``q`` by its ``stiffness``: ``1/2 k max(s(q), 0)^2``."""

@@ -6,38 +6,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cerg_gym.compiled import exact_jit
 from cerg_gym.constraints.base import CompiledTerm, SoftSurface, SublevelBound, unit_rows
-from cerg_gym.constraints.plane import largest_projections, project, projection, set_plane
+from cerg_gym.constraints.plane import project, set_plane, sphere_half_space_reduce
 from cerg_gym.constraints.spheres import SphereSet, set_spheres
 from cerg_gym.prediction.base import stacked_points
 from cerg_gym.robot import PointRef, RobotModel
-
-
-@exact_jit
-def _reduce(constants, first, v, extremes, block, columns, positions_v, torque_offset, root, terminal, bounds,
-            out, k, bound_offset, bound_slope, t):  # pragma: no cover - compiled
-    """:class:`~cerg_gym.constraints.base.CompiledTerm`'s function of :class:`SphereHalfSpace`. ``constants``:
-    the unit normal (3), ``offset`` [m], ``scale`` [m], the ``m`` radii [m], the law's ``m`` displacement
-    slopes [m/sqrt(J)]."""
-    plane, scale = constants[3], constants[4]
-    m = (constants.shape[0] - 5) // 2
-    largest_projections(constants, block, columns, first, m, out, k)
-    for p in range(m):
-        out[k + p] = -((out[k + p] + constants[5 + p] - plane) / scale)
-    k += m
-    if terminal or bounds:
-        for p in range(m):
-            offset = (projection(constants, positions_v, first + p) + constants[5 + p] - plane) / scale
-            slope = constants[5 + m + p] / scale
-            if bounds:
-                bound_offset[t + p], bound_slope[t + p] = offset, slope
-            if terminal:
-                out[k + p] = -(offset + slope * root)
-        t += m
-        if terminal:
-            k += m
-    return k, t
 
 
 @dataclass(frozen=True)
@@ -101,4 +74,4 @@ class SphereHalfSpace(SphereSet, SoftSurface):
     def compiled(self, robot, law):
         constants = np.concatenate([self._unit, [self.offset, self.scale], self._radii,
                                     law.point_offset_slopes(robot, self.points)])
-        return CompiledTerm(_reduce, constants, self.points)
+        return CompiledTerm(sphere_half_space_reduce, constants, self.points)

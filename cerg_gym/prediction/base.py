@@ -45,6 +45,45 @@ class Extremes:
     packed: np.ndarray | None = None
 
 
+class PointIndex(Mapping):
+    """Each recorded point's column in a block of positions (a read-only mapping), and the columns of a
+    constraint's points, cached here: it lives as long as the predictor that lays out its blocks.
+
+    Args:
+        points: the recorded points, in recording order (column ``i`` is ``points[i]``).
+    """
+
+    __slots__ = ("_column", "_cache")
+
+    def __init__(self, points) -> None:
+        self._column = {point: i for i, point in enumerate(points)}
+        # id(points) -> (points, columns): a constraint asks for its points' columns on every trajectory; the
+        # tuple is kept so that its id stays its own while it is cached
+        self._cache: dict[int, tuple] = {}
+
+    def __getitem__(self, point: PointRef) -> int:
+        return self._column[point]
+
+    def __iter__(self):
+        return iter(self._column)
+
+    def __len__(self) -> int:
+        return len(self._column)
+
+    def columns(self, points: tuple[PointRef, ...]) -> np.ndarray:
+        """The columns of ``points`` (a read-only index array), cached per ``points`` tuple."""
+        cached = self._cache.get(id(points))
+        if cached is None or cached[0] is not points:
+            cached = self._cache[id(points)] = (points, _columns(self._column, points))
+        return cached[1]
+
+
+def _columns(index: Mapping[PointRef, int], points) -> np.ndarray:
+    columns = np.array([index[point] for point in points], dtype=np.int64)
+    columns.setflags(write=False)
+    return columns
+
+
 class BlockPoints(Mapping):
     """A trajectory's read-only ``points`` mapping over one block (N + 1, P, 3) of recorded positions:
     each value is the view ``block[:, i]``, made when asked for, so a prediction that no constraint reads
@@ -64,15 +103,11 @@ class BlockPoints(Mapping):
         return self._block[:, self._index[point]]
 
     def columns(self, points: tuple[PointRef, ...]) -> np.ndarray:
-        """The columns of ``points`` in the block (a read-only index array), cached per ``points`` tuple and
-        index mapping: a constraint asks for its points on every trajectory."""
-        key = (id(points), id(self._index))
-        cached = _COLUMNS.get(key)
-        if cached is None or cached[0] is not points or cached[1] is not self._index:
-            columns = np.array([self._index[point] for point in points], dtype=np.int64)
-            columns.setflags(write=False)
-            cached = _COLUMNS[key] = (points, self._index, columns)
-        return cached[2]
+        """The columns of ``points`` in the block (a read-only index array): cached by a :class:`PointIndex`
+        (a predictor's), made anew from any other mapping (a measurement's)."""
+        if isinstance(self._index, PointIndex):
+            return self._index.columns(points)
+        return _columns(self._index, points)
 
     @property
     def block(self) -> np.ndarray:
@@ -84,11 +119,6 @@ class BlockPoints(Mapping):
 
     def __len__(self) -> int:
         return len(self._index)
-
-
-# BlockPoints.columns' cache: (id(points), id(index)) -> (points, index, columns); the tuples are kept alive so
-# their ids stay theirs. Constraints and predictors are few, so it stays small.
-_COLUMNS: dict[tuple[int, int], tuple] = {}
 
 
 def stacked_points(trajectory: "Trajectory", points: tuple[PointRef, ...]) -> np.ndarray:

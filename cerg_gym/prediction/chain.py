@@ -14,7 +14,6 @@ import os
 import queue
 import threading
 from concurrent.futures import ThreadPoolExecutor
-from types import MappingProxyType
 from typing import Iterator, Sequence
 
 import numpy as np
@@ -22,11 +21,11 @@ import pinocchio as pin
 
 from cerg_gym import registry
 from cerg_gym.prediction import chain_kernel
-from cerg_gym.controllers import ControllerLaw, EndEffectorPD, JointPD
+from cerg_gym.controllers import ControllerLaw, GovernedLaw
 from cerg_gym.errors import ConfigError, InputError, ModelError
 from cerg_gym.prediction.base import (
     CHECK_POSITION_TOL, CHECK_RTOL, CHECK_STATES,
-    BlockPoints, Extremes, PredictionStream, Predictor, RebuiltWhenUnpickled, Trajectory, checked_rows,
+    BlockPoints, Extremes, PointIndex, PredictionStream, Predictor, RebuiltWhenUnpickled, Trajectory, checked_rows,
 )
 from cerg_gym.robot import PointRef, RobotModel
 
@@ -42,8 +41,9 @@ def _rotation_to_axis(axis: np.ndarray) -> np.ndarray:
     return np.column_stack([x, np.cross(axis, x), axis])
 
 
-def chain_parameters(robot: RobotModel, law: JointPD | EndEffectorPD, points: Sequence[PointRef]) -> tuple:
-    """The kernel's description of ``robot`` under ``law`` recording ``points`` (see ``chain_kernel``).
+def chain_parameters(robot: RobotModel, law: GovernedLaw, points: Sequence[PointRef]) -> tuple:
+    """The kernel's description of ``robot`` under ``law`` (its terms in the kernel's family,
+    ``law.chain_form``) recording ``points`` (see ``chain_kernel``).
 
     Each joint frame is turned by a constant rotation ``A_i`` taking its local ``z`` onto the joint axis,
     so that every joint rotates about its frame's ``z``: placements become ``A_parent' P_i A_i``, centres
@@ -90,17 +90,10 @@ def chain_parameters(robot: RobotModel, law: JointPD | EndEffectorPD, points: Se
     point_offset = np.empty((len(points), 3))
     for index, point in enumerate(points):
         point_joint[index], point_offset[index] = placed(point)
-    if isinstance(law, JointPD):
-        kp, kd = (np.ascontiguousarray(np.broadcast_to(gain, (n,)), dtype=float) for gain in law.gains(robot))
-        control = None
-    elif isinstance(law, EndEffectorPD):
-        joint, offset = placed(law.point)
-        if joint < 0:
-            raise ModelError(f"the end-effector law's point {law.point} is fixed to the base: no joint moves it")
-        kp, kd = np.zeros(n), np.ascontiguousarray(np.broadcast_to(np.asarray(law.kd, dtype=float), (n,)))
-        control = np.array([joint, law.kp, *offset], dtype=float)
-    else:
-        raise ModelError(f"the chain kernel computes the JointPD and EndEffectorPD laws only, got {law!r}")
+    form = law.chain_form(robot, placed) if isinstance(law, GovernedLaw) else None
+    if form is None:
+        raise ModelError(f"the chain kernel has no form of {law!r} (GovernedLaw.chain_form)")
+    kp, kd, control = form.kp, form.kd, form.point
     gravity = np.array(model.gravity.linear, dtype=float)
     params = (parent, rotation, translation, mass, lever, inertia, np.array(robot.armature, dtype=float),
               gravity, kp, kd, control, point_joint, point_offset)
@@ -144,13 +137,9 @@ class ChainPredictor(RebuiltWhenUnpickled, Predictor):
         super().__init__(robot, law, dt, steps, points)
         if not chain_kernel.AVAILABLE:
             raise ModelError("ChainPredictor needs the numba package (pip install numba)")
-        # a JointPD subclass is checked against Pinocchio below (its torque and energy are its own); an
-        # EndEffectorPD subclass is refused (registry.chain_law: it may change what the kernel computes)
-        if not (isinstance(law, JointPD) or registry.chain_law(law)):
-            raise ModelError(
-                f"ChainPredictor supports the JointPD and EndEffectorPD laws only, got {law!r}; "
-                "use ReferencePredictor for it"
-            )
+        computed = registry.chain_law(law)  # the law's own class declares its form in the kernel
+        if not computed:
+            raise ModelError(f"ChainPredictor cannot compute {law!r}: {computed.reason}; use ReferencePredictor for it")
         law.check_robot(robot)
         if nthread is None:
             nthread = os.cpu_count() or 1
@@ -161,7 +150,7 @@ class ChainPredictor(RebuiltWhenUnpickled, Predictor):
         n = robot.n
         self._columns = 3 * n + 1 + 3 * len(self.points)
         self._point_cols = tuple(slice(3 * n + 1 + 3 * i, 3 * n + 4 + 3 * i) for i in range(len(self.points)))
-        self._point_index = MappingProxyType({point: i for i, point in enumerate(self.points)})
+        self._point_index = PointIndex(self.points)
         self._pool: ThreadPoolExecutor | None = None
         self._check_against_pinocchio()
 

@@ -1,6 +1,7 @@
-"""A compiled closed-loop kernel: symplectic Euler of joint PD + gravity on a revolute chain (docs/design.md §7).
+"""A compiled closed-loop kernel: symplectic Euler of a PD law + gravity on a revolute chain (docs/design.md §7).
 
-The kernel integrates ``M(q) qdd + C(q, qd) qd + g(q) = u``, ``u = -Kp (q - v) - Kd qd + g(q)`` with
+The kernel integrates ``M(q) qdd + C(q, qd) qd + g(q) = u`` under the law family of
+:class:`cerg_gym.controllers.ChainLaw`, ``u = -Kp (q - v) - Kd qd - kp_f J_f(q)' (f(q) - f(v)) + g(q)``, with
 the reference predictor's scheme (eq. 11), ``qd+ = qd + dt qdd``, ``q+ = q + dt qd+``, for a fixed-base
 tree of revolute joints (every parent index below its child's), entirely in compiled code: no Python
 work per step. Gravity compensation cancels ``g`` in the dynamics, so each step solves
@@ -25,18 +26,23 @@ taken about the world origin, so nothing is transformed between a body and its p
 * the Lyapunov function of the law, ``V = 1/2 qd' M qd + 1/2 (q - v)' Kp (q - v)`` (eq. 5), and the
   world positions of requested points, at every sample.
 
-The end-effector law of the paper's Sec. 5.1 (``cerg_gym.controllers.EndEffectorPD``) replaces the PD part
-with ``-kp J(q)' (f(q) - f(v)) - Kd qd`` and the potential with ``1/2 kp |f(q) - f(v)|^2``, ``f`` the
-position of its point (``control`` an array; ``None`` selects the joint-space law, and numba compiles that
-case without the end-effector code, as a branch on ``is None`` of an argument it prunes): ``f(v)`` by the same
-kinematics once per prediction, and the point's Jacobian column of joint ``i`` on its path to the base
-``z_i x f(q) + o_i x z_i`` from the motion subspace the kinematics pass has made.
+A law is its terms in this family (``GovernedLaw.chain_form``; the kernel knows no law by name): ``JointPD``
+has ``Kp, Kd`` and no point spring, the end-effector law of the paper's Sec. 5.1 (``EndEffectorPD``)
+``Kp = 0``, ``Kd`` and the point spring ``kp_f`` of its point, with the potential ``1/2 kp_f |f(q) -
+f(v)|^2`` in place of the joint one. The point spring is the ``control`` argument (``None``: no point spring,
+and numba compiles that case without its code, as a branch on ``is None`` of an argument it prunes): ``f(v)``
+by the same kinematics once per prediction, and the point's Jacobian column of joint ``i`` on its path to
+the base ``z_i x f(q) + o_i x z_i`` from the motion subspace the kinematics pass has made.
 
 One row per sample ``k = 0 .. N``: ``q`` (n), ``qd`` (n), ``u`` (n), ``V`` (1), then 3 per point. A
 non-finite sample (a diverging prediction) and every later one are ``nan``, and so are the extremes.
 
 ``numba`` compiles the kernel (:func:`cerg_gym.compiled.fast_jit`, cached on disk next to this file); without it
-``AVAILABLE`` is False and callers fall back to another predictor. Functions release the GIL, so threads run batches in parallel.
+``AVAILABLE`` is False and callers fall back to another predictor. Functions release the GIL, so threads run
+batches in parallel.
+
+Over 400 lines, as one module: the kernel and the compiled functions it calls must share a file, since
+numba's disk cache of the kernel sees a change of its own file only (:mod:`cerg_gym.compiled`).
 """
 
 from __future__ import annotations
@@ -119,9 +125,15 @@ def _point_at(parent, placement_rotation, placement_translation, joint, offset, 
 def _rollout(parent, placement_rotation, placement_translation, mass, lever, inertia, armature,
              gravity, kp, kd, control, point_joint, point_offset, q0, qd0, v, dt, out, extremes):  # pragma: no cover
     """Fill ``out`` (N + 1, 3n + 1 + 3P) with the trajectory from ``(q0, qd0)`` under constant ``v``, and
-    ``extremes`` (2, 3n) with the smallest and largest ``q``, ``qd``, ``u`` over the samples. The law is the
-    joint-space PD (gains ``kp``, ``kd``) when ``control`` is ``None``, else the end-effector PD with ``kd`` of the
-    point ``control[2:5]`` in the (turned) frame of joint ``int(control[0])``, stiffness ``control[1]``."""
+    ``extremes`` (2, 3n) with the smallest and largest ``q``, ``qd``, ``u`` over the samples. The law's terms
+    (``ChainLaw``): the joint spring ``kp`` and damping ``kd``, and when ``control`` is not ``None`` the point
+    spring of the point ``control[2:5]`` in the (turned) frame of joint ``int(control[0])``, stiffness
+    ``control[1]``, in place of the joint spring.
+
+    Over 120 lines, as one compiled loop over the samples: its passes (kinematics, per-body inertia, the law,
+    the articulated bodies, the row, the accelerations) share per-body values in locals and arrays, and it is
+    the product's hot loop (a run-time branch in it cost 2.7-7.6 %, measured when the point spring was
+    added)."""
     n = q0.shape[0]
     controlled, point_kp, target = -1, 0.0, np.zeros(3)
     if control is not None:  # f(v), the end-effector law's set point

@@ -47,7 +47,7 @@ import numpy as np
 import pinocchio as pin
 from mujoco import rollout as mj_rollout
 
-from cerg_gym.controllers import ControllerLaw, JointPD
+from cerg_gym.controllers import ControllerLaw, GovernedLaw
 from cerg_gym.errors import ConfigError, InputError, ModelError
 from cerg_gym.prediction.base import (
     CHECK_POSITION_TOL, CHECK_RTOL, CHECK_STATES,
@@ -71,7 +71,8 @@ class RolloutPredictor(RebuiltWhenUnpickled, Predictor):
     Args:
         robot: the governor's model; ``robot.source`` must be the URDF or MJCF file it was built from, and
             its joints must be the file's joints (no locked joints), each a hinge or slide.
-        law: a :class:`JointPD` (the only law with a native MuJoCo form; others raise ``ModelError``).
+        law: a law with a native MuJoCo form (``GovernedLaw.native_gains``: :class:`JointPD`); others raise
+            ``ModelError``.
         dt: integration step [s] > 0.
         steps: number of steps ``N`` >= 1; trajectories have ``N + 1`` samples.
         points: the points whose world positions [m] are recorded.
@@ -93,7 +94,7 @@ class RolloutPredictor(RebuiltWhenUnpickled, Predictor):
         nthread: int | None = None,
     ) -> None:
         super().__init__(robot, law, dt, steps, points)
-        if not isinstance(law, JointPD):
+        if not isinstance(law, GovernedLaw) or law.native_gains(robot) is None:
             raise ModelError(
                 f"RolloutPredictor supports the JointPD law only (its PD + gravity is native to MuJoCo), "
                 f"got {law!r}; use cerg_gym.prediction.ReferencePredictor for it"
@@ -185,7 +186,7 @@ class RolloutPredictor(RebuiltWhenUnpickled, Predictor):
             )
         for body in spec.bodies[1:]:  # every body but the world: together g(q)
             body.gravcomp = 1.0
-        kp, kd = (np.broadcast_to(gain, (n,)) for gain in self.law.gains(robot))
+        kp, kd = self.law.native_gains(robot)
         sensor, obj = mujoco.mjtSensor, mujoco.mjtObj
         for name, armature, stiffness, damping in zip(robot.joint_names, robot.armature, kp, kd):
             joint = joints[name]
