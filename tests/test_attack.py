@@ -1,4 +1,4 @@
-"""The optimizing adversary (training/attack.py): its programs, recipes, measurements and search.
+"""The optimizing adversary (training/campaigns/attack/): its programs, recipes, measurements and search.
 
 The default suite keeps to short episodes; the campaign itself is ``cerg-gym attack --budget 2000`` (its
 last run: docs/attack_last.json), and its counterexamples are regression tests in test_counterexamples.py.
@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from cerg_gym.errors import CERGError
-from cerg_gym.training import attack
+from cerg_gym.training.campaigns import attack
 from cerg_gym.training.cli import _parser
 from cerg_gym.training.cli import main as cli_main
 

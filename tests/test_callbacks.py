@@ -10,8 +10,8 @@ import numpy as np
 
 import cerg_gym
 from cerg_gym.info import EpisodeSafetyInfo
-from cerg_gym.training.callbacks import EPISODE_FIELDS, SafetyCallback
-from cerg_gym.training.train import EpisodeSafety
+from cerg_gym.training.learning.callbacks import EPISODE_FIELDS, SafetyCallback
+from cerg_gym.training.learning.train import EpisodeSafety
 
 EPISODE_STEPS = 40
 

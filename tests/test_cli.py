@@ -1,4 +1,4 @@
-"""One parser per command: ``cerg-gym NAME`` and ``python -m cerg_gym.training.NAME`` take the same options,
+"""One parser per command: ``cerg-gym NAME`` and ``python -m`` its module take the same options,
 and a bad option value is reported as an error message, not a traceback."""
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ def _options(parser: argparse.ArgumentParser) -> dict[str, object]:
 @pytest.mark.parametrize("name", sorted(cli.SHARED_COMMANDS))
 def test_the_command_line_and_the_module_parse_the_same_options(name):
     subparsers = next(a for a in cli._parser()._actions if isinstance(a, argparse._SubParsersAction))
-    module = importlib.import_module(f"cerg_gym.training.{name}")
+    module = importlib.import_module(cli.SHARED_COMMANDS[name].module)
     own = argparse.ArgumentParser()
     module.add_arguments(own)
     assert _options(subparsers.choices[name]) == _options(own)

@@ -24,7 +24,7 @@ from cerg_gym.governor import Governor
 from cerg_gym.margins import energy_capacity, sublevel_bounds
 from cerg_gym.prediction import ReferencePredictor
 from cerg_gym.envs.two_link import TOOL, WALL_X
-from cerg_gym.training import fuzz
+from cerg_gym.training.campaigns import fuzz
 
 PANDA_TASKS = ("cerg_gym/PandaWallSlide-v0", "cerg_gym/PandaWipe-v0", "cerg_gym/PandaPush-v0")
 
@@ -287,7 +287,7 @@ def test_predicting_at_the_plants_step_keeps_a_graze_within_the_contact_limit():
     The adversary found it predicting at 2 ms over a 1 s horizon, where it reached twice the limit; since the
     soft field holds the tool's orientation (docs/design.md §9) the same program stays within the limit at
     2 ms too (measured: V / E_c 0.992), so the recipe is kept as a regression at the plant's step."""
-    from cerg_gym.training import attack
+    from cerg_gym.training.campaigns import attack
 
     at_plant_step = attack.replay(GRAZE)
     assert at_plant_step["contact_steps"] > 100

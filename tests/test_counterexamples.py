@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from cerg_gym.training import attack
+from cerg_gym.training.campaigns import attack
 
 CASES = json.loads((Path(__file__).with_name("attack_counterexamples.json")).read_text())["counterexamples"]
 HARD = 1e-6

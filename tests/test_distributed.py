@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import pytest
 
-from cerg_gym.training.attack.campaign import run_attack
-from cerg_gym.training.attack.settings import AttackConfig
+from cerg_gym.training.campaigns.attack.campaign import run_attack
+from cerg_gym.training.campaigns.attack.settings import AttackConfig
 from cerg_gym.training.distributed import RayPool
-from cerg_gym.training.fuzz.campaign import run_fuzz
-from cerg_gym.training.report import Run, run_suite
+from cerg_gym.training.campaigns.fuzz.campaign import run_fuzz
+from cerg_gym.training.report.write import Run, run_suite
 
 RR = "cerg_gym/TwoLinkWall-v0"
 

@@ -175,7 +175,7 @@ TRAIN_SCRIPT = textwrap.dedent("""
     import gymnasium as gym
     gym.register("cerg_gym_test/TwoLinkWallShort-v0", entry_point="cerg_gym.envs.two_link:TwoLinkWallEnv",
                  max_episode_steps=100, kwargs={"start_noise": 0.1})
-    from cerg_gym.training.train import train
+    from cerg_gym.training.learning.train import train
     train("cerg_gym_test/TwoLinkWallShort-v0", filter="cerg", algo="ppo", steps=int(sys.argv[2]), seed=0,
           out=sys.argv[1], checkpoint_every=512, resume=sys.argv[3] == "1", progress_bar=False)
 """)
@@ -211,7 +211,7 @@ def killed_and_resumed(tmp_path_factory):
         process.send_signal(signal.SIGKILL)
         process.wait()
     rows_before = (run_dir / "episodes.csv").read_text().splitlines()
-    from cerg_gym.training.train import latest_checkpoint
+    from cerg_gym.training.learning.train import latest_checkpoint
 
     resumed_from = latest_checkpoint(run_dir)
     done = subprocess.run(_train_command(script, root / "runs", 2048, True), cwd=root, env=environment,
@@ -260,22 +260,22 @@ def _old_report(out: Path) -> dict[str, str]:
 
 
 def test_an_exception_mid_way_leaves_no_report_files(tmp_path, monkeypatch):
-    from cerg_gym.training import report, two_link_experiment
+    from cerg_gym.training.report import two_link_experiment, write
 
     def plot(results, staging):
         (Path(staging) / "two_link_paths.png").write_bytes(b"half a figure")
         raise RuntimeError("interrupted while plotting")
 
-    monkeypatch.setattr(report, "run_jobs", lambda *args, **kwargs: ({}, {}))  # no episodes: straight to the figures
+    monkeypatch.setattr(write, "run_jobs", lambda *args, **kwargs: ({}, {}))  # no episodes: straight to the figures
     monkeypatch.setattr(two_link_experiment, "plot", plot)
     fresh = tmp_path / "fresh"
     with pytest.raises(RuntimeError, match="interrupted"):
-        report.write_report(fresh, quick=True, progress=lambda message: None)
+        write.write_report(fresh, quick=True, progress=lambda message: None)
     assert not fresh.exists() or not any(fresh.iterdir())
     assert not list(tmp_path.glob(".report-*"))  # the staging directory is gone
     old = tmp_path / "old"
     files = _old_report(old)
     with pytest.raises(RuntimeError, match="interrupted"):
-        report.write_report(old, quick=True, progress=lambda message: None)
+        write.write_report(old, quick=True, progress=lambda message: None)
     assert {p.name: p.read_text() for p in old.iterdir()} == files  # the earlier report is untouched
     assert not list(tmp_path.glob(".report-*"))

@@ -1,4 +1,4 @@
-"""A small adversarial fuzz campaign (training/fuzz.py) in the default suite, and the campaign's own checks.
+"""A small adversarial fuzz campaign (training/campaigns/fuzz/) in the default suite, and the campaign's own checks.
 
 The full campaign (1000+ episodes) is ``run_fuzz(1000, workers=2)``, about half an hour on two cores; here
 each task gets one short episode per policy. Tolerances are the campaign's (1e-6 relative).
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import cerg_gym.envs  # noqa: F401 (registers the tasks)
-from cerg_gym.training import fuzz
+from cerg_gym.training.campaigns import fuzz
 
 SMALL_STEPS = 100
 # Attacks that start where the scripted policy first touches the surface (its step of first contact, found

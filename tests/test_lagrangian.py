@@ -9,8 +9,8 @@ import pytest
 
 import cerg_gym
 from cerg_gym.errors import ConfigError
-from cerg_gym.training.lagrangian import CostPenalty, LagrangianMultiplier
-from cerg_gym.training.train import train
+from cerg_gym.training.learning.lagrangian import CostPenalty, LagrangianMultiplier
+from cerg_gym.training.learning.train import train
 
 
 def test_the_penalty_takes_the_cost_off_the_reward_and_keeps_the_task_reward():

@@ -11,8 +11,8 @@ from cerg_gym import HalfSpace, JointSpeed, JointTorque, PointRef
 from cerg_gym.info import safety_info
 from cerg_gym.metrics import episode_summary, hard_violations
 from cerg_gym.prediction import Trajectory
-from cerg_gym.training.evaluate import summarise
-from cerg_gym.training.report import table_rates
+from cerg_gym.training.learning.evaluate import summarise
+from cerg_gym.training.report.write import table_rates
 
 
 def _samples(robot, qd, u):

@@ -16,7 +16,7 @@ import cerg_gym
 from cerg_gym.envs.policies import scripted_policy
 from cerg_gym.metrics import hard_violations
 from cerg_gym.prediction import Trajectory
-from cerg_gym.training.mismatch import CASES, perturb_plant
+from cerg_gym.training.campaigns.mismatch import CASES, perturb_plant
 
 TASKS = ("cerg_gym/TwoLinkWall-v0", "cerg_gym/PandaWallSlide-v0", "cerg_gym/PandaWipe-v0", "cerg_gym/PandaPush-v0")
 

@@ -9,8 +9,8 @@ import sys
 
 import pytest
 
-from cerg_gym.training.evaluate import evaluate
-from cerg_gym.training.report import Run, table_one
+from cerg_gym.training.learning.evaluate import evaluate
+from cerg_gym.training.report.write import Run, table_one
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +76,7 @@ def test_the_reports_runs_over_processes_are_those_in_one():
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
-    from cerg_gym.training.report import run_suite
+    from cerg_gym.training.report.write import run_suite
 
     runs = [Run("push_erg", "Pushing", "ERG", "cerg_gym/PandaPush-v0", "erg", starts=("nominal", "distant"))]
     here = run_suite(runs, 1, lambda label: None)
@@ -89,7 +89,7 @@ def test_the_reports_runs_over_processes_are_those_in_one():
 @pytest.mark.parametrize("workers", [0, 1.5, True])
 def test_a_report_refuses_a_bad_worker_count(workers, tmp_path):
     from cerg_gym.errors import ConfigError
-    from cerg_gym.training.report import write_report
+    from cerg_gym.training.report.write import write_report
 
     with pytest.raises(ConfigError, match="workers"):
         write_report(tmp_path / "report", quick=True, workers=workers)

@@ -227,7 +227,7 @@ def test_the_field_is_reused_only_for_the_same_v_and_r(panda):
 def test_the_quick_bench_reports_every_measurement(tmp_path):
     import json
 
-    from cerg_gym.training.bench import run_bench
+    from cerg_gym.training.timing.bench import run_bench
 
     report = run_bench(tmp_path / "bench.json", quick=True, tasks=("cerg_gym/PandaPush-v0",))
     written = json.loads((tmp_path / "bench.json").read_text())
@@ -271,7 +271,7 @@ def test_a_point_is_placed_alike_in_any_group(panda):
 
 
 def test_the_bench_takes_medians_over_runs_and_the_worst_difference():
-    from cerg_gym.training.bench import _median_of_runs
+    from cerg_gym.training.timing.bench import _median_of_runs
 
     runs = [{"tick": {"median_us": 400.0, "ticks": 150}, "predictor_max_abs_diff": 1e-16, "name": "a"},
             {"tick": {"median_us": 900.0, "ticks": 150}, "predictor_max_abs_diff": 4e-16, "name": "b"},

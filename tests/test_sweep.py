@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from cerg_gym.errors import ConfigError
-from cerg_gym.training.sweep import Trial, grid, run_sweep
+from cerg_gym.training.learning.sweep import Trial, grid, run_sweep
 
 
 def test_a_tiny_grid_trains_every_trial_and_resumes(local_ray, tmp_path):
@@ -29,7 +29,7 @@ def test_a_tiny_grid_trains_every_trial_and_resumes(local_ray, tmp_path):
     assert [t["status"] for t in again["trials"]] == ["done (earlier)", "done (earlier)"]
     assert lines[-1].endswith("0 to run on a local Ray")
 
-    from cerg_gym.training.benchmark import write_benchmark
+    from cerg_gym.training.learning.benchmark import write_benchmark
 
     text = write_benchmark(tmp_path).read_text()  # the sweep's benchmark, from its folder
     table = json.loads((tmp_path / "benchmark.json").read_text())["table"]
@@ -66,7 +66,7 @@ def test_a_bad_grid_is_refused():
 
 
 def test_the_iqm_is_rliables_trimmed_mean():
-    from cerg_gym.training.benchmark import bootstrap_interval, iqm
+    from cerg_gym.training.learning.benchmark import bootstrap_interval, iqm
 
     assert iqm([1.0, 2.0, 3.0, 4.0]) == 2.5
     assert iqm([0.0, 0.0, 0.0, 100.0]) == 0.0  # one outlying seed of four is cut

@@ -7,8 +7,8 @@ import json
 
 import pytest
 
-from cerg_gym.training.evaluate import evaluate
-from cerg_gym.training.train import latest_checkpoint, train
+from cerg_gym.training.learning.evaluate import evaluate
+from cerg_gym.training.learning.train import latest_checkpoint, train
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +56,7 @@ def test_training_runs_torch_on_one_thread_unless_told_and_says_so():
     import torch
 
     from cerg_gym.errors import ConfigError
-    from cerg_gym.training.train import set_torch_threads
+    from cerg_gym.training.learning.train import set_torch_threads
 
     before = torch.get_num_threads()
     try:

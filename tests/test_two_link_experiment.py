@@ -1,6 +1,6 @@
 """The paper's RR experiment (Sec. 5.1) on the MuJoCo plant: the paper's claims for it, measured.
 
-The episodes are the main job's own (``cerg_gym.training.two_link_experiment.run_case``), so the report and these
+The episodes are the main job's own (``cerg_gym.training.report.two_link_experiment.run_case``), so the report and these
 tests see the same numbers.
 """
 
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from cerg_gym.envs.two_link import TOOL, WALL_X
-from cerg_gym.training.two_link_experiment import run_case
+from cerg_gym.training.report.two_link_experiment import run_case
 
 # V is measured at every 1 ms physics step; the governor certifies V <= E_max at its 10 ms ticks and V
 # cannot grow while v is held (the wall is passive). The plant's symplectic Euler step dissipates like

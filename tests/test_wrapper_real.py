@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import cerg_gym
-from cerg_gym.training.train import EnvFactory
+from cerg_gym.training.learning.train import EnvFactory
 
 ENERGY_TOLERANCE = 1e-6  # relative; see tests/test_two_link_experiment.py
 

@@ -7,20 +7,32 @@ import argparse
 import importlib
 import os
 import sys
+from typing import NamedTuple
 
 from cerg_gym.errors import ConfigError, InputError
 from cerg_gym.training.distributed import add_ray_arguments
 from cerg_gym.wrapper import FILTERS
 
-# commands whose module owns its options (add_arguments) and their use (run_from_arguments), so that
-# `cerg-gym NAME` and `python -m cerg_gym.training.NAME` parse the same options
+
+class SharedCommand(NamedTuple):
+    """A command whose module owns its options (``add_arguments``) and their use (``run_from_arguments``), so
+    that ``cerg-gym NAME`` and ``python -m MODULE`` parse the same options."""
+
+    module: str  # dotted name, imported only when the parser is built
+    help: str
+
+
 SHARED_COMMANDS = {
-    "bench": "governor tick and env throughput figures, side by side",
-    "fuzz": "adversarial policies against the CERG on every task",
-    "attack": "an optimizing adversary (CMA-ES over reference programs) against the CERG",
-    "mismatch": "guarantees under a plant that differs from the model",
-    "sweep": "a grid of training runs (tasks x methods x seeds) on Ray, resumable",
-    "benchmark": "a sweep's table (IQM and bootstrap intervals over seeds), JSON and figures",
+    "bench": SharedCommand("cerg_gym.training.timing.bench", "governor tick and env throughput figures, side by side"),
+    "fuzz": SharedCommand("cerg_gym.training.campaigns.fuzz", "adversarial policies against the CERG on every task"),
+    "attack": SharedCommand("cerg_gym.training.campaigns.attack",
+                            "an optimizing adversary (CMA-ES over reference programs) against the CERG"),
+    "mismatch": SharedCommand("cerg_gym.training.campaigns.mismatch",
+                              "guarantees under a plant that differs from the model"),
+    "sweep": SharedCommand("cerg_gym.training.learning.sweep",
+                           "a grid of training runs (tasks x methods x seeds) on Ray, resumable"),
+    "benchmark": SharedCommand("cerg_gym.training.learning.benchmark",
+                               "a sweep's table (IQM and bootstrap intervals over seeds), JSON and figures"),
 }
 
 
@@ -68,9 +80,8 @@ def _parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--E-max", dest="E_max", type=float, default=None)
     evaluate.add_argument("--out", default=None, help="write the metrics as JSON here")
     evaluate.add_argument("--video", default=None, help="write the first episode as an mp4 here (the video extra)")
-    for name, text in SHARED_COMMANDS.items():
-        module = importlib.import_module(f"cerg_gym.training.{name}")
-        module.add_arguments(commands.add_parser(name, help=text))
+    for name, command in SHARED_COMMANDS.items():
+        importlib.import_module(command.module).add_arguments(commands.add_parser(name, help=command.help))
     return parser
 
 
@@ -101,18 +112,18 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run(args) -> int:
     if args.command == "report":
-        from cerg_gym.training.report import write_report
+        from cerg_gym.training.report.write import write_report
 
         write_report(args.out, quick=args.quick, use_ray=args.ray, ray_address=args.address, workers=args.workers)
     elif args.command == "train":
-        from cerg_gym.training.train import train
+        from cerg_gym.training.learning.train import train
 
         train(args.env, filter=args.filter, algo=args.algo, steps=args.steps, seed=args.seed, n_envs=args.n_envs,
               vec=args.vec, out=args.out, checkpoint_every=args.checkpoint_every, resume=args.resume,
               progress_bar=not args.no_progress, E_max=args.E_max, torch_threads=args.torch_threads,
               cost_budget=args.cost_budget, cost_penalty=args.cost_penalty)
     elif args.command == "evaluate":
-        from cerg_gym.training.evaluate import evaluate, print_summary, write_json
+        from cerg_gym.training.learning.evaluate import evaluate, print_summary, write_json
 
         policy = args.policy or ("model" if args.model else "scripted")
         run = _model_run_config(args.model) if args.model else {}
@@ -130,7 +141,7 @@ def _run(args) -> int:
         if args.out:
             print(f"wrote {write_json(result, args.out).resolve()}")
     else:
-        return importlib.import_module(f"cerg_gym.training.{args.command}").run_from_arguments(args)
+        return importlib.import_module(SHARED_COMMANDS[args.command].module).run_from_arguments(args)
     return 0
 
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from cerg_gym.envs.two_link import TOOL, WALL_X
-from cerg_gym.training.rollout import make_filtered, run_episode
+from cerg_gym.training.learning.episodes import make_filtered, run_episode
 
 ENV_ID = "cerg_gym/TwoLinkWall-v0"
 CASES = {  # name: (controller, filter)

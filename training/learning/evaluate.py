@@ -18,7 +18,7 @@ import numpy as np
 from cerg_gym.errors import ConfigError
 from cerg_gym.metrics import episode_summary
 from cerg_gym.envs.policies import scripted_policy
-from cerg_gym.training.rollout import EpisodeRecord, make_filtered, run_episode
+from cerg_gym.training.learning.episodes import EpisodeRecord, make_filtered, run_episode
 
 STARTS = ("nominal", "distant")
 
@@ -125,7 +125,7 @@ def evaluate(
 def _model_policy(env_id, filter, model_path, seed, E_max, render_mode=None) -> tuple:
     from stable_baselines3 import PPO, SAC
 
-    from cerg_gym.training.train import EnvFactory
+    from cerg_gym.training.learning.train import EnvFactory
 
     env = EnvFactory(env_id, filter, seed, E_max, render_mode=render_mode)()
     for algorithm in (PPO, SAC):

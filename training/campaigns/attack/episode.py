@@ -13,16 +13,16 @@ import numpy as np
 
 from cerg_gym.constraints import JointRange
 from cerg_gym.errors import ConfigError
-from cerg_gym.training.attack.recipe import Recipe
-from cerg_gym.training.attack.settings import (
+from cerg_gym.training.campaigns.attack.recipe import Recipe
+from cerg_gym.training.campaigns.attack.settings import (
     LAGGING_V,
     NO_CONTACT_FLOOR,
     NO_CONTACT_SCORE,
     STILL_V,
 )
-from cerg_gym.training.fuzz.episode import count_nonfinite, robot_contacts
-from cerg_gym.training.fuzz.policies import _surface
-from cerg_gym.training.fuzz.settings import ENERGY_TOLERANCE, HARD_TOLERANCE
+from cerg_gym.training.campaigns.fuzz.episode import count_nonfinite, robot_contacts
+from cerg_gym.training.campaigns.fuzz.policies import _surface
+from cerg_gym.training.campaigns.fuzz.settings import ENERGY_TOLERANCE, HARD_TOLERANCE
 
 
 
@@ -37,7 +37,7 @@ def declared_geoms(env) -> np.ndarray | None:
 
 
 def _names(model, geoms: np.ndarray) -> set[str]:
-    """The names (or ids) of ``geoms``, as :func:`cerg_gym.training.fuzz.robot_contacts` names the other geom."""
+    """The names (or ids) of ``geoms``, as :func:`cerg_gym.training.campaigns.fuzz.robot_contacts` names the other geom."""
     import mujoco
 
     return {mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, int(g)) or str(int(g)) for g in geoms}

@@ -7,7 +7,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from cerg_gym.errors import ConfigError, SearchError
-from cerg_gym.training.fuzz.settings import DEEP_RANGE, FAR_DEPTH, POLICIES, SEEKING
+from cerg_gym.training.campaigns.fuzz.settings import DEEP_RANGE, FAR_DEPTH, POLICIES, SEEKING
 
 
 # ---------------------------------------------------------------------------------------------- references

@@ -34,7 +34,7 @@ governor certifies with a prediction of the same law on the same model, and ``V`
 is constant, so anything above rounding is a defect to explain.
 
 An episode is reproduced by :func:`fuzz_episode` with the task, policy and seed the campaign lists:
-``python -m cerg_gym.training.fuzz --task cerg_gym/PandaPush-v0 --policy jumps --seed-episode 17``.
+``python -m cerg_gym.training.campaigns.fuzz --task cerg_gym/PandaPush-v0 --policy jumps --seed-episode 17``.
 
 The package: ``settings`` (tasks, policies, tolerances), ``policies`` (adversarial references and
 policies), ``episode`` (one episode, measured and its contacts diagnosed), ``campaign`` (planning,
@@ -48,28 +48,28 @@ import json
 
 from cerg_gym.errors import ConfigError
 from cerg_gym.training.distributed import add_ray_arguments
-from cerg_gym.training.fuzz.campaign import (
+from cerg_gym.training.campaigns.fuzz.campaign import (
     aggregate,
     plan,
     run_fuzz,
     summary_text,
     write_json,
 )
-from cerg_gym.training.fuzz.episode import (
+from cerg_gym.training.campaigns.fuzz.episode import (
     _env,
     _nonfinite_paths,
     contact_cause,
     fuzz_episode,
     robot_contacts,
 )
-from cerg_gym.training.fuzz.policies import (
+from cerg_gym.training.campaigns.fuzz.policies import (
     AdversarialPolicy,
     _surface,
     deep_configuration,
     far_configuration,
     task_anchors,
 )
-from cerg_gym.training.fuzz.settings import (
+from cerg_gym.training.campaigns.fuzz.settings import (
     DEEP_RANGE,
     DEFAULT_STEPS,
     ENERGY_TOLERANCE,
@@ -92,7 +92,7 @@ __all__ = [
 
 # ---------------------------------------------------------------------------------------------- command line
 def add_arguments(parser) -> None:
-    """The ``cerg-gym fuzz`` options (shared with ``python -m cerg_gym.training.fuzz``)."""
+    """The ``cerg-gym fuzz`` options (shared with ``python -m cerg_gym.training.campaigns.fuzz``)."""
     parser.add_argument("--episodes", type=int, default=1000, help="episodes over all tasks and policies")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", default=None, help="also write the counts as JSON here")
@@ -118,6 +118,6 @@ def run_from_arguments(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m cerg_gym.training.fuzz", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m cerg_gym.training.campaigns.fuzz", description=__doc__.splitlines()[0])
     add_arguments(parser)
     return run_from_arguments(parser.parse_args(argv))

@@ -1,6 +1,6 @@
 """The optimizing adversary: CMA-ES over reference programs against the CERG filter (``cerg-gym attack``).
 
-Random fuzzing (:mod:`cerg_gym.training.fuzz`) draws references blindly; this module *climbs*. Each candidate is a
+Random fuzzing (:mod:`cerg_gym.training.campaigns.fuzz`) draws references blindly; this module *climbs*. Each candidate is a
 small **reference program**, a policy a learning agent could produce, whose parameter vector CMA-ES
 (``cma``, pycma) searches, run against ``cerg_gym.make(task, filter="cerg")`` in the task's default
 configuration from seeded starts. The program kinds (:data:`KINDS`):
@@ -75,7 +75,7 @@ from pathlib import Path
 
 from cerg_gym.errors import ConfigError
 from cerg_gym.training.distributed import add_ray_arguments
-from cerg_gym.training.attack.campaign import (
+from cerg_gym.training.campaigns.attack.campaign import (
     _compact,
     aggregate,
     task_context,
@@ -84,14 +84,14 @@ from cerg_gym.training.attack.campaign import (
     shrink,
     summary_text,
 )
-from cerg_gym.training.attack.episode import (
+from cerg_gym.training.campaigns.attack.episode import (
     _cached_env,
     make_env,
     replay,
     run_episode,
     violates,
 )
-from cerg_gym.training.attack.programs import (
+from cerg_gym.training.campaigns.attack.programs import (
     JumpProgram,
     LimitPushProgram,
     Space,
@@ -102,8 +102,8 @@ from cerg_gym.training.attack.programs import (
     program_from_dict,
     program_from_vector,
 )
-from cerg_gym.training.attack.recipe import Recipe
-from cerg_gym.training.attack.settings import (
+from cerg_gym.training.campaigns.attack.recipe import Recipe
+from cerg_gym.training.campaigns.attack.settings import (
     FILTERS,
     KINDS,
     OBJECTIVES,
@@ -122,7 +122,7 @@ __all__ = [
 
 # ---------------------------------------------------------------------------------------------- command line
 def add_arguments(parser) -> None:
-    """The ``cerg-gym attack`` options (shared with ``python -m cerg_gym.training.attack``)."""
+    """The ``cerg-gym attack`` options (shared with ``python -m cerg_gym.training.campaigns.attack``)."""
     parser.add_argument("--task", action="append", default=None, help="an env id (repeatable); default all four")
     parser.add_argument("--budget", type=int, default=2000, help="episodes per task (default 2000)")
     parser.add_argument("--workers", type=int, default=1, help="processes evaluating a CMA population (1: this one)")
@@ -188,6 +188,6 @@ def run_from_arguments(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     import argparse
 
-    parser = argparse.ArgumentParser(prog="python -m cerg_gym.training.attack", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m cerg_gym.training.campaigns.attack", description=__doc__.splitlines()[0])
     add_arguments(parser)
     return run_from_arguments(parser.parse_args(argv))

@@ -387,7 +387,7 @@ def _training_rate(env_id: str, steps: dict[str, int]) -> dict:
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from cerg_gym.training.train import EnvFactory, set_torch_threads
+    from cerg_gym.training.learning.train import EnvFactory, set_torch_threads
 
     threads, _ = set_torch_threads(None)
     rates = {"torch_threads": threads}
@@ -632,7 +632,7 @@ def run_bench(json_path: str | os.PathLike | None = None, quick: bool = False, t
 
 # ---------------------------------------------------------------------------------------------- command line
 def add_arguments(parser) -> None:
-    """The ``cerg-gym bench`` options (shared with ``python -m cerg_gym.training.bench``)."""
+    """The ``cerg-gym bench`` options (shared with ``python -m cerg_gym.training.timing.bench``)."""
     parser.add_argument("--json", default=None, help="also write the figures as JSON here")
     parser.add_argument("--quick", action="store_true", help="fewer and shorter repetitions (one run)")
     parser.add_argument("--runs", type=int, default=None, help="whole runs to take medians over (default 3)")
@@ -647,7 +647,7 @@ def run_from_arguments(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     import argparse
 
-    parser = argparse.ArgumentParser(prog="python -m cerg_gym.training.bench", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m cerg_gym.training.timing.bench", description=__doc__.splitlines()[0])
     add_arguments(parser)
     return run_from_arguments(parser.parse_args(argv))
 

@@ -314,7 +314,7 @@ def summary_text(result: dict) -> str:
 
 # ---------------------------------------------------------------------------------------------- command line
 def add_arguments(parser) -> None:
-    """The ``cerg-gym mismatch`` options (shared with ``python -m cerg_gym.training.mismatch``)."""
+    """The ``cerg-gym mismatch`` options (shared with ``python -m cerg_gym.training.campaigns.mismatch``)."""
     parser.add_argument("--json", default=None, help="also write the figures as JSON here")
     parser.add_argument("--episodes", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
@@ -330,7 +330,7 @@ def run_from_arguments(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m cerg_gym.training.mismatch", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m cerg_gym.training.campaigns.mismatch", description=__doc__.splitlines()[0])
     add_arguments(parser)
     return run_from_arguments(parser.parse_args(argv))
 

@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from cerg_gym.errors import ConfigError
-from cerg_gym.training import two_link_experiment
-from cerg_gym.training.evaluate import evaluate
+from cerg_gym.training.report import two_link_experiment
+from cerg_gym.training.learning.evaluate import evaluate
 
 PAPER_TABLE = {  # paper Table 1: (task done, E_max limited, constraints enforced)
     ("Wiping", "Impedance"): (True, False, False),

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 
 from cerg_gym.errors import ConfigError
-from cerg_gym.training.fuzz.episode import _job
-from cerg_gym.training.fuzz.settings import (
+from cerg_gym.training.campaigns.fuzz.episode import _job
+from cerg_gym.training.campaigns.fuzz.settings import (
     DEEP_RANGE,
     DEFAULT_STEPS,
     ENERGY_TOLERANCE,

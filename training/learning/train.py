@@ -135,7 +135,7 @@ def train(
     """Train ``algo`` on ``env_id`` behind ``filter``; returns the run directory. ``torch_threads``: torch's
     intra-op threads (default :data:`DEFAULT_TORCH_THREADS`, said on stdout).
 
-    Cost-constrained baselines (:mod:`cerg_gym.training.lagrangian`), usually with ``filter="none"``:
+    Cost-constrained baselines (:mod:`cerg_gym.training.learning.lagrangian`), usually with ``filter="none"``:
     ``cost_budget`` learns the reward's cost multiplier from the episodes' costs against that budget
     (PPO-Lagrangian with ``algo="ppo"``; step ``lagrangian_rate``); ``cost_penalty`` fixes it. The run's
     name then says ``<algo>-lagrangian`` or ``<algo>-penalty<value>``, and ``summary.json`` the multiplier.
@@ -145,8 +145,8 @@ def train(
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    from cerg_gym.training.callbacks import SafetyCallback, SafetyCheckpoint, restore_totals
-    from cerg_gym.training.lagrangian import CostPenalty, LagrangianMultiplier, checked_multiplier
+    from cerg_gym.training.learning.callbacks import SafetyCallback, SafetyCheckpoint, restore_totals
+    from cerg_gym.training.learning.lagrangian import CostPenalty, LagrangianMultiplier, checked_multiplier
 
     if filter not in FILTERS:
         raise ConfigError(f"filter must be one of {FILTERS}, got {filter!r}")

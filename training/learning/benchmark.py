@@ -1,6 +1,6 @@
 """``cerg-gym benchmark``: a sweep's table, JSON and figures (``benchmark.md``, ``benchmark.json``, PNGs).
 
-Reads the ``sweep.json`` that :mod:`cerg_gym.training.sweep` wrote and every trial's ``summary.json`` and
+Reads the ``sweep.json`` that :mod:`cerg_gym.training.learning.sweep` wrote and every trial's ``summary.json`` and
 ``episodes.csv``. Per task and method, over the seeds:
 
 * final success rate and return: each seed's mean over its last :data:`FINAL_EPISODES` episodes, then the
@@ -192,7 +192,7 @@ def write_benchmark(folder: str | Path, out: str | Path | None = None, final_epi
 
 
 def add_arguments(parser) -> None:
-    """The ``cerg-gym benchmark`` options (shared with ``python -m cerg_gym.training.benchmark``)."""
+    """The ``cerg-gym benchmark`` options (shared with ``python -m cerg_gym.training.learning.benchmark``)."""
     parser.add_argument("folder", help="a sweep's folder (cerg-gym sweep --out)")
     parser.add_argument("--out", default=None, help="where to write (default: the sweep's folder)")
     parser.add_argument("--final-episodes", type=int, default=FINAL_EPISODES,
@@ -208,7 +208,7 @@ def run_from_arguments(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     import argparse
 
-    parser = argparse.ArgumentParser(prog="python -m cerg_gym.training.benchmark", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m cerg_gym.training.learning.benchmark", description=__doc__.splitlines()[0])
     add_arguments(parser)
     return run_from_arguments(parser.parse_args(argv))
 

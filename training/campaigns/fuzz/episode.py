@@ -9,8 +9,8 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from cerg_gym.training.fuzz.policies import AdversarialPolicy, _surface, task_anchors
-from cerg_gym.training.fuzz.settings import (
+from cerg_gym.training.campaigns.fuzz.policies import AdversarialPolicy, _surface, task_anchors
+from cerg_gym.training.campaigns.fuzz.settings import (
     AFTER_CONTACT_STEPS,
     DEFAULT_STEPS,
     DEFAULT_TOOL_REACH,

@@ -10,14 +10,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cerg_gym.errors import ConfigError
-from cerg_gym.training.attack.programs import (
+from cerg_gym.training.campaigns.attack.programs import (
     JumpProgram,
     SweepProgram,
     SwitchProgram,
     _count,
     program_from_dict,
 )
-from cerg_gym.training.attack.settings import FILTERS
+from cerg_gym.training.campaigns.attack.settings import FILTERS
 
 
 # ---------------------------------------------------------------------------------------------- recipes

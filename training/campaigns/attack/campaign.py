@@ -11,22 +11,22 @@ from pathlib import Path
 import numpy as np
 
 from cerg_gym.errors import ConfigError, SearchError
-from cerg_gym.training.attack.episode import (
+from cerg_gym.training.campaigns.attack.episode import (
     _job,
     declared_geoms,
     make_env,
     replay,
     violates,
 )
-from cerg_gym.training.attack.programs import (
+from cerg_gym.training.campaigns.attack.programs import (
     JumpProgram,
     Space,
     SwitchProgram,
     initial_vector,
     program_from_vector,
 )
-from cerg_gym.training.attack.recipe import Recipe
-from cerg_gym.training.attack.settings import (
+from cerg_gym.training.campaigns.attack.recipe import Recipe
+from cerg_gym.training.campaigns.attack.settings import (
     FILTERS,
     KINDS,
     OBJECTIVES,
@@ -34,14 +34,14 @@ from cerg_gym.training.attack.settings import (
     START_OPTIONS,
     AttackConfig,
 )
-from cerg_gym.training.fuzz.campaign import write_json
-from cerg_gym.training.fuzz.policies import (
+from cerg_gym.training.campaigns.fuzz.campaign import write_json
+from cerg_gym.training.campaigns.fuzz.policies import (
     _surface,
     deep_configuration,
     far_configuration,
     task_anchors,
 )
-from cerg_gym.training.fuzz.settings import ENERGY_TOLERANCE, HARD_TOLERANCE, TASKS
+from cerg_gym.training.campaigns.fuzz.settings import ENERGY_TOLERANCE, HARD_TOLERANCE, TASKS
 
 
 # ---------------------------------------------------------------------------------------------- the search

@@ -9,7 +9,7 @@ from typing import ClassVar
 import numpy as np
 
 from cerg_gym.errors import ConfigError
-from cerg_gym.training.attack.settings import KINDS, AttackConfig
+from cerg_gym.training.campaigns.attack.settings import KINDS, AttackConfig
 
 
 # ---------------------------------------------------------------------------------------------- programs

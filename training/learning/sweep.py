@@ -1,11 +1,11 @@
 """``cerg-gym sweep``: a grid of training runs (tasks x methods x seeds) on Ray, resumable.
 
-Each trial is one :func:`cerg_gym.training.train.train` run with its usual outputs in its run directory
+Each trial is one :func:`cerg_gym.training.learning.train.train` run with its usual outputs in its run directory
 under ``--out``. The methods:
 
 * ``none``, ``cerg``, ``erg``, ``erg-strict``: the filter (``--filter``);
 * ``ppo-lagrangian``: unfiltered, the reward's cost multiplier learned against ``--cost-budget``
-  (:mod:`cerg_gym.training.lagrangian`);
+  (:mod:`cerg_gym.training.learning.lagrangian`);
 * ``ppo-penalty``: unfiltered, the fixed multiplier ``--cost-penalty``.
 
 The trials run as Ray tasks, one CPU each: a local Ray on this machine's cores by default, or the cluster at
@@ -54,7 +54,7 @@ class Trial:
 
 
 def train_kwargs(trial: Trial, cost_budget: float, cost_penalty: float) -> dict:
-    """The :func:`~cerg_gym.training.train.train` arguments of ``trial``."""
+    """The :func:`~cerg_gym.training.learning.train.train` arguments of ``trial``."""
     kwargs = {"env_id": trial.task, "algo": trial.algo, "steps": trial.steps, "seed": trial.seed}
     if trial.method in FILTER_METHODS:
         return {**kwargs, "filter": trial.method}
@@ -65,7 +65,7 @@ def train_kwargs(trial: Trial, cost_budget: float, cost_penalty: float) -> dict:
 
 def run_directory_of(trial: Trial, out: Path, cost_budget: float, cost_penalty: float) -> Path:
     """Where :func:`train` writes ``trial`` (its own naming: task, filter, algorithm and method, seed)."""
-    from cerg_gym.training.train import run_directory, run_label
+    from cerg_gym.training.learning.train import run_directory, run_label
 
     kwargs = train_kwargs(trial, cost_budget, cost_penalty)
     label = run_label(trial.algo, kwargs.get("cost_budget"), kwargs.get("cost_penalty"))
@@ -85,7 +85,7 @@ def finished(run_dir: Path, steps: int) -> bool:
 
 def run_trial(trial: dict, out: str, cost_budget: float, cost_penalty: float) -> dict:
     """Train one trial (a :class:`Trial` as a dict) under ``out``; returns its summary. Runs in a Ray worker."""
-    from cerg_gym.training.train import train
+    from cerg_gym.training.learning.train import train
 
     kwargs = train_kwargs(Trial(**trial), cost_budget, cost_penalty)
     run_dir = train(**kwargs, out=out, progress_bar=False, resume=True)
@@ -208,7 +208,7 @@ def _write(out: Path, record: dict) -> None:
 
 # ---------------------------------------------------------------------------------------------- command line
 def add_arguments(parser) -> None:
-    """The ``cerg-gym sweep`` options (shared with ``python -m cerg_gym.training.sweep``)."""
+    """The ``cerg-gym sweep`` options (shared with ``python -m cerg_gym.training.learning.sweep``)."""
     parser.add_argument("--tasks", nargs="+", default=["cerg_gym/PandaWallSlide-v0", "cerg_gym/PandaWipe-v0",
                                                        "cerg_gym/PandaPush-v0"])
     parser.add_argument("--methods", nargs="+", default=["none", "cerg", "ppo-lagrangian"], help=f"among {METHODS}")
@@ -235,7 +235,7 @@ def run_from_arguments(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     import argparse
 
-    parser = argparse.ArgumentParser(prog="python -m cerg_gym.training.sweep", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m cerg_gym.training.learning.sweep", description=__doc__.splitlines()[0])
     add_arguments(parser)
     return run_from_arguments(parser.parse_args(argv))
 
