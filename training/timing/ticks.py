@@ -1,0 +1,121 @@
+"""Governor ticks, timed: a scripted episode recorded, its ticks replayed through each predictor from the
+recorded governor state, a yardstick of the machine's speed, a fast tick's profile and the predictors'
+agreement (the ``tick_*``, ``machine_speed_*``, ``tick_fast_profile`` and ``predictor_*`` figures of
+:mod:`cerg_gym.training.timing.bench`)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+
+# ---------------------------------------------------------------------------------------------- recording
+def record_episode(env_id: str, steps: int, seed: int = 0):
+    """Run the task's scripted policy through the CERG wrapper; return the env, per-tick records
+    ``(q, qd, r, v, last evaluation)`` and the actions."""
+    import cerg_gym
+    from cerg_gym.envs.policies import scripted_policy
+
+    env = cerg_gym.make(env_id, filter="cerg", observe_reference=False, normalize_actions=False)
+    base = env.unwrapped
+    policy = scripted_policy(env)
+    obs, _ = env.reset(seed=seed)
+    governor = env.governor
+    records, actions = [], []
+    for _ in range(steps):
+        action = np.asarray(policy(obs), dtype=float)
+        q, qd = base.measured_state()
+        records.append((q, qd, action, governor.v, governor._last))
+        actions.append(action)
+        obs, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            obs, _ = env.reset()
+    return env, records, actions
+
+
+# ---------------------------------------------------------------------------------------------- replaying
+def _tick_pass(governor, records) -> tuple[list[float], list[float]]:
+    """One replay of ``records`` through ``governor``, each tick from its recorded state: wall and
+    thread-CPU seconds per tick."""
+    wall, thread = [], []
+    for q, qd, r, v, last in records:
+        governor._v, governor._last = v, last  # the recorded state: every predictor sees the same tick
+        governor._field_cache = None
+        w0, c0 = time.perf_counter(), time.thread_time()
+        governor.step(q, qd, r)
+        thread.append(time.thread_time() - c0)
+        wall.append(time.perf_counter() - w0)
+    return wall, thread
+
+
+def time_ticks(runs: dict) -> dict:
+    """``runs``: name -> (governor, records, repeats). The passes alternate between the governors
+    (repeat 1 of each, then repeat 2, ...), so that a change in the machine's load weighs on every
+    governor's figures alike; each figure is the median over that governor's passes."""
+    passes: dict[str, list] = {name: [] for name in runs}
+    for repeat in range(max(repeats for _, _, repeats in runs.values())):
+        for name, (governor, records, repeats) in runs.items():
+            if repeat < repeats:
+                passes[name].append(_tick_pass(governor, records))
+    figures = {}
+    for name, (governor, records, repeats) in runs.items():
+        walls, threads = [wall for wall, _ in passes[name]], [thread for _, thread in passes[name]]
+        figures[name] = {
+            "median_us": round(float(np.median([np.median(w) for w in walls])) * 1e6, 1),
+            "p95_us": round(float(np.median([np.percentile(w, 95) for w in walls])) * 1e6, 1),
+            "cpu_median_us": round(float(np.median([np.median(t) for t in threads])) * 1e6, 1),
+            "cpu_p95_us": round(float(np.median([np.percentile(t, 95) for t in threads])) * 1e6, 1),
+            "ticks": len(records),
+            "repeats": repeats,
+        }
+    return figures
+
+
+def prediction_time(predictor, q, qd, v, calls: int = 50) -> float:
+    """Median µs of one fixed prediction: a yardstick of the machine's speed at that moment (here it
+    changes from minute to minute, by up to 2x, with the load of other tenants on the host)."""
+    seconds = []
+    for _ in range(calls):
+        began = time.perf_counter()
+        predictor.predict(q, qd, v)
+        seconds.append(time.perf_counter() - began)
+    return round(float(np.median(seconds)) * 1e6, 1)
+
+
+def tick_profile(governor, records, repeats: int) -> dict:
+    """Where a fast tick's time goes, median µs over the recorded ticks: ``begin`` (input checks and the
+    navigation field), ``predict`` (the kernel call and its trajectory), ``margins``
+    (``evaluate_trajectory``: energy, fused margins) and ``finish``, on each tick's first candidate (its
+    held ``v`` when ``v`` does not move)."""
+    parts: dict[str, list[float]] = {"begin": [], "predict": [], "margins": [], "finish": []}
+    for _ in range(repeats):
+        for q, qd, r, v, last in records:
+            governor._v, governor._last = v, last
+            governor._field_cache = None
+            t0 = time.perf_counter()
+            tick = governor.begin_tick(q, qd, r)
+            candidate = tick.candidates[0] if tick.candidates else tick.v_old
+            t1 = time.perf_counter()
+            trajectory = governor.predictor.predict(tick.q, tick.qd, candidate)
+            t2 = time.perf_counter()
+            evaluation = governor.evaluate_trajectory(tick.q, tick.qd, candidate, trajectory)
+            t3 = time.perf_counter()
+            governor.finish_tick(tick, candidate if tick.candidates and evaluation.delta >= 0.0 else None, evaluation)
+            t4 = time.perf_counter()
+            for name, seconds in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
+                parts[name].append(seconds)
+    return {f"{name}_us": round(float(np.median(values)) * 1e6, 1) for name, values in parts.items()}
+
+
+def predictor_difference(governor_fast, governor_reference, records) -> dict:
+    worst = {"q_rad": 0.0, "qd_rad_s": 0.0, "u_Nm": 0.0, "points_m": 0.0}
+    for q, qd, r, v, _ in records:
+        fast = governor_fast.predictor.predict(q, qd, v)
+        reference = governor_reference.predictor.predict(q, qd, v)
+        worst["q_rad"] = max(worst["q_rad"], float(np.max(np.abs(fast.q - reference.q))))
+        worst["qd_rad_s"] = max(worst["qd_rad_s"], float(np.max(np.abs(fast.qd - reference.qd))))
+        worst["u_Nm"] = max(worst["u_Nm"], float(np.max(np.abs(fast.u - reference.u))))
+        for point in reference.points:
+            worst["points_m"] = max(worst["points_m"], float(np.max(np.abs(fast.points[point] - reference.points[point]))))
+    return worst
