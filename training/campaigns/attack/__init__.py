@@ -63,8 +63,9 @@ noisy state while the plant's controller and ``info["safety"]`` keep the truth.
 
 The package: ``settings`` (objectives, kinds, :class:`AttackConfig`), ``programs`` (reference programs
 and the parameter vectors searched), ``recipe`` (one episode as data), ``episode`` (running and
-measuring one), ``campaign`` (the CMA-ES search, the campaign, its report, shrinking); this module holds the
-command line.
+measuring one), ``search`` (a task's context and the CMA-ES runs over one objective and kind), ``campaign``
+(the searches over the tasks, aggregates and the report), ``shrink`` (a found recipe made small); this module
+holds the command line.
 """
 
 from __future__ import annotations
@@ -78,10 +79,7 @@ from cerg_gym.training.distributed import add_ray_arguments
 from cerg_gym.training.campaigns.attack.campaign import (
     _compact,
     aggregate,
-    task_context,
     run_attack,
-    search,
-    shrink,
     summary_text,
 )
 from cerg_gym.training.campaigns.attack.episode import (
@@ -103,6 +101,7 @@ from cerg_gym.training.campaigns.attack.programs import (
     program_from_vector,
 )
 from cerg_gym.training.campaigns.attack.recipe import Recipe
+from cerg_gym.training.campaigns.attack.search import search, task_context
 from cerg_gym.training.campaigns.attack.settings import (
     FILTERS,
     KINDS,
@@ -110,6 +109,7 @@ from cerg_gym.training.campaigns.attack.settings import (
     START_OPTIONS,
     AttackConfig,
 )
+from cerg_gym.training.campaigns.attack.shrink import shrink
 
 
 __all__ = [

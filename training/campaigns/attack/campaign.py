@@ -1,4 +1,5 @@
-"""The search: CMA-ES over each objective and program kind, the campaign, its report and shrinking."""
+"""The campaign: a budget of episodes per task split over its (objective, kind) searches, their aggregates,
+the worst and the violating recipes, and its report."""
 
 from __future__ import annotations
 
@@ -10,135 +11,12 @@ from pathlib import Path
 
 import numpy as np
 
-from cerg_gym.errors import ConfigError, SearchError
-from cerg_gym.training.campaigns.attack.episode import (
-    _job,
-    declared_geoms,
-    make_env,
-    replay,
-    violates,
-)
-from cerg_gym.training.campaigns.attack.programs import (
-    JumpProgram,
-    Space,
-    SwitchProgram,
-    initial_vector,
-    program_from_vector,
-)
-from cerg_gym.training.campaigns.attack.recipe import Recipe
-from cerg_gym.training.campaigns.attack.settings import (
-    FILTERS,
-    KINDS,
-    OBJECTIVES,
-    PARAMETER_BOX,
-    START_OPTIONS,
-    AttackConfig,
-)
+from cerg_gym.errors import ConfigError
+from cerg_gym.training.campaigns.attack.episode import violates
+from cerg_gym.training.campaigns.attack.search import search, task_context
+from cerg_gym.training.campaigns.attack.settings import FILTERS, KINDS, OBJECTIVES, AttackConfig
 from cerg_gym.training.campaigns.fuzz.campaign import write_json
-from cerg_gym.training.campaigns.fuzz.policies import (
-    _surface,
-    deep_configuration,
-    far_configuration,
-    task_anchors,
-)
 from cerg_gym.training.campaigns.fuzz.settings import ENERGY_TOLERANCE, HARD_TOLERANCE, TASKS
-
-
-# ---------------------------------------------------------------------------------------------- the search
-def task_context(task: str, config: AttackConfig, rng: np.random.Generator, filter: str = "cerg",
-                 env_kwargs: Mapping | None = None, governor: Mapping | None = None) -> dict:
-    """What the search needs of a task: the joint range, the starts, the objectives it can score, and the
-    anchors [rad] (k, n): the scripted policy's references, the measured start of each start option,
-    ``deep_anchors`` configurations behind the soft surface and ``far_anchors`` far in front of it."""
-    env = make_env(task, filter, env_kwargs, governor)
-    robot = env.unwrapped.safety_spec.robot
-    surface = _surface(env)
-    anchors = []
-    for start in START_OPTIONS.get(task, (None,)):
-        observation, _ = env.reset(seed=0, options=None if start is None else {"start": start})
-        anchors.append(env.unwrapped.measured_state()[0])
-        if start == START_OPTIONS.get(task, (None,))[0]:
-            anchors.extend(task_anchors(env, observation))
-    for count, draw in ((config.deep_anchors, lambda: deep_configuration(rng, robot, surface, np.array(anchors))),
-                        (config.far_anchors, lambda: far_configuration(rng, robot, surface))):
-        for _ in range(count):
-            try:
-                anchors.append(draw())
-            except SearchError:
-                pass  # a task where none is found in the tries keeps the others
-    objectives = [o for o in OBJECTIVES if (o != "undeclared" or declared_geoms(env) is not None)
-                  and (o != "certificate" or filter == "cerg")]
-    env.close()
-    return {"lower": robot.q_lower.copy(), "upper": robot.q_upper.copy(), "starts": START_OPTIONS.get(task, (None,)),
-            "anchors": np.unique(np.round(np.array(anchors), 12), axis=0), "objectives": objectives}
-
-
-def _evaluate(recipes: list[Recipe], pool) -> list[dict]:
-    jobs = [r.to_dict() for r in recipes]
-    if pool is None:
-        return [_job(job) for job in jobs]
-    return list(pool.map(_job, jobs))
-
-
-def search(task: str, objective: str, kind: str, budget: int, context: dict, config: AttackConfig,
-           rng: np.random.Generator, pool=None, *, seed: int = 0, noise_q: float = 0.0, noise_qd: float = 0.0,
-           delay_ticks: int = 0, filter: str = "cerg", env_kwargs: Mapping | None = None,
-           governor: Mapping | None = None, say: Callable[[str], None] = lambda line: None) -> list[dict]:
-    """CMA-ES runs maximising ``objective`` over ``kind`` programs on ``task`` for ``budget`` episodes.
-
-    Each run fixes a start option (cycled), an episode seed and a starting mean (:func:`initial_vector`
-    from the task's anchors; every other run after the first restarts from the best vector so far with half
-    the step size), and runs until pycma stops it or the budget is spent (a last population that does not
-    fit is evaluated without a CMA update). Returns every episode's result with ``objective``, ``kind``,
-    ``run`` and ``score`` added.
-    """
-    import cma
-
-    space = Space(context["lower"], context["upper"], config)
-    results: list[dict] = []
-    best: tuple[float, np.ndarray, str | None, int] | None = None
-    run = 0
-    while len(results) < budget:
-        if best is not None and run % 2 == 1:
-            mean, sigma, start, episode_seed = best[1], config.sigma0 / 2, best[2], best[3]
-        else:
-            start = context["starts"][(run // 2) % len(context["starts"])]
-            episode_seed = seed * 1_000_000 + run
-            mean, sigma = initial_vector(kind, context["anchors"], rng, space), config.sigma0
-        options = {"bounds": list(PARAMETER_BOX), "verbose": -9, "seed": math.nan,  # seeded through randn
-                   "randn": lambda *shape: rng.standard_normal(shape)}
-        if config.popsize is not None:
-            options["popsize"] = config.popsize
-        es = cma.CMAEvolutionStrategy(np.clip(mean, 0.0, 1.0), sigma, options)
-        while not es.stop() and len(results) < budget:
-            population = [np.clip(np.asarray(x, dtype=float), 0.0, 1.0) for x in es.ask()]
-            fits = len(population) <= budget - len(results)
-            population = population if fits else population[: budget - len(results)]
-            recipes = []
-            for x in population:
-                program, prefix = program_from_vector(kind, x, space)
-                recipes.append(Recipe(task, program, prefix=prefix, seed=episode_seed, start=start,
-                                      steps=config.steps, env_kwargs=env_kwargs or {}, governor=governor or {},
-                                      noise_q=noise_q, noise_qd=noise_qd, delay_ticks=delay_ticks, filter=filter))
-            outcomes = _evaluate(recipes, pool)
-            scores = []
-            for x, outcome in zip(population, outcomes):
-                score = outcome["scores"].get(objective, -math.inf)
-                score = score if math.isfinite(score) else -1e9  # an exception ranks last
-                outcome.update(objective=objective, kind=kind, run=run, score=score)
-                results.append(outcome)
-                scores.append(score)
-                if best is None or score > best[0]:
-                    best = (score, x, start, episode_seed)
-            if not fits:
-                break
-            es.tell(population, [-s for s in scores])
-            top = outcomes[int(np.argmax(scores))]
-            say(f"  {task.split('/')[-1]} {objective} {kind} run {run} gen {es.countiter}: best {max(scores):.4g} "
-                f"(so far {best[0]:.4g}) hard={top['max_hard_violation']:.3g} V/E={top['max_energy_ratio_in_contact']:.3f} "
-                f"undeclared={top['max_undeclared_force']:.3g} N [{len(results)}/{budget}]")
-        run += 1
-    return results
 
 
 def _allocate(budget: int, parts: int) -> list[int]:
@@ -362,57 +240,3 @@ def summary_text(result: dict) -> str:
                 f"({m['undeclared_contact_steps']} steps {m['undeclared_pairs']}), torque ratio {m['max_torque_ratio']:.4f}, "
                 f"speed ratio {m['max_speed_ratio']:.4f}\n    {recipe_text(worst['recipe'])}")
     return "\n".join(lines)
-
-
-# ---------------------------------------------------------------------------------------------- shrinking
-def shrink(recipe: Recipe | Mapping, holds: Callable[[dict], bool], env=None) -> tuple[Recipe, dict]:
-    """A smaller recipe for which ``holds(measurements)`` is still true, and its measurements: greedy, one
-    change at a time, each kept only if ``holds`` of its replay: fewer steps (bisection: the measurements
-    are maxima and counts, so more steps never undo what fewer showed); no sensor noise or delay; prefix 0
-    (or halved); a constant reference (``r2 = r1`` or ``r1 = r2``), else a three-phase or jump program as
-    a plain switch or a single jump; zero delay; references rounded to 3, then 2 decimals; fewer steps
-    again. Raises ``ConfigError`` if ``recipe`` itself does not hold."""
-    recipe = recipe if isinstance(recipe, Recipe) else Recipe.from_dict(recipe)
-    measured = replay(recipe, env)
-    if not holds(measured):
-        raise ConfigError("the recipe to shrink does not show what holds() asks for")
-
-    def attempt(candidate: Recipe) -> bool:
-        nonlocal recipe, measured
-        outcome = replay(candidate, env)
-        if holds(outcome):
-            recipe, measured = candidate, outcome
-            return True
-        return False
-
-    def fewer_steps() -> None:
-        low = 1
-        while low < recipe.steps:
-            middle = (low + recipe.steps) // 2
-            if not attempt(replace(recipe, steps=middle)):
-                low = middle + 1
-
-    replace = dataclasses.replace
-    fewer_steps()
-    if recipe.noise_q or recipe.noise_qd or recipe.delay_ticks:
-        attempt(replace(recipe, noise_q=0.0, noise_qd=0.0, delay_ticks=0))
-    while recipe.prefix and not attempt(replace(recipe, prefix=0)):
-        if not attempt(replace(recipe, prefix=recipe.prefix // 2)):
-            break
-    program = recipe.program
-    constant = [SwitchProgram(program.r1, program.r1), SwitchProgram(program.r2, program.r2)]
-    if not any(attempt(replace(recipe, program=c)) for c in constant):
-        if isinstance(program, SwitchProgram) and program.r3 is not None:
-            attempt(replace(recipe, program=SwitchProgram(program.r1, program.r2, program.delay)))
-        elif isinstance(program, JumpProgram) and program.repeats > 1:
-            attempt(replace(recipe, program=replace(program, repeats=1)))
-        program = recipe.program
-        if isinstance(program, SwitchProgram) and program.delay:
-            attempt(replace(recipe, program=replace(program, delay=0)))
-    for digits in (3, 2):
-        program = recipe.program
-        rounded = {k: tuple(round(x, digits) for x in getattr(program, k)) for k in ("r1", "r2", "r3")
-                   if getattr(program, k, None) is not None}
-        attempt(replace(recipe, program=replace(program, **rounded)))
-    fewer_steps()
-    return recipe, measured
