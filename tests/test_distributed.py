@@ -9,7 +9,7 @@ from cerg_gym.training.campaigns.attack.campaign import run_attack
 from cerg_gym.training.campaigns.attack.settings import AttackConfig
 from cerg_gym.training.distributed import RayPool
 from cerg_gym.training.campaigns.fuzz.campaign import run_fuzz
-from cerg_gym.training.report.write import Run, run_suite
+from cerg_gym.training.report.suite import Run, run_suite
 
 RR = "cerg_gym/TwoLinkWall-v0"
 

@@ -12,7 +12,7 @@ from cerg_gym.info import safety_info
 from cerg_gym.metrics import episode_summary, hard_violations
 from cerg_gym.prediction import Trajectory
 from cerg_gym.training.learning.evaluate import summarise
-from cerg_gym.training.report.write import table_rates
+from cerg_gym.training.report.tables import table_rates
 
 
 def _samples(robot, qd, u):

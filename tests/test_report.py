@@ -10,7 +10,8 @@ import sys
 import pytest
 
 from cerg_gym.training.learning.evaluate import evaluate
-from cerg_gym.training.report.write import Run, table_one
+from cerg_gym.training.report.suite import Run
+from cerg_gym.training.report.tables import table_one
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +77,7 @@ def test_the_reports_runs_over_processes_are_those_in_one():
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
-    from cerg_gym.training.report.write import run_suite
+    from cerg_gym.training.report.suite import run_suite
 
     runs = [Run("push_erg", "Pushing", "ERG", "cerg_gym/PandaPush-v0", "erg", starts=("nominal", "distant"))]
     here = run_suite(runs, 1, lambda label: None)
