@@ -9,7 +9,8 @@ from collections.abc import Callable, Mapping
 import numpy as np
 
 from cerg_gym.errors import SearchError
-from cerg_gym.training.campaigns.attack.episode import _job, declared_geoms, make_env
+from cerg_gym.training.campaigns.attack.episode import _job, make_env
+from cerg_gym.training.campaigns.attack.measure import declared_geoms
 from cerg_gym.training.campaigns.attack.programs import Space, initial_vector, program_from_vector
 from cerg_gym.training.campaigns.attack.recipe import Recipe
 from cerg_gym.training.campaigns.attack.settings import OBJECTIVES, PARAMETER_BOX, START_OPTIONS, AttackConfig
