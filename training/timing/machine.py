@@ -13,12 +13,12 @@ def _versions() -> dict:
     import mujoco
     import pinocchio
 
-    from cerg_gym.prediction import chain_kernel
+    from cerg_gym import compiled
 
     versions = {"python": platform.python_version(), "numpy": np.__version__, "mujoco": mujoco.__version__,
                 "pinocchio": pinocchio.__version__}
-    if chain_kernel.AVAILABLE:
-        versions["numba"] = chain_kernel.numba.__version__
+    if compiled.AVAILABLE:
+        versions["numba"] = compiled.numba.__version__
     return versions
 
 
