@@ -77,8 +77,8 @@ class CompiledTerm:
     (``values`` reduced to their largest over the samples, then ``sublevel``), the same IEEE operations in
     the same order, so that the two forms agree bit for bit. Its arguments, the same for every constraint::
 
-        k, t = function(constants, first, v, extremes, block, columns, positions_v, torque_offset,
-                        root, terminal, bounds, out, k, bound_offset, bound_slope, t)
+        function(constants, first, v, extremes, block, columns, positions_v, torque_offset, sublevel,
+                 out, k, bound_offset, bound_slope, t)
 
     * ``constants`` (c,): this term's :attr:`constants`;
     * ``first``: where this term's :attr:`points` start in ``columns`` and ``positions_v``;
@@ -86,15 +86,16 @@ class CompiledTerm:
     * ``extremes`` (2, 3n): the smallest, then the largest ``q``, ``qd``, ``u`` over the samples;
     * ``block`` (K, P, 3): the samples' recorded positions [m]; point ``p`` of this term is
       ``block[:, columns[first + p]]``;
-    * ``positions_v`` (points, 3): the points' positions at ``v`` [m] (read only when ``terminal or bounds``);
+    * ``positions_v`` (points, 3): the points' positions at ``v`` [m] (filled only when ``sublevel``);
     * ``torque_offset`` (n,): the law's torque bound at ``v``, ``GovernedLaw.torque_bound(robot, v)[0]``
-      [N m] (filled only when :attr:`reads_torque_offset`);
-    * ``root``: ``sqrt(max(E, 0))`` of the terminal energy;
-    * ``out``: the candidates, minus each component's largest value along the trajectory, written from
-      index ``k``, then (when ``terminal``) minus each component's terminal bound ``offset + slope root``;
-    * ``bound_offset``, ``bound_slope``: with ``bounds``, the components' :class:`SublevelBound` from index ``t``.
+      [N m] (filled only when :attr:`reads_torque_offset` and ``sublevel``);
+    * ``out``: from index ``k``, minus each component's largest value along the samples;
+    * ``bound_offset``, ``bound_slope``: when ``sublevel``, from index ``t``, the components'
+      :class:`SublevelBound` at ``v``.
 
-    It returns the next free ``k`` and ``t``. NaN may be written; the caller reads it as ``-inf``.
+    It writes one entry per component into each and returns nothing; NaN may be written (the caller reads it
+    as the worst). The terminal closure ``offset + slope sqrt(E)`` is the fused margin's, one pass over
+    every bound.
 
     Attributes:
         function: the compiled reduction (:func:`cerg_gym.compiled.exact_jit`).

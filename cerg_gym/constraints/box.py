@@ -26,12 +26,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cerg_gym.compiled import exact_jit
-from cerg_gym.constraints.base import CompiledTerm, SoftSurface, SublevelBound, unit_rows
+from cerg_gym.constraints.base import CompiledTerm, SoftSurface, unit_rows
 from cerg_gym.constraints.plane import set_stiffness
-from cerg_gym.constraints.spheres import SphereSet, set_spheres
+from cerg_gym.constraints.spheres import OutsideObject, set_spheres
 from cerg_gym.errors import ConfigError
-from cerg_gym.prediction.base import stacked_points
-from cerg_gym.robot import PointRef, RobotModel
+from cerg_gym.robot import PointRef
 
 IDENTITY_AXES = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 
@@ -88,8 +87,8 @@ def box_parts(x, y, z, box):  # pragma: no cover - compiled
 
 
 @exact_jit
-def _reduce(constants, first, v, extremes, block, columns, positions_v, torque_offset, root, terminal, bounds,
-            out, k, bound_offset, bound_slope, t):  # pragma: no cover - compiled
+def _reduce(constants, first, v, extremes, block, columns, positions_v, torque_offset, sublevel, out, k,
+            bound_offset, bound_slope, t):  # pragma: no cover - compiled
     """:class:`~cerg_gym.constraints.base.CompiledTerm`'s function of :class:`SphereBox`. ``constants``: the
     box as :func:`box_parts` reads it (15), ``scale`` [m], the ``m`` radii [m], the law's ``m`` displacement
     slopes [m/sqrt(J)].
@@ -116,26 +115,17 @@ def _reduce(constants, first, v, extremes, block, columns, positions_v, torque_o
         else:
             distance = np.sqrt(nearest_outside)
         out[k + p] = -((constants[16 + p] - distance) / scale)
-    k += m
-    if terminal or bounds:
+    if sublevel:
         for p in range(m):
             squared, largest = box_parts(positions_v[first + p, 0], positions_v[first + p, 1],
                                          positions_v[first + p, 2], constants)
             distance = np.sqrt(squared) + (largest if largest < 0.0 else 0.0)
-            offset = (constants[16 + p] - distance) / scale
-            slope = constants[16 + m + p] / scale
-            if bounds:
-                bound_offset[t + p], bound_slope[t + p] = offset, slope
-            if terminal:
-                out[k + p] = -(offset + slope * root)
-        t += m
-        if terminal:
-            k += m
-    return k, t
+            bound_offset[t + p] = (constants[16 + p] - distance) / scale
+            bound_slope[t + p] = constants[16 + m + p] / scale
 
 
 @dataclass(frozen=True)
-class SphereBox(SphereSet, SoftSurface):
+class SphereBox(OutsideObject, SoftSurface):
     """Spheres fixed on the robot stay outside an oriented box: ``c_i = (r_i - sd(p_i(q))) / scale``.
 
     The finite form of :class:`~cerg_gym.constraints.SphereHalfSpace`, with all it has: as a hard
@@ -198,27 +188,9 @@ class SphereBox(SphereSet, SoftSurface):
         """Signed distance [m] of world points (..., 3) to the box (positive outside); shape (...)."""
         return box_signed_distance(points, self._centre, self._axes, self._half)
 
-    def depths(self, robot: RobotModel, q: np.ndarray) -> np.ndarray:
-        """``r_i - sd(p_i(q))`` [m] of every sphere: positive where it overlaps the box; shape (m,)."""
-        return self._radii - self.signed_distance_of_points(robot.positions(q, self.points))
-
-    def values(self, robot, trajectory):
-        distance = self.signed_distance_of_points(stacked_points(trajectory, self._points))  # (N + 1, m)
-        return (self._radii - distance) / self.scale
-
-    def steady_state(self, robot, v):
-        return self.depths(robot, v) / self.scale
-
-    def repulsion(self, robot, v):
-        # as SphereHalfSpace, sphere by sphere, with the box's outward direction at the sphere's centre
-        outward = box_outward(robot.positions(v, self.points), self._centre, self._axes, self._half)
-        rows = np.stack([np.linalg.pinv(robot.jacobian(v, point)) @ direction
-                         for point, direction in zip(self.points, outward)])
-        return unit_rows(rows)
-
-    def sublevel(self, robot, law, v):
-        # sd is 1-Lipschitz: over the set, each value exceeds its value at v by at most the displacement's bound
-        return SublevelBound(self.depths(robot, v) / self.scale, law.point_offset_slopes(robot, self.points) / self.scale)
+    def outward_of_points(self, points: np.ndarray) -> np.ndarray:
+        """The box's outward direction at world points (..., 3): :func:`box_outward`."""
+        return box_outward(points, self._centre, self._axes, self._half)
 
     def compiled(self, robot, law):
         constants = np.concatenate([self._centre, self._axes.ravel(), self._half, [self.scale], self._radii,

@@ -22,12 +22,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cerg_gym.compiled import exact_jit
-from cerg_gym.constraints.base import CompiledTerm, SoftSurface, SublevelBound, unit_rows
+from cerg_gym.constraints.base import CompiledTerm, SoftSurface, unit_rows
 from cerg_gym.constraints.plane import set_stiffness
-from cerg_gym.constraints.spheres import SphereSet, set_spheres
+from cerg_gym.constraints.spheres import OutsideObject, set_spheres
 from cerg_gym.errors import ConfigError
-from cerg_gym.prediction.base import stacked_points
-from cerg_gym.robot import PointRef, RobotModel
+from cerg_gym.robot import PointRef
 
 
 def segment_offsets(points: np.ndarray, start: np.ndarray, axis: np.ndarray) -> np.ndarray:
@@ -65,8 +64,8 @@ def _squared_distance(x, y, z, constants):  # pragma: no cover - compiled
 
 
 @exact_jit
-def _reduce(constants, first, v, extremes, block, columns, positions_v, torque_offset, root, terminal, bounds,
-            out, k, bound_offset, bound_slope, t):  # pragma: no cover - compiled
+def _reduce(constants, first, v, extremes, block, columns, positions_v, torque_offset, sublevel, out, k,
+            bound_offset, bound_slope, t):  # pragma: no cover - compiled
     """:class:`~cerg_gym.constraints.base.CompiledTerm`'s function of :class:`SphereCapsule`. ``constants``:
     ``start`` (3), ``axis = end - start`` (3), the capsule's ``radius`` [m], ``scale`` [m], the ``m`` spheres'
     radii [m], the law's ``m`` displacement slopes [m/sqrt(J)].
@@ -84,21 +83,12 @@ def _reduce(constants, first, v, extremes, block, columns, positions_v, torque_o
             if squared < nearest:
                 nearest = squared
         out[k + p] = -((constants[8 + p] - (np.sqrt(nearest) - radius)) / scale)
-    k += m
-    if terminal or bounds:
+    if sublevel:
         for p in range(m):
             squared = _squared_distance(positions_v[first + p, 0], positions_v[first + p, 1],
                                         positions_v[first + p, 2], constants)
-            offset = (constants[8 + p] - (np.sqrt(squared) - radius)) / scale
-            slope = constants[8 + m + p] / scale
-            if bounds:
-                bound_offset[t + p], bound_slope[t + p] = offset, slope
-            if terminal:
-                out[k + p] = -(offset + slope * root)
-        t += m
-        if terminal:
-            k += m
-    return k, t
+            bound_offset[t + p] = (constants[8 + p] - (np.sqrt(squared) - radius)) / scale
+            bound_slope[t + p] = constants[8 + m + p] / scale
 
 
 def _normal_to(axis: np.ndarray) -> np.ndarray:
@@ -120,7 +110,7 @@ def _point(value, what: str) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class SphereCapsule(SphereSet, SoftSurface):
+class SphereCapsule(OutsideObject, SoftSurface):
     """Spheres fixed on the robot stay outside a capsule: ``c_i = (r_i - sd(p_i(q))) / scale``, ``sd`` the signed
     distance to the capsule (module docstring).
 
@@ -171,30 +161,13 @@ class SphereCapsule(SphereSet, SoftSurface):
         """Signed distance [m] of world points (..., 3) to the capsule (positive outside); shape (...)."""
         return np.sqrt(segment_squared_distance(points, self._start, self._axis)) - self.radius
 
-    def depths(self, robot: RobotModel, q: np.ndarray) -> np.ndarray:
-        """``r_i - sd(p_i(q))`` [m] of every sphere: positive where it overlaps the capsule; shape (m,)."""
-        return self._radii - self.signed_distance_of_points(robot.positions(q, self.points))
-
-    def values(self, robot, trajectory):
-        distance = self.signed_distance_of_points(stacked_points(trajectory, self._points))  # (N + 1, m)
-        return (self._radii - distance) / self.scale
-
-    def steady_state(self, robot, v):
-        return self.depths(robot, v) / self.scale
-
-    def repulsion(self, robot, v):
-        # as SphereBox: sphere by sphere, away from the segment's nearest point (any direction normal to the
-        # segment for a centre on it); the pseudo-inverse maps it into joint space
-        offsets = segment_offsets(robot.positions(v, self.points), self._start, self._axis)
+    def outward_of_points(self, points: np.ndarray) -> np.ndarray:
+        """The way out of the capsule at world points (..., 3): away from the segment's nearest point (for a point
+        on the segment, any direction normal to it); unit."""
+        offsets = segment_offsets(points, self._start, self._axis)
         outward = unit_rows(offsets)
         outward[np.linalg.norm(offsets, axis=-1) <= 1e-12] = _normal_to(self._axis)
-        rows = np.stack([np.linalg.pinv(robot.jacobian(v, point)) @ direction
-                         for point, direction in zip(self.points, outward)])
-        return unit_rows(rows)
-
-    def sublevel(self, robot, law, v):
-        # sd is 1-Lipschitz: over the set, each value exceeds its value at v by at most the displacement's bound
-        return SublevelBound(self.depths(robot, v) / self.scale, law.point_offset_slopes(robot, self.points) / self.scale)
+        return outward
 
     def compiled(self, robot, law):
         constants = np.concatenate([self._start, self._axis, [self.radius, self.scale], self._radii,

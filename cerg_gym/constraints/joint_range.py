@@ -12,8 +12,8 @@ from cerg_gym.errors import ConfigError, ModelError
 
 
 @exact_jit
-def _reduce(constants, first, v, extremes, block, columns, positions_v, torque_offset, root, terminal, bounds,
-            out, k, bound_offset, bound_slope, t):  # pragma: no cover - compiled
+def _reduce(constants, first, v, extremes, block, columns, positions_v, torque_offset, sublevel, out, k,
+            bound_offset, bound_slope, t):  # pragma: no cover - compiled
     """:class:`~cerg_gym.constraints.base.CompiledTerm`'s function of :class:`JointRange`. ``constants``: the
     ``n`` upper limits, the ``n`` lower limits [rad], the law's ``n`` joint offset slopes [rad/sqrt(J)], then
     ``scale`` [rad]."""
@@ -22,22 +22,12 @@ def _reduce(constants, first, v, extremes, block, columns, positions_v, torque_o
     for i in range(n):
         out[k + i] = -((extremes[1, i] - constants[i]) / scale)
         out[k + n + i] = -((constants[n + i] - extremes[0, i]) / scale)
-    k += 2 * n
-    if terminal or bounds:
+    if sublevel:
         for i in range(n):
-            upper = (v[i] - constants[i]) / scale
-            lower = (constants[n + i] - v[i]) / scale
             slope = constants[2 * n + i] / scale
-            if bounds:
-                bound_offset[t + i], bound_offset[t + n + i] = upper, lower
-                bound_slope[t + i], bound_slope[t + n + i] = slope, slope
-            if terminal:
-                out[k + i] = -(upper + slope * root)
-                out[k + n + i] = -(lower + slope * root)
-        t += 2 * n
-        if terminal:
-            k += 2 * n
-    return k, t
+            bound_offset[t + i] = (v[i] - constants[i]) / scale
+            bound_offset[t + n + i] = (constants[n + i] - v[i]) / scale
+            bound_slope[t + i], bound_slope[t + n + i] = slope, slope
 
 
 @dataclass(frozen=True)

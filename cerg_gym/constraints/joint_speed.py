@@ -11,25 +11,16 @@ from cerg_gym.constraints.base import CompiledTerm, Constraint, SublevelBound
 
 
 @exact_jit
-def _reduce(constants, first, v, extremes, block, columns, positions_v, torque_offset, root, terminal, bounds,
-            out, k, bound_offset, bound_slope, t):  # pragma: no cover - compiled
+def _reduce(constants, first, v, extremes, block, columns, positions_v, torque_offset, sublevel, out, k,
+            bound_offset, bound_slope, t):  # pragma: no cover - compiled
     """:class:`~cerg_gym.constraints.base.CompiledTerm`'s function of :class:`JointSpeed`. ``constants``: the
     ``n`` speed limits [rad/s], then the law's ``n`` speed slopes [rad/s/sqrt(J)]."""
     n = constants.shape[0] // 2
     for i in range(n):
         out[k + i] = -(max(extremes[1, n + i], -extremes[0, n + i]) / constants[i] - 1.0)
-    k += n
-    if terminal or bounds:
+    if sublevel:
         for i in range(n):
-            slope = constants[n + i] / constants[i]
-            if bounds:
-                bound_offset[t + i], bound_slope[t + i] = -1.0, slope
-            if terminal:
-                out[k + i] = -(-1.0 + slope * root)
-        t += n
-        if terminal:
-            k += n
-    return k, t
+            bound_offset[t + i], bound_slope[t + i] = -1.0, constants[n + i] / constants[i]
 
 
 @dataclass(frozen=True)

@@ -11,27 +11,17 @@ from cerg_gym.constraints.base import CompiledTerm, Constraint, SublevelBound, u
 
 
 @exact_jit
-def _reduce(constants, first, v, extremes, block, columns, positions_v, torque_offset, root, terminal, bounds,
-            out, k, bound_offset, bound_slope, t):  # pragma: no cover - compiled
+def _reduce(constants, first, v, extremes, block, columns, positions_v, torque_offset, sublevel, out, k,
+            bound_offset, bound_slope, t):  # pragma: no cover - compiled
     """:class:`~cerg_gym.constraints.base.CompiledTerm`'s function of :class:`JointTorque`. ``constants``: the
     ``n`` torque limits [N m], then the slopes of the law's torque bound [N m/sqrt(J)]; its offset at ``v`` is
     ``torque_offset``."""
     n = constants.shape[0] // 2
     for i in range(n):
         out[k + i] = -(max(extremes[1, 2 * n + i], -extremes[0, 2 * n + i]) / constants[i] - 1.0)
-    k += n
-    if terminal or bounds:
+    if sublevel:
         for i in range(n):
-            offset = torque_offset[i] / constants[i] - 1.0
-            slope = constants[n + i] / constants[i]
-            if bounds:
-                bound_offset[t + i], bound_slope[t + i] = offset, slope
-            if terminal:
-                out[k + i] = -(offset + slope * root)
-        t += n
-        if terminal:
-            k += n
-    return k, t
+            bound_offset[t + i], bound_slope[t + i] = torque_offset[i] / constants[i] - 1.0, constants[n + i] / constants[i]
 
 
 @dataclass(frozen=True)

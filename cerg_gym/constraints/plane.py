@@ -47,50 +47,34 @@ def projection(unit, positions, row):  # pragma: no cover - compiled
 
 
 @exact_jit
-def half_space_reduce(constants, first, v, extremes, block, columns, positions_v, torque_offset, root, terminal, bounds,
-            out, k, bound_offset, bound_slope, t):  # pragma: no cover - compiled
-    """:class:`~cerg_gym.constraints.base.CompiledTerm`'s function of :class:`~cerg_gym.constraints.HalfSpace`. ``constants``: the
-    unit normal (3), ``offset`` [m], ``scale`` [m], the law's displacement slope of the point [m/sqrt(J)]."""
+def half_space_reduce(constants, first, v, extremes, block, columns, positions_v, torque_offset, sublevel, out, k,
+                      bound_offset, bound_slope, t):  # pragma: no cover - compiled
+    """:class:`~cerg_gym.constraints.base.CompiledTerm`'s function of :class:`~cerg_gym.constraints.HalfSpace`.
+    ``constants``: the unit normal (3), ``offset`` [m], ``scale`` [m], the law's displacement slope of the
+    point [m/sqrt(J)]."""
     plane, scale = constants[3], constants[4]
     largest_projections(constants, block, columns, first, 1, out, k)
     out[k] = -((out[k] - plane) / scale)
-    k += 1
-    if terminal or bounds:
-        offset = (projection(constants, positions_v, first) - plane) / scale
-        slope = constants[5] / scale
-        if bounds:
-            bound_offset[t], bound_slope[t] = offset, slope
-        if terminal:
-            out[k] = -(offset + slope * root)
-            k += 1
-        t += 1
-    return k, t
+    if sublevel:
+        bound_offset[t] = (projection(constants, positions_v, first) - plane) / scale
+        bound_slope[t] = constants[5] / scale
 
 
 @exact_jit
-def sphere_half_space_reduce(constants, first, v, extremes, block, columns, positions_v, torque_offset, root, terminal, bounds,
-            out, k, bound_offset, bound_slope, t):  # pragma: no cover - compiled
-    """:class:`~cerg_gym.constraints.base.CompiledTerm`'s function of :class:`~cerg_gym.constraints.SphereHalfSpace`. ``constants``:
-    the unit normal (3), ``offset`` [m], ``scale`` [m], the ``m`` radii [m], the law's ``m`` displacement
-    slopes [m/sqrt(J)]."""
+def sphere_half_space_reduce(constants, first, v, extremes, block, columns, positions_v, torque_offset, sublevel,
+                             out, k, bound_offset, bound_slope, t):  # pragma: no cover - compiled
+    """:class:`~cerg_gym.constraints.base.CompiledTerm`'s function of
+    :class:`~cerg_gym.constraints.SphereHalfSpace`. ``constants``: the unit normal (3), ``offset`` [m],
+    ``scale`` [m], the ``m`` radii [m], the law's ``m`` displacement slopes [m/sqrt(J)]."""
     plane, scale = constants[3], constants[4]
     m = (constants.shape[0] - 5) // 2
     largest_projections(constants, block, columns, first, m, out, k)
     for p in range(m):
         out[k + p] = -((out[k + p] + constants[5 + p] - plane) / scale)
-    k += m
-    if terminal or bounds:
+    if sublevel:
         for p in range(m):
-            offset = (projection(constants, positions_v, first + p) + constants[5 + p] - plane) / scale
-            slope = constants[5 + m + p] / scale
-            if bounds:
-                bound_offset[t + p], bound_slope[t + p] = offset, slope
-            if terminal:
-                out[k + p] = -(offset + slope * root)
-        t += m
-        if terminal:
-            k += m
-    return k, t
+            bound_offset[t + p] = (projection(constants, positions_v, first + p) + constants[5 + p] - plane) / scale
+            bound_slope[t + p] = constants[5 + m + p] / scale
 
 
 def set_plane(surface) -> None:

@@ -1,12 +1,16 @@
-"""What the constraints over spheres fixed on the robot share (``SphereHalfSpace``, ``SphereBox``): the
-spheres' checks, their points and radii, labels, stored energy and the law's check."""
+"""What the constraints over spheres fixed on the robot share (``SphereHalfSpace``, ``SphereBox``,
+``SphereCapsule``): the spheres' checks, their points and radii, labels, stored energy and the law's check;
+and, for the spheres outside an object given by its signed distance (:class:`OutsideObject`), the readable
+methods themselves."""
 
 from __future__ import annotations
 
 import numpy as np
 
+from cerg_gym.constraints.base import SublevelBound, unit_rows
 from cerg_gym.constraints.plane import spring_energy
 from cerg_gym.errors import ConfigError, ModelError
+from cerg_gym.prediction.base import stacked_points
 from cerg_gym.robot import PointRef, RobotModel
 
 
@@ -58,3 +62,33 @@ class SphereSet:
                 raise ModelError(
                     f"{type(law).__name__} bounds no displacement of {point}, so {self.name} cannot be closed"
                 )
+
+
+class OutsideObject(SphereSet):
+    """The readable methods of spheres kept outside an object of signed distance ``sd`` (positive outside):
+    ``c_i = (r_i - sd(p_i(q))) / scale``. A mixin for a constraint that gives
+    ``signed_distance_of_points(points)`` (..., 3) -> (...) [m] and ``outward_of_points(points)`` (..., 3),
+    the unit gradient of ``sd``; ``sd`` must be 1-Lipschitz (a distance to a convex set less a constant, or a
+    box's exact signed distance), which makes :meth:`sublevel` the plane's."""
+
+    def depths(self, robot: RobotModel, q: np.ndarray) -> np.ndarray:
+        """``r_i - sd(p_i(q))`` [m] of every sphere: positive where it overlaps the object; shape (m,)."""
+        return self._radii - self.signed_distance_of_points(robot.positions(q, self.points))
+
+    def values(self, robot, trajectory):
+        distance = self.signed_distance_of_points(stacked_points(trajectory, self._points))  # (N + 1, m)
+        return (self._radii - distance) / self.scale
+
+    def steady_state(self, robot, v):
+        return self.depths(robot, v) / self.scale
+
+    def repulsion(self, robot, v):
+        # as SphereHalfSpace, sphere by sphere, with the object's outward direction at the sphere's centre
+        outward = self.outward_of_points(robot.positions(v, self.points))
+        rows = np.stack([np.linalg.pinv(robot.jacobian(v, point)) @ direction
+                         for point, direction in zip(self.points, outward)])
+        return unit_rows(rows)
+
+    def sublevel(self, robot, law, v):
+        # sd is 1-Lipschitz: over the set, each value exceeds its value at v by at most the displacement's bound
+        return SublevelBound(self.depths(robot, v) / self.scale, law.point_offset_slopes(robot, self.points) / self.scale)

@@ -59,10 +59,14 @@ class _ValuesOnly:
 
 
 @exact_jit
-def _first_smallest(out, count):  # pragma: no cover - compiled
-    """The index of the first smallest of ``out[:count]``, NaN read (and written) as ``-inf``."""
+def _finish(out, terminal, terminal_index, bound_offset, bound_slope, root):  # pragma: no cover - compiled
+    """With ``terminal``, the terminal candidates ``out[terminal_index[j]] = -(offset_j + slope_j root)``; then
+    the index of the first smallest of ``out``, NaN read (and written) as ``-inf``."""
+    if terminal:
+        for j in range(terminal_index.shape[0]):
+            out[terminal_index[j]] = -(bound_offset[j] + bound_slope[j] * root)
     best = 0
-    for i in range(count):
+    for i in range(out.shape[0]):
         if np.isnan(out[i]):
             out[i] = -np.inf
         if out[i] < out[best]:
@@ -92,8 +96,14 @@ class FusedMargin:
         for term in terms:
             firsts.append(len(points))
             points.extend(term.points)
-        # (function, constants, first point) per term, in the list's order: the loop of candidates_of
-        self._calls = tuple((term.function, term.constants, first) for term, first in zip(terms, firsts))
+        # where each term writes, constraint by constraint: its m candidates along the samples, then (with the
+        # terminal closure) its m terminal candidates, and its m bound components
+        counts = [len(constraint.labels(robot)) for constraint in self.constraints]
+        starts = np.concatenate([[0], np.cumsum(counts)]).astype(int)
+        self._calls = tuple((term.function, term.constants, first, int(2 * start), int(start))
+                            for term, first, start in zip(terms, firsts, starts))
+        self._terminal_index = np.array([2 * start + count + p for start, count in zip(starts, counts)
+                                         for p in range(count)], dtype=np.int64)
         self._surface_points = tuple(points)
         self._uses_torque = any(term.reads_torque_offset for term in terms)
         # at v, as the readable terms place them: a lone point by position(), the others by one positions()
@@ -177,16 +187,14 @@ class FusedMargin:
         torque_offset = self.law.torque_bound(robot, v)[0] if self._uses_torque and sublevel else self._zeros
         energy = float(terminal_energy) if terminal else 0.0
         root = 0.0 if 0.0 > energy else math.sqrt(energy)  # of Python's max(E, 0.0): NaN kept
-        out = np.empty(self._count)
-        offsets = np.empty(len(self.labels)) if bound else self._no_bound
-        slopes = np.empty(len(self.labels)) if bound else self._no_bound
-        k = t = 0
-        for function, constants, first in self._calls:
-            k, t = function(constants, first, v, packed, block, index_in_block, positions_v, torque_offset, root,
-                            terminal, bound, out, k, offsets, slopes, t)
-        index = _first_smallest(out, k)
-        return (out if terminal else out[: len(self._labels_without)]), int(index), (
-            SublevelBound(offsets, slopes) if bound else None)
+        out = np.empty(self._count if terminal else len(self._labels_without))
+        offsets = np.empty(len(self.labels)) if sublevel else self._no_bound
+        slopes = np.empty(len(self.labels)) if sublevel else self._no_bound
+        for function, constants, first, k_terminal, k in self._calls:
+            function(constants, first, v, packed, block, index_in_block, positions_v, torque_offset, sublevel,
+                     out, k_terminal if terminal else k, offsets, slopes, k)
+        index = _finish(out, terminal, self._terminal_index, offsets, slopes, root)
+        return out, int(index), (SublevelBound(offsets, slopes) if bound else None)
 
     def _points_of(self, trajectory: Trajectory) -> tuple[np.ndarray, np.ndarray]:
         """The recorded positions (N + 1, P, 3) holding the surfaces' points, and each point's index in it:

@@ -143,7 +143,7 @@ class RolloutPredictor(RebuiltWhenUnpickled, Predictor):
 
     # ------------------------------------------------------------------ the model
     def _compile(self) -> mujoco.MjModel:
-        robot, n = self.robot, self.robot.n
+        robot = self.robot
         source = robot.source
         if source is None or not Path(source).is_file():
             raise ModelError(
