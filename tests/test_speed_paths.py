@@ -312,3 +312,26 @@ def test_the_bench_takes_medians_over_runs_and_the_worst_difference():
     merged = _median_of_runs(runs)
     assert merged["tick"] == {"median_us": 410.0, "ticks": 150}  # one slow run does not set the figure
     assert merged["predictor_max_abs_diff"] == 4e-16 and merged["name"] == "a"
+
+
+@needs_numba
+def test_the_compiled_forms_reduce_a_prediction_chunk_by_chunk_as_a_whole(panda, rng):
+    """The streaming tick's premise (docs/design.md, "Room for the streaming tick"): every candidate is minus a
+    largest value, so the candidates of a prediction are the smallest of its chunks' candidates, bit for bit,
+    for every kind (joint limits, planes, spheres against a plane and a box)."""
+    constraints = (*HARD, WALL, SENTINEL, BOX)
+    fused = FusedMargin(panda, PANDA_LAW, constraints)
+    chain = ChainPredictor(panda, PANDA_LAW, 0.002, 150, (*SENTINEL.points, pm.TCP), nthread=0)
+    lower, upper = np.maximum(panda.q_lower, -np.pi), np.minimum(panda.q_upper, np.pi)
+    for _ in range(6):
+        q = rng.uniform(lower, upper)
+        trajectory = chain.predict(q, rng.uniform(-1.2, 1.2, panda.n) * panda.qd_max, q + rng.uniform(-0.5, 0.5, panda.n))
+        whole, _, _ = fused.candidates(trajectory, q, None)
+        block = trajectory.point_block
+        index = fused.block_index({point: column for column, point in enumerate(trajectory.points)})
+        states = np.hstack([trajectory.q, trajectory.qd, trajectory.u])
+        chunks = []
+        for rows in np.array_split(np.arange(len(states)), 3):
+            packed = np.array([states[rows].min(axis=0), states[rows].max(axis=0)])
+            chunks.append(fused.candidates_of(packed, np.ascontiguousarray(block[rows]), index, q)[0])
+        np.testing.assert_array_equal(np.min(chunks, axis=0), whole)
