@@ -89,6 +89,7 @@ def test_the_vector_wrapper_takes_e_max_and_a_sensor_as_the_single_one_does():
         for i, env in enumerate(singles):
             _, _, _, _, single = env.step(target[i])
             np.testing.assert_array_equal(info["cerg"]["v"][i], single["cerg"]["v"])
+            assert info["safety"]["energy_limit"][i] == single["safety"]["energy_limit"] == 0.4  # measured alike
     vector.close()
     with pytest.raises(ConfigError, match="one per sub-env"):
         CERGVectorWrapper(gym.vector.SyncVectorEnv([_bare, _bare]), sensor=[sensor])
