@@ -6,6 +6,8 @@ closed-loop energy allowed while touching it is ``E_max``.
 
 Scene (world frame: the robot base at the origin, ``x`` forward, ``z`` up; all lengths in metres)
 -----------------------------------------------------------------------------------------------
+Built by :mod:`cerg_gym.envs.push_scene`.
+
 * Table: top at ``z = 0`` (the height of the robot's mounting flange), 0.75 m above the floor.
 * Tower: ``levels`` levels of three blocks, alternating orientation, centred at ``TOWER_XY``. Level 1
   (the bottom) and every odd level lie across the push direction (long axis along ``y``); even levels
@@ -119,42 +121,26 @@ import math
 from types import MappingProxyType
 
 import gymnasium as gym
-import mujoco
 import numpy as np
 
 from cerg_gym.constraints import HalfSpace, SphereBox
 from cerg_gym.errors import ConfigError, InputError
-from cerg_gym.robot import PointRef
 from cerg_gym.envs import panda_model as pm
 from cerg_gym.envs.base import START_MODES, START_NOISE, Scene
 from cerg_gym.envs.kinematics import START_MARGIN
-from cerg_gym.envs.native import add_plant_sensors
-from cerg_gym.envs.tower import BLOCK_GAP, BLOCK_HEIGHT, BLOCK_WIDTH, TowerState, add_tower, block_layout
+from cerg_gym.envs.tower import BLOCK_GAP, BLOCK_HEIGHT, BLOCK_WIDTH, TowerState, block_layout
 from cerg_gym.envs.cover import keep_above, sphere_cover
 from cerg_gym.envs.panda_base import PandaTaskEnv
 from cerg_gym.envs.panda_control import cartesian_impedance
 from cerg_gym.envs.panda_tool import panda_robot_with_tool
-from cerg_gym.envs.staging import add_stage, add_table, colour_robot
+# the scene (its constants, push_spec), its public names importable from here too
+from cerg_gym.envs.push_scene import (  # noqa: F401
+    CONTACT_SOLIMP, CONTACT_SOLREF, IMPRATIO, PUSHER, PUSHER_FRICTION, PUSHER_LENGTH, PUSHER_RADIUS, ROD_RADIUS,
+    SLEEP_TOLERANCE, TABLE_CENTRE_X, TABLE_FRICTION, TABLE_HEIGHT, TABLE_SIZE, TABLE_TOP, TOOL_BODY, TOWER_XY,
+    push_spec,
+)
 
-# ---------------------------------------------------------------------------------------------- constants
-TABLE_FRICTION = 0.25  # block on the (laminated) table
-PUSHER_FRICTION = 0.3  # pusher tip on a block
-CONTACT_SOLREF = (0.005, 1.0)  # (time constant [s], damping ratio)
-CONTACT_SOLIMP = (0.95, 0.99, 0.001, 0.5, 2.0)  # MuJoCo's impedance (d0, dwidth, width [m], midpoint, power)
-IMPRATIO = 10.0  # MuJoCo's frictional-to-normal impedance ratio, with elliptic friction cones
-SLEEP_TOLERANCE = 1e-4  # [m/s], speeds below which a body at rest may be put to sleep (MuJoCo's default 1e-3)
-
-TABLE_TOP = 0.0  # [m]: the robot's base, as cerg_gym.envs.staging.add_table puts it
-TABLE_HEIGHT = 0.75  # [m], table top above the floor
-TABLE_SIZE = (1.3, 1.2, 0.04)  # [m], top x, y, thickness
-TABLE_CENTRE_X = 0.35  # [m]
-TOWER_XY = (0.65, 0.0)  # [m], tower centre on the table
-
-PUSHER_LENGTH = 0.16  # [m], flange to the centre of the pusher sphere, along the flange z axis
-PUSHER_RADIUS = 0.01  # [m]
-ROD_RADIUS = 0.006  # [m]
-PUSHER = PointRef(pm.FLANGE_FRAME, (0.0, 0.0, PUSHER_LENGTH))
-TOOL_BODY = "pusher"  # the MuJoCo body of the pusher and the governor's tool frame (at PUSHER)
+# ---------------------------------------------------------------------------------------------- the push
 PUSH_PITCH = np.radians(70.0)  # [rad], the rod's angle below the horizontal while pushing
 # The box the tower stays in, the sentinel's (module docstring): from its near face 0.5 m on (the far
 # table edge is 0.35 m beyond the face), 0.25 m to either side of its axis (its 18 cm fallen sideways
@@ -281,30 +267,7 @@ class PandaPushEnv(PandaTaskEnv):
         return 3 * self.levels
 
     def _build(self) -> Scene:
-        spec = pm.build_panda_spec()
-        spec.modelname = "panda_push"
-        spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
-        spec.option.impratio = IMPRATIO
-        if self.sleep:
-            spec.option.enableflags |= int(mujoco.mjtEnableBit.mjENBL_SLEEP)
-            spec.option.sleep_tolerance = SLEEP_TOLERANCE
-        colour_robot(spec)
-        contact = dict(solref=list(CONTACT_SOLREF), solimp=list(CONTACT_SOLIMP), condim=3)
-        add_table(spec, TABLE_SIZE, TABLE_CENTRE_X, TABLE_HEIGHT, rgba=(0.85, 0.85, 0.82, 1.0),
-                  friction=[TABLE_FRICTION, 0.005, 0.0001], priority=1, **contact)
-        add_tower(spec, self._layout, **contact)
-        tool = spec.body(pm.FLANGE_FRAME).add_body(name=TOOL_BODY, pos=[0.0, 0.0, 0.0])
-        pusher = dict(contype=pm.ROBOT_CONTYPE, conaffinity=pm.ROBOT_CONAFFINITY, density=0.0, mass=0.0,
-                      friction=[PUSHER_FRICTION, 0.005, 0.0001], priority=2, rgba=[0.2, 0.2, 0.22, 1.0], **contact)
-        tool.add_geom(name="pusher_rod", type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[ROD_RADIUS, 0, 0],
-                      fromto=[0, 0, 0, 0, 0, PUSHER_LENGTH - PUSHER_RADIUS], **pusher)
-        tool.add_geom(name="pusher_tip", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[PUSHER_RADIUS, 0, 0],
-                      pos=[0, 0, PUSHER_LENGTH], **pusher)
-        tool.add_site(name="pusher", pos=[0, 0, PUSHER_LENGTH], size=[0.004, 0, 0], rgba=[1, 0.2, 0.1, 1])
-        add_stage(spec, self._size, self.CAMERA, camera_pos=[0.75, -1.25, 0.5], camera_target=[0.4, 0.0, 0.15],
-                  floor_z=TABLE_TOP - TABLE_HEIGHT)
-        add_plant_sensors(spec, pm.BASE_BODY, soft_geoms=[spec.geom(name) for name, _, _ in self._layout])
-        model = pm.compile_panda(spec)
+        model = pm.compile_panda(push_spec(self._layout, self.sleep, self._size, self.CAMERA))
         self._pusher_site = model.site("pusher").id
         self._block_bodies = np.array([model.body(name).id for name, _, _ in self._layout])
         self._block_qpos = np.array([model.joint(name).qposadr[0] for name, _, _ in self._layout])

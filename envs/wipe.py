@@ -1,6 +1,6 @@
 """``cerg_gym/PandaWipe-v0``: the Panda wipes a whiteboard lying on a table with an eraser (paper Sec. 5.3).
 
-Scene (robot base frame = world frame, z up, metres):
+Scene (robot base frame = world frame, z up, metres; built by :mod:`cerg_gym.envs.wipe_scene`):
 
 * a table (top :data:`TABLE_SIZE`, its surface at ``z = 0``, standing on a floor at ``z = -0.76``, a
   standard 76 cm table height); the Panda is bolted onto the table at the origin;
@@ -76,50 +76,21 @@ from cerg_gym.errors import ConfigError
 from cerg_gym.compiled import exact_jit
 from cerg_gym.robot import PointRef
 from cerg_gym.envs import panda_model as pm
-from cerg_gym.envs.native import add_plant_sensors
 from cerg_gym.envs.base import START_NOISE, Contact, Scene
 from cerg_gym.envs.cover import keep_above, sphere_cover
 from cerg_gym.envs.kinematics import home_rotation, solve_ik
 from cerg_gym.envs.panda_base import PandaTaskEnv
 from cerg_gym.envs.panda_control import cartesian_impedance
 from cerg_gym.envs.panda_tool import panda_robot_with_tool
-from cerg_gym.envs.staging import add_stage, add_table, colour_robot
+# the scene (its constants, marker_grid), its public names importable from here too
+from cerg_gym.envs.wipe_scene import (  # noqa: F401
+    BOARD_CENTRE_X, BOARD_FRICTION, BOARD_SIZE, BOARD_TOP, ERASER_PAD, ERASER_SIZE, ERASER_TOP, FELT_DENSITY,
+    FELT_FRICTION, FELT_SOLIMP, FELT_SOLREF, MARKER_COLUMNS, MARKER_RADIUS, MARKER_ROWS, MARKER_X, MARKER_Y,
+    PINE_DENSITY, TABLE_CENTRE_X, TABLE_FRICTION, TABLE_HEIGHT, TABLE_SIZE, TOOL, TOOL_BODY, TOOL_Z, marker_grid,
+    wipe_spec,
+)
 
-# ---------------------------------------------------------------------------------------------- scene
-TABLE_HEIGHT = 0.76  # [m], floor to table top
-TABLE_SIZE = (1.2, 1.6, 0.04)  # [m], top x, y, thickness; its surface is z = 0
-TABLE_CENTRE_X = 0.35  # [m]: the robot stands 0.25 m from the table's back edge
-BOARD_SIZE = (0.6, 0.9, 0.015)  # [m], x, y, thickness (a 60 x 90 cm whiteboard)
-BOARD_CENTRE_X = 0.5  # [m]
-BOARD_TOP = BOARD_SIZE[2]  # [m], the writing surface
-# Friction: wool felt on a melamine (lacquered) whiteboard 0.3 (textile on smooth plastic, 0.2-0.4); the
-# board on the wooden table 0.5 (it lies flat and never moves: it is fixed, like a clamped board).
-FELT_FRICTION = (0.3, 0.005, 0.0001)
-BOARD_FRICTION = (0.3, 0.005, 0.0001)
-TABLE_FRICTION = (0.5, 0.005, 0.0001)
-# Eraser: pine block (500 kg/m^3) 0.12 x 0.05 x 0.03 m with a wool-felt pad (300 kg/m^3, pressed felt)
-# 0.12 x 0.05 x 0.01 m: 0.090 + 0.018 = 0.108 kg. It hangs from the fingertips (0.113 m along the hand z axis).
-ERASER_SIZE = (0.12, 0.05, 0.04)  # [m], along the hand's x, y, z
-ERASER_PAD = 0.01  # [m], felt thickness
-ERASER_TOP = 0.113  # [m] along the hand z axis
-PINE_DENSITY = 500.0  # [kg/m^3]
-FELT_DENSITY = 300.0  # [kg/m^3]
-TOOL_Z = ERASER_TOP + ERASER_SIZE[2]  # [m] along the hand z axis: the felt's face
-TOOL = PointRef(pm.HAND_FRAME, (0.0, 0.0, TOOL_Z))
-TOOL_BODY = "eraser"  # the MuJoCo body and the governor's tool frame (at TOOL)
-# Contact of the felt with the board: MuJoCo soft contact with a 50 ms time constant (critically damped) and
-# impedance 0.9-0.95 over 2 mm. Pressing the eraser down with the PD law gives a quasi-static stiffness of
-# about 8e5 N/m (the tests measure it): pressed wool felt, E ~ 1.3 MPa over 0.006 m^2 and 10 mm. That is
-# rigid next to the arm's own vertical stiffness there (about 3e3 N/m), which sets the pressing force.
-FELT_SOLREF = (0.05, 1.0)
-FELT_SOLIMP = (0.9, 0.95, 0.002, 0.5, 2.0)
-
-# ---------------------------------------------------------------------------------------------- dirt
-MARKER_ROWS = 5  # along x
-MARKER_COLUMNS = 12  # along y
-MARKER_X = (0.40, 0.60)  # [m], first and last row
-MARKER_Y = (-0.275, 0.275)  # [m], first and last column
-MARKER_RADIUS = 0.012  # [m], drawn only
+# ---------------------------------------------------------------------------------------------- wiping
 WIPE_FORCE = 5.0  # [N], robosuite's touch_threshold
 WIPE_REACH = 0.01  # [m]: a marker is under the pad when within this of the felt's face
 # passes of the scripted sweep: three 0.12 m wide bands, overlapping, covering x in [0.35, 0.65]
@@ -152,16 +123,6 @@ REWARD_CLEAN = 10.0
 # then about 3 mm. Critically damped (on 6 kg). 30 N m/rad rotationally keeps the pad flat: an edge load of
 # 5 N at the pad's 6 cm half-length tilts it by 0.01 rad.
 IMPEDANCE = MappingProxyType({"default": cartesian_impedance(TOOL_BODY, 1000.0, 30.0)})
-
-
-def marker_grid() -> np.ndarray:
-    """World positions [m] of the dirt markers on the board's surface, row-major (x rows, y columns);
-    shape (MARKER_ROWS * MARKER_COLUMNS, 3)."""
-    xs = np.linspace(*MARKER_X, MARKER_ROWS)
-    ys = np.linspace(*MARKER_Y, MARKER_COLUMNS)
-    grid = np.array([[x, y, BOARD_TOP] for x in xs for y in ys])
-    grid.setflags(write=False)
-    return grid
 
 
 # the pad's footprint and reach in its own frame: half its length and width, and WIPE_REACH off its face
@@ -278,45 +239,7 @@ class PandaWipeEnv(PandaTaskEnv):
 
     # ------------------------------------------------------------------ scene
     def _build(self) -> Scene:
-        spec = pm.build_panda_spec()
-        spec.modelname = "panda_wipe"
-        colour_robot(spec)
-        eraser = spec.body(pm.HAND_FRAME).add_body(name=TOOL_BODY, pos=[0.0, 0.0, 0.0])
-        length, width, height = ERASER_SIZE
-        block = height - ERASER_PAD
-        eraser.add_geom(
-            name="eraser_block", type=mujoco.mjtGeom.mjGEOM_BOX, size=[length / 2, width / 2, block / 2],
-            pos=[0.0, 0.0, ERASER_TOP + block / 2], density=PINE_DENSITY, rgba=[0.72, 0.55, 0.35, 1.0],
-            contype=pm.ROBOT_CONTYPE, conaffinity=pm.ROBOT_CONAFFINITY,
-        )
-        eraser.add_geom(
-            name="eraser_felt", type=mujoco.mjtGeom.mjGEOM_BOX, size=[length / 2, width / 2, ERASER_PAD / 2],
-            pos=[0.0, 0.0, TOOL_Z - ERASER_PAD / 2], density=FELT_DENSITY, rgba=[0.2, 0.2, 0.22, 1.0],
-            friction=list(FELT_FRICTION), solref=list(FELT_SOLREF), solimp=list(FELT_SOLIMP),
-            priority=1,  # the felt's contact parameters win over the board's: the pad sets the compliance
-            contype=pm.ROBOT_CONTYPE, conaffinity=pm.ROBOT_CONAFFINITY,
-        )
-        eraser.add_site(name="felt_face", pos=[0.0, 0.0, TOOL_Z], size=[0.004, 0.0, 0.0], rgba=[1, 1, 0, 1])
-
-        add_table(spec, TABLE_SIZE, TABLE_CENTRE_X, TABLE_HEIGHT, friction=list(TABLE_FRICTION))
-        board_x, board_y, board_z = BOARD_SIZE
-        spec.worldbody.add_geom(
-            name="board", type=mujoco.mjtGeom.mjGEOM_BOX, size=[board_x / 2, board_y / 2, board_z / 2],
-            pos=[BOARD_CENTRE_X, 0.0, board_z / 2], rgba=[0.96, 0.96, 0.94, 1.0], friction=list(BOARD_FRICTION),
-        )
-        # markers are sites (drawn, never colliding; the compiler would discard collision-free geoms)
-        for index, position in enumerate(self.markers):
-            spec.worldbody.add_site(
-                name=f"marker{index}", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[MARKER_RADIUS, 0.0005, 0.0],
-                pos=[position[0], position[1], BOARD_TOP + 0.0005], rgba=[0.1, 0.2, 0.65, 1.0],
-            )
-        add_stage(
-            spec, self._size, self.CAMERA, camera_pos=[1.45, -0.95, 0.85], camera_target=[0.42, 0.0, 0.1],
-            floor_z=-TABLE_HEIGHT,
-        )
-        add_plant_sensors(spec, pm.BASE_BODY, soft_geoms=[spec.geom("board"), spec.geom("table")],
-                          pairs={"pad": (spec.geom("eraser_felt"), spec.geom("board"))}, tracked=[eraser])
-        model = pm.compile_panda(spec)
+        model = pm.compile_panda(wipe_spec(self.markers, self._size, self.CAMERA))
         self._board_geom = np.array([model.geom("board").id])
         self._felt_geom = np.array([model.geom("eraser_felt").id])
         self._face_site = model.site("felt_face").id
