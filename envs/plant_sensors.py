@@ -42,7 +42,7 @@ def add_plant_sensors(spec: mujoco.MjSpec, root: str, soft_geoms: Sequence[mujoc
     ``soft_geoms`` are the task's soft surfaces; every other geom off the robot that can collide with it gets
     its own contact sensor (an unnamed one is named, since sensors refer to names); ``pairs`` names extra
     contacts a task reads (the wipe's felt on the board), ``tracked`` the robot bodies whose pose it reads
-    (:class:`~cerg_gym.envs.base.Scene`'s ``contact_pairs`` and ``tracked_bodies``). The body ``gravcomp`` is
+    (:class:`~cerg_gym.envs.scene.Scene`'s ``contact_pairs`` and ``tracked_bodies``). The body ``gravcomp`` is
     set to 1 here and to 0 at run time on the Python path (MuJoCo computes it only for a model compiled with
     some). Raises :class:`ModelError` for a missing root or unnamed pair geoms, and for explicit contact pairs
     (``<pair>``), which the contype/conaffinity filter these sensors follow does not see."""
