@@ -345,7 +345,7 @@ def check_declarations(env, *, samples: int = 300, seed: int = 0) -> list[str]:
     robot = spec.robot
     saved = np.empty(mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_INTEGRATION))
     mujoco.mj_getState(model, data, saved, mujoco.mjtState.mjSTATE_INTEGRATION)
-    points = list(dict.fromkeys(p for c in (*spec.hard, *spec.soft) for p in c.points))
+    points = spec.points
     predictor = ReferencePredictor(robot, spec.law, spec.physics_dt, 1, points)
     robot_geoms = set(env.robot_geoms.tolist())
     soft_geoms = set(env.soft_geoms.tolist())

@@ -104,7 +104,7 @@ class ArmContactEnv(PlantStep, gym.Env):
         # several times per step
         self._qpos_view, self._qvel_view = self.data.qpos, self.data.qvel
         self._qpos_at, self._qvel_at = as_slice(self._qpos_index), as_slice(self._qvel_index)
-        self._points = tuple(dict.fromkeys(point for c in spec.constraints() for point in c.points))
+        self._points = spec.points
         self._recorder = PlantRecorder(model, robot, self._points, capacity=self.frame_skip)
         if model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4:
             raise ConfigError("the tasks step MuJoCo as mj_step2 + mj_step1, which the RK4 integrator does not allow")

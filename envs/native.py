@@ -9,7 +9,7 @@ Pinocchio and reads MuJoCo's arrays at every physics step. For the law the CERG 
   gravity compensation is MuJoCo's ``gravcomp`` on every robot body, routed through the actuators (joint
   ``actuatorgravcomp``), so that each joint's actuator force range saturates the total torque as the motors'
   ``ctrlrange`` does on the Python path. A body's ``gravcomp`` is its nominal mass over the plant's (1 unless an
-  experiment changed the plant, :mod:`cerg_gym.training.mismatch`): the controller compensates with the
+  experiment changed the plant, :mod:`cerg_gym.training.campaigns.mismatch`): the controller compensates with the
   governor's model, as a real controller would;
 * an env step is one rollout of ``frame_skip`` steps from ``data``'s state and warm start, in place on the env's
   ``data`` (the rollout leaves it at the final state, its sleeping islands as they were);
@@ -260,9 +260,7 @@ class NativePlant(SensorReading):
         """What the compiled reading takes of the law and the governor's model: the stiffness and the limits."""
         robot = self.robot
         self._limits = np.array([robot.qd_max, robot.tau_max, self._tau])
-        kp, kd = self.law.gains(robot)
-        self._kp = np.array(np.broadcast_to(kp, (robot.n,)), dtype=float)
-        self._kd = np.array(np.broadcast_to(kd, (robot.n,)), dtype=float)
+        self._kp, self._kd = self.law.native_gains(robot)  # the law's form as MuJoCo actuators
 
     def disable(self) -> None:
         """Give the motors back their torque control (the Python path) and switch gravity compensation off."""

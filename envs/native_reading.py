@@ -40,8 +40,9 @@ def _read_rows(during, final, states, qpos_cols, qvel_cols, torque_cols, point_c
     ``body_inertia`` are the model's own arrays (the plant's masses, whatever a mismatch made them), read at
     the ``moving`` bodies; ``initial`` is the full physics state before the first step.
 
-    One function on purpose: split into compiled helpers (per quantity, per pass over the rows, or only the
-    saturated steps' torque) the pass took 6-15 % longer, numba calling them with their arrays, not inlining."""
+    Over 120 lines, as one function on purpose: split into compiled helpers (per quantity, per pass over the
+    rows, or only the saturated steps' torque) the pass took 6-15 % longer, numba calling them with their
+    arrays, not inlining."""
     steps = states.shape[0]
     n = qpos_cols.size
     finite, speed_ratio, torque_ratio, overflow = 1.0, 0.0, 0.0, -1e300

@@ -4,7 +4,7 @@ The env measures the plant, not the governor's model of it: joint positions and 
 ``qvel``, the constrained points from the poses MuJoCo computed for the bodies that carry them, and the
 kinetic energy from MuJoCo's mass matrix (armature included). On the nominal plant these agree with
 Pinocchio's to rounding (checked at construction for the points, by the tests for the energy); under a
-model mismatch (``cerg_gym.training.mismatch`` scales the plant's masses) the energy is the plant's.
+model mismatch (``cerg_gym.training.campaigns.mismatch`` scales the plant's masses) the energy is the plant's.
 
 :class:`PlantRecorder` copies those arrays once per physics step (a handful of small ``numpy.take`` calls,
 no kinematics in Python) and forms the positions and the kinetic energies of all the recorded steps at

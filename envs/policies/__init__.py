@@ -45,7 +45,7 @@ def _task_reference(dtype: type) -> Callable[[gym.Env], ConstantReference]:
     return make
 
 
-# the RR arm's reference in float64, as the paper's experiment (training/two_link_experiment.py) applies it;
+# the RR arm's reference in float64, as the paper's experiment (training/report/two_link_experiment.py) applies it;
 # the wall slide's as a float32 action, like an agent's
 _POLICIES: dict[type, Callable[..., Policy]] = {
     TwoLinkWallEnv: _task_reference(np.float64),
