@@ -124,7 +124,7 @@ import gymnasium as gym
 import numpy as np
 
 from cerg_gym.constraints import HalfSpace, SphereBox
-from cerg_gym.errors import ConfigError, InputError
+from cerg_gym.errors import ConfigError
 from cerg_gym.envs import panda_model as pm
 from cerg_gym.envs.base import START_MODES, START_NOISE, Scene
 from cerg_gym.envs.kinematics import START_MARGIN
