@@ -31,6 +31,7 @@ def guide():
     return namespace
 
 
+@pytest.mark.slow  # the UR5 guide's episode, 8 s: make test-slow
 def test_the_ur5_guide_touches_its_wall_safely(guide):
     steps, touching = guide["steps"], guide["touching"]
     assert len(touching) >= 50  # it does reach the wall and stays on it
@@ -41,6 +42,7 @@ def test_the_ur5_guide_touches_its_wall_safely(guide):
     assert guide["env"].unwrapped.native_plant  # the guide's plant sensors put the UR5 on the native plant
 
 
+@pytest.mark.slow  # the UR5 guide, built once for both: make test-slow
 def test_a_wall_guarded_at_the_tool_only_is_flagged_before_it_runs(guide):
     with pytest.warns(DeclarationWarning, match="touches the soft surface geom wall"):
         bare = guide["UR5Wall"](sentinel=False)

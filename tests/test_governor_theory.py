@@ -206,6 +206,7 @@ def test_positive_hard_margin_implies_the_long_run_prediction_satisfies_the_cons
     assert certified >= 5
 
 
+@pytest.mark.slow  # 6 s: make test-slow
 def test_hard_and_soft_margins_never_decrease_along_the_real_closed_loop(rr_robot, rr_joint_law, rng):
     """Lemma 1 and Proposition 1 on the MuJoCo plant, ``v`` held, away from the wall."""
     import gymnasium as gym

@@ -42,6 +42,7 @@ def lagrangian_run(tmp_path_factory):
     return run, json.loads((run / "summary.json").read_text())
 
 
+@pytest.mark.slow  # a PPO run: make test-slow
 def test_ppo_lagrangian_raises_its_multiplier_while_episodes_cost_more_than_the_budget(lagrangian_run):
     run, summary = lagrangian_run
     assert run.name == "PandaWallSlide-v0-none-ppo-lagrangian-seed0"

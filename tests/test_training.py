@@ -71,6 +71,7 @@ def test_training_runs_torch_on_one_thread_unless_told_and_says_so():
         torch.set_num_threads(before)
 
 
+@pytest.mark.slow  # a PPO run and the CLI: make test-slow
 def test_a_model_trained_from_python_is_evaluated_by_the_command_line(tmp_path):
     """cerg_gym.make's defaults are the env cerg-gym train and evaluate build: a model moves between them."""
     from stable_baselines3 import PPO

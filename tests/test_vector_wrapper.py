@@ -39,6 +39,7 @@ def test_batched_vector_filtering_matches_one_wrapper_per_env(kind):
     vector.close()
 
 
+@pytest.mark.slow  # 5 s: make test-slow
 def test_the_vector_wrapper_observes_the_reference_and_holds_a_nonfinite_row():
     from cerg_gym.errors import InputError
 
@@ -70,6 +71,7 @@ def test_the_vector_wrapper_observes_the_reference_and_holds_a_nonfinite_row():
     strict.close()
 
 
+@pytest.mark.slow  # 6 s: make test-slow
 def test_the_vector_wrapper_takes_e_max_and_a_sensor_as_the_single_one_does():
     from cerg_gym.errors import ConfigError
     from cerg_gym.sensing import NoisyDelayedSensor
