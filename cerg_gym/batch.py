@@ -34,7 +34,7 @@ from cerg_gym.controllers import ControllerLaw
 from cerg_gym.errors import ConfigError, InputError
 from cerg_gym.backends import DEFAULT, Backends
 from cerg_gym.constraints import points_of
-from cerg_gym.governor import Evaluation, Governor, GovernorResult, Tick, governed_constraints
+from cerg_gym.governor import Evaluation, Governor, GovernorResult, Tick, check_governed, governed_constraints
 from cerg_gym.prediction import Predictor
 from cerg_gym.robot import RobotModel
 
@@ -73,6 +73,7 @@ class BatchGovernor:
         if not isinstance(count, int) or isinstance(count, bool) or count < 1:
             raise ConfigError(f"count must be an integer >= 1, got {count!r}")
         config = GovernorConfig() if config is None else config
+        check_governed(law)  # before the shared predictor is built for it
         if predictor is None:
             hard_constraints, active_soft = governed_constraints(hard, soft, config.mode)
             predictor = backends.predictor(robot, law, config, points_of(hard_constraints + active_soft),

@@ -15,7 +15,8 @@ invalidated by a change of that function's own file only, not of a compiled func
 file: so a compiled function calls compiled functions of its own file only (the prediction kernel's
 callees are in its module, each plane constraint's compiled form beside the projections it calls). Without numba,
 :data:`AVAILABLE` is False, the decorators return the Python function itself, and
-:mod:`cerg_gym.registry` sends every spec to the readable path, saying so.
+:mod:`cerg_gym.registry` sends every spec to the readable margins and predictor (said here once, not by a
+warning per spec; the MuJoCo rollout predictor and the native plant need no numba).
 """
 
 from __future__ import annotations

@@ -125,15 +125,17 @@ class GovernedLaw(ControllerLaw):
     def chain_form(self, robot: RobotModel,
                    place: Callable[[PointRef], tuple[int, np.ndarray]]) -> ChainLaw | None:
         """The law's terms in the chain kernel's family (:class:`ChainLaw`), ``place(point)`` giving a point's
-        joint and offset as the kernel holds them; ``None``: the kernel does not compute this law (it is
-        predicted readably). Only the class that defines this method is compiled: a subclass that changes
-        the torque must define its own (:mod:`cerg_gym.registry` checks)."""
+        joint and offset as the kernel holds them: a law the kernel computes defines this method and returns
+        them (it may raise ``ModelError`` for a robot it cannot take); this base's ``None``: the kernel does
+        not compute the law (it is predicted readably). Only the class that defines this method is compiled:
+        a subclass that changes the torque must define its own (:mod:`cerg_gym.registry` checks)."""
         return None
 
     def native_gains(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray] | None:
         """The law as MuJoCo position actuators with gravity compensation (the rollout predictor's and an env's
-        native plant's form): ``(Kp, Kd)`` of ``u = -Kp (q - v) - Kd qd + g(q)``, shapes (n,); ``None``:
-        it has no such form. Only the class that defines this method runs natively (as :meth:`chain_form`)."""
+        native plant's form): a law that has it defines this method and returns ``(Kp, Kd)`` of ``u = -Kp
+        (q - v) - Kd qd + g(q)``, shapes (n,); this base's ``None``: it has no such form. Only the class that
+        defines this method runs natively (as :meth:`chain_form`)."""
         return None
 
 

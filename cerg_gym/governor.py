@@ -55,7 +55,7 @@ from cerg_gym.robot import RobotModel
 from cerg_gym.tick import Evaluation, GovernorResult, Tick
 
 __all__ = ["Evaluation", "Governor", "GovernorResult", "MIN_STEP_SCALE", "RECOVERY_FRACTIONS", "Tick",
-           "governed_constraints"]
+           "check_governed", "governed_constraints"]
 
 
 # how far towards the measured configuration a recovering governor tries to move v, in order
@@ -63,6 +63,15 @@ RECOVERY_FRACTIONS = (0.25, 0.5, 1.0)
 # the smallest step scale (begin_tick): held ticks shrink it no further, so that one certified step after
 # any run of holds restores it within 24 ticks
 MIN_STEP_SCALE = 2.0**-24
+
+
+def check_governed(law: ControllerLaw) -> None:
+    """Raise ``ModelError`` unless ``law`` can be governed (a :class:`GovernedLaw`)."""
+    if not isinstance(law, GovernedLaw):
+        raise ModelError(
+            f"{type(law).__name__} runs on a plant but cannot be governed: it bounds nothing over its energy's "
+            f"sublevel sets (a GovernedLaw does), so no constraint can be certified with it"
+        )
 
 
 def governed_constraints(hard: Sequence[Constraint], soft: Sequence[SoftSurface],
@@ -103,11 +112,7 @@ class Governor:
         backends: Backends = DEFAULT,
     ) -> None:
         self.config = config = GovernorConfig() if config is None else config
-        if not isinstance(law, GovernedLaw):
-            raise ModelError(
-                f"{type(law).__name__} runs on a plant but cannot be governed: it bounds nothing over its energy's "
-                f"sublevel sets (a GovernedLaw does), so no constraint can be certified with it"
-            )
+        check_governed(law)
         if not hard:
             raise ConfigError("a governor needs at least one hard constraint (joint speed, say)")
         for surface in soft:

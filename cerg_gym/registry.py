@@ -62,7 +62,7 @@ def _form_reason(thing: object, form: str, base: type, path: str, what: str) -> 
     if getattr(type(thing), form, None) is not getattr(base, form, None):
         return (f"{kind} is a subclass that does not define its own {what} (``{form}``; its base's may compute "
                 f"something else)")
-    return f"{kind} has no {what} (``{form}``) for the {path}"
+    return f"{kind} has no {what} (``{form}``)"
 
 
 def _law_choice(law: ControllerLaw, form: str, path: str) -> PathChoice:

@@ -10,7 +10,6 @@ safety spec); the vector env must use Gymnasium's default next-step autoreset.
 from __future__ import annotations
 
 import copy
-from dataclasses import replace
 
 import gymnasium as gym
 import numpy as np
@@ -38,8 +37,8 @@ class CERGVectorWrapper(gym.vector.VectorWrapper):
         observe_reference: append each sub-env's applied reference ``v`` to its observation, as
             :class:`cerg_gym.observe.ObserveReference` does for one env.
         E_max: contact energy limit [J]; ``None`` takes the task's (or ``config``'s, when given). As for
-            ``CERGWrapper``, a limit other than the task's is set on every sub-env's spec, the one owner of
-            ``E_max``.
+            ``CERGWrapper``, a limit other than the task's becomes every sub-env's (``set_energy_limit``),
+            the one owner of ``E_max``.
         sensor: what each sub-env's governor measures through, as ``CERGWrapper``'s: one callable ``(q, qd)
             -> (q, qd)``, copied for every sub-env (copies of a seeded sensor draw the same noise: give a
             sequence for independent ones), or a sequence of one per sub-env; each ``reset()``, if any, runs
@@ -60,10 +59,9 @@ class CERGVectorWrapper(gym.vector.VectorWrapper):
             raise ConfigError(f"nonfinite must be one of {NONFINITE_POLICIES}, got {nonfinite!r}")
         spec = env.get_attr("safety_spec")[0]
         governor_config = spec.governor_config(config, mode=mode, E_max=E_max)
-        if governor_config.E_max != spec.E_max:  # one owner of E_max, the spec: each sub-env measures against it
-            spec = replace(spec, E_max=governor_config.E_max)
-            env.call("set_safety_spec", spec)
         self.governor = BatchGovernor.from_spec(spec, env.num_envs, governor_config, nthread=nthread)
+        if governor_config.E_max != spec.E_max:  # one owner of E_max, each sub-env's spec: it measures against it
+            env.call("set_energy_limit", governor_config.E_max)
         self._sensors = _one_per_env(sensor, env.num_envs)
         self.nonfinite = nonfinite
         self.observe_reference = bool(observe_reference)

@@ -7,8 +7,6 @@ knows nothing of the task: everything comes from the env's ``safety_spec`` (docs
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import gymnasium as gym
 import numpy as np
 
@@ -30,10 +28,10 @@ class CERGWrapper(gym.Wrapper):
     Args:
         env: a task whose unwrapped env has ``safety_spec`` and ``measured_state()``.
         mode: ``"cerg"``, ``"erg"`` or ``"erg-strict"``.
-        E_max: contact energy limit [J]; ``None`` takes the task's (or ``config``'s, when given). The
-            task's ``safety_spec`` owns it: a limit other than the spec's is set on the env
-            (``set_safety_spec``), so that the env measures ``info["safety"]`` and ``cost`` against the
-            limit the governor enforces.
+        E_max: contact energy limit [J]; ``None`` takes the env's (or ``config``'s, when given). The env's
+            ``safety_spec`` owns it: a limit other than the env's becomes the env's (its
+            ``set_energy_limit``, which it keeps), so that ``info["safety"]`` and ``cost`` measure against
+            the limit the governor enforces; an env without ``set_energy_limit`` is refused such a limit.
         config: governor parameters; ``None`` takes the task's defaults. Its ``dt`` must be the env's
             control step: one governor tick per env step.
         ticks_per_action: env steps (each one governor tick) per agent action, >= 1; rewards are summed
@@ -70,10 +68,13 @@ class CERGWrapper(gym.Wrapper):
                 f"the governor ticks once per env step: config dt must be the control step "
                 f"{spec.control_dt}, got {governor_config.dt}"
             )
-        if governor_config.E_max != spec.E_max:  # one owner of E_max, the spec: the env measures against it
-            spec = replace(spec, E_max=governor_config.E_max)
-            base.set_safety_spec(spec)
+        set_limit = getattr(base, "set_energy_limit", None)
+        if governor_config.E_max != spec.E_max and set_limit is None:
+            raise ConfigError(f"{type(base).__name__} measures contact against its own E_max {spec.E_max} J and "
+                              f"cannot take {governor_config.E_max} J (it has no set_energy_limit): give the env the limit")
         self.governor = Governor(spec.robot, spec.law, spec.hard, spec.soft, governor_config)
+        if governor_config.E_max != spec.E_max:  # one owner of E_max, the env's spec: it measures against it
+            set_limit(governor_config.E_max)
         if sensor is not None and not callable(sensor):
             raise ConfigError(f"sensor must be a callable (q, qd) -> (q, qd) or None, got {sensor!r}")
         self.ticks_per_action = ticks_per_action

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import warnings
 from abc import abstractmethod
+from dataclasses import replace
 from typing import ClassVar
 
 import gymnasium as gym
@@ -208,8 +209,18 @@ class ArmContactEnv(PlantStep, gym.Env):
                               f"{spec.control_dt}, {spec.physics_dt}")
         self.native_plant = False  # the old spec's plant gives the motors back before the new one is built
         self._safety_spec = spec
+        if spec.points != self._points:  # measure the new spec's points (a constraint on another point)
+            self._points = spec.points
+            self._samples = self._recorder = PlantRecorder(self.model, spec.robot, self._points,
+                                                           capacity=self.frame_skip)
         self._native = self._native_plant_for(spec)
         self.native_plant = self.native_plant_available
+
+    def set_energy_limit(self, E_max: float) -> None:
+        """Make ``E_max`` [J] the task's contact energy limit: its spec's, the one owner of the limit, so that
+        ``info["safety"]`` and ``cost`` measure against it and a filter built afterwards enforces it (a
+        wrapper given its own limit sets it here). The plant and the native plant are unchanged."""
+        self._safety_spec = replace(self._safety_spec, E_max=E_max)  # SafetySpec checks the value
 
     def _native_plant_for(self, spec: SafetySpec) -> NativePlant | None:
         """The native plant of ``spec`` (its robot and law, fixed for the plant's life), or ``None`` where the

@@ -62,11 +62,10 @@ def test_the_signed_distance_is_the_distance_to_the_sampled_capsule(seed):
 @needs_numba
 def test_the_compiled_form_is_the_readable_one_on_random_states(panda, rng):
     """Margins (every candidate, the binding term and the terminal flag) and sublevel bounds of lists with
-    capsules, on the chain kernel's predictions from random states: the compiled form within 1e-12 of the
-    readable one (it forms the same operations in the same order: here they are equal)."""
+    capsules, on the chain kernel's predictions from random states: the compiled form is the readable one
+    bit for bit (it forms the same operations in the same order), within the issue's 1e-12 a fortiori."""
     chain = ChainPredictor(panda, PANDA_LAW, 0.002, 120, tuple(point for point, _ in SPHERES), nthread=0)
     lower, upper = np.maximum(panda.q_lower, -np.pi), np.minimum(panda.q_upper, np.pi)
-    largest = 0.0
     bindings = 0
     for trial in range(30):
         q = rng.uniform(lower, upper)
@@ -81,18 +80,16 @@ def test_the_compiled_form_is_the_readable_one_on_random_states(panda, rng):
         for energy in (None, 0.0, float(rng.uniform(0.01, 20.0))):
             (fast, fast_bound), (slow, slow_bound) = (m(trajectory, v, energy, 2.0, bound=True)
                                                       for m in (compiled, readable))
-            assert (fast.binding, fast.at_terminal) == (slow.binding, slow.at_terminal)
-            largest = max(largest, abs(fast.value - slow.value),
-                          float(np.max(np.abs(fast_bound.offset - slow_bound.offset))),
-                          float(np.max(np.abs(fast_bound.slope - slow_bound.slope))))
+            assert (fast.value, fast.binding, fast.at_terminal) == (slow.value, slow.binding, slow.at_terminal)
+            np.testing.assert_array_equal(fast_bound.offset, slow_bound.offset)
+            np.testing.assert_array_equal(fast_bound.slope, slow_bound.slope)
             bindings += fast.binding.startswith("capsule")
             every = np.concatenate([np.max(c.values(panda, trajectory), axis=0) for c in constraints])
-            np.testing.assert_allclose(-compiled.fused.candidates(trajectory, v, None)[0], every, rtol=0, atol=1e-12)
+            np.testing.assert_array_equal(-compiled.fused.candidates(trajectory, v, None)[0], every)
         expected = trajectory_margin(panda, PANDA_LAW, constraints, trajectory, v, 0.5, 2.0)
-        assert compiled(trajectory, v, 0.5, 2.0)[0].binding == expected.binding
-        np.testing.assert_allclose(compiled(trajectory, v, None, 2.0, bound=True)[1].offset,
-                                   sublevel_bounds(panda, PANDA_LAW, constraints, v).offset, rtol=0, atol=1e-12)
-    assert largest <= 1e-12
+        assert compiled(trajectory, v, 0.5, 2.0)[0] == expected
+        np.testing.assert_array_equal(compiled(trajectory, v, None, 2.0, bound=True)[1].offset,
+                                      sublevel_bounds(panda, PANDA_LAW, constraints, v).offset)
     assert bindings > 0  # a capsule set the margin somewhere: its terms were compared where they matter
 
 
@@ -107,6 +104,39 @@ def test_a_governor_with_a_capsule_takes_the_fast_path_and_says_nothing(panda, r
                             GovernorConfig(horizon=0.2))
     assert isinstance(governor._hard_margin, CompiledMargin)
     assert isinstance(governor._soft_margin, CompiledMargin)
+
+
+def test_the_signed_distance_is_1_lipschitz_and_its_gradient_points_out(rng):
+    """The two facts the sublevel bound and the field rest on: ``|sd(p) - sd(p')| <= |p - p'|`` on random
+    pairs (near-tight along the way out), and a step along ``outward_of_points`` raises ``sd`` at its rate."""
+    for trial in range(20):
+        capsule = _random_capsule(rng, ball=trial % 5 == 0)
+        points = rng.uniform(-0.6, 0.9, (200, 3))
+        others = points + rng.normal(0.0, 0.05, (200, 3))
+        change = np.abs(capsule.signed_distance_of_points(points) - capsule.signed_distance_of_points(others))
+        assert np.all(change <= np.linalg.norm(points - others, axis=1) + 1e-12)
+        outward = capsule.outward_of_points(points)
+        np.testing.assert_allclose(np.linalg.norm(outward, axis=1), 1.0, atol=1e-12)
+        step = capsule.signed_distance_of_points(points + 1e-6 * outward) - capsule.signed_distance_of_points(points)
+        np.testing.assert_allclose(step, 1e-6, rtol=1e-3)  # along the gradient: sd grows at rate 1
+
+
+def test_the_repulsion_moves_each_sphere_out_of_the_capsule(panda, rng):
+    """A small step of ``v`` along a component's repulsion row lowers that component's steady state (the
+    field points into the admissible set), sphere by sphere, near and inside the capsule."""
+    lower, upper = np.maximum(panda.q_lower, -np.pi), np.minimum(panda.q_upper, np.pi)
+    lowered = 0
+    for _ in range(10):
+        v = rng.uniform(lower, upper)
+        capsule = _random_capsule(rng, near=panda.position(v, pm.TCP))
+        rows = capsule.repulsion(panda, v)
+        before = capsule.steady_state(panda, v)
+        for i, row in enumerate(rows):
+            if np.any(row):
+                after = capsule.steady_state(panda, v + 1e-5 * row)[i]
+                assert after < before[i]
+                lowered += 1
+    assert lowered > 0
 
 
 def test_the_sublevel_bound_holds_over_sampled_displacements(panda, rng):

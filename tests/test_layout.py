@@ -14,6 +14,9 @@ PACKAGES = ("cerg_gym", "envs", "training")
 MODULE_LINES, FUNCTION_LINES = 400, 120
 # the fast paths' own modules: the layers above reach them through the registry and the core's public names
 FAST_PATH_MODULES = ("cerg_gym.prediction.chain_kernel", "cerg_gym.margins.fused", "cerg_gym.prediction.rollout")
+# a path picked by an object's exact class: ``type(x) is C``, ``in``, ``==`` and their negations (an
+# overridden method's check, ``type(self).method is Base.method``, is not one)
+EXACT_CLASS = re.compile(r"\btype\([^()]*\)\s*(is not|is|not in|in|==|!=)\s")
 
 
 def _sources():
@@ -50,9 +53,8 @@ def test_no_function_is_over_120_lines_but_a_compiled_kernel_that_says_why():
 def test_dispatch_on_exact_classes_is_the_registrys_alone():
     """``type(x) is`` / ``type(x) in`` picks a path by a law's or constraint's exact class: only
     ``cerg_gym/registry.py`` may, and it does not either (it asks whether a class defines its compiled form)."""
-    pattern = re.compile(r"\btype\([^()]*\)\s+(is|in|is not|not in)\b")
-    found = [f"{path.relative_to(ROOT)}:{number}" for path in _sources() if path.name != "registry.py"
-             for number, line in enumerate(path.read_text().splitlines(), 1) if pattern.search(line)]
+    found = [f"{path.relative_to(ROOT)}:{number}" for path in _sources() if path != ROOT / "cerg_gym" / "registry.py"
+             for number, line in enumerate(path.read_text().splitlines(), 1) if EXACT_CLASS.search(line)]
     assert not found, found
 
 
@@ -71,11 +73,14 @@ def test_the_layers_above_the_core_import_none_of_its_fast_path_modules(layer):
     assert not imported, imported
 
 
-def test_the_rules_catch_what_they_are_for(tmp_path):
-    """The checks can fail: a long module, a long plain function and an exact-class dispatch are each found."""
-    long_function = "def f():\n" + "    x = 1\n" * 130
-    tree = ast.parse(long_function)
-    node = tree.body[0]
-    assert node.end_lineno - node.lineno + 1 > FUNCTION_LINES and not _compiled(node)
-    assert re.search(r"\btype\([^()]*\)\s+(is|in|is not|not in)\b", "if type(law) is JointPD:")
-    assert not re.search(r"\btype\([^()]*\)\s+(is|in|is not|not in)\b", "isinstance(law, JointPD)")
+def test_the_rules_catch_what_they_are_for():
+    """The checks can fail: a long plain function is not excused, a long compiled one only with its reason,
+    and an exact-class dispatch is found where an isinstance or an override check is not."""
+    plain = ast.parse("def f():\n" + "    x = 1\n" * 130).body[0]
+    assert plain.end_lineno - plain.lineno + 1 > FUNCTION_LINES and not _compiled(plain)
+    kernel = ast.parse("@exact_jit\ndef f():\n    \"\"\"Over 120 lines, because.\"\"\"\n" + "    x = 1\n" * 130).body[0]
+    assert _compiled(kernel) and "Over 120 lines" in ast.get_docstring(kernel)
+    for dispatch in ("if type(law) is JointPD:", "type(c) in KINDS", "if type(x) == Box:", "type(c) not in KINDS"):
+        assert EXACT_CLASS.search(dispatch), dispatch
+    for fine in ("isinstance(law, JointPD)", "type(self)._contact is ArmContactEnv._contact", "type(law).__name__"):
+        assert not EXACT_CLASS.search(fine), fine

@@ -344,3 +344,27 @@ def test_the_measured_hard_violations_are_the_readable_ones(task):
         if terminated or truncated:
             env.reset(seed=step)
     assert violating > 10  # the comparison covered steps that break limits
+
+
+@pytest.mark.parametrize("native", (True, False))
+def test_a_new_spec_on_a_point_the_old_one_did_not_read_is_measured(native):
+    """An experiment's spec may constrain a point the task's did not (a forbidden plane under link 3): the env
+    then measures that point, on either plant path, and a violation of it is a hard violation."""
+    import dataclasses
+
+    import gymnasium as gym
+
+    from cerg_gym import HalfSpace
+    from cerg_gym.robot import PointRef
+
+    env = gym.make("cerg_gym/PandaWallSlide-v0").unwrapped
+    spec = env.safety_spec
+    point = PointRef("panda_link3")
+    assert point not in spec.points
+    env.reset(seed=0)
+    height = float(spec.robot.position(env.measured_state()[0], point)[2])
+    floor = HalfSpace(point, normal=(0.0, 0.0, 1.0), offset=height - 0.01, scale=0.01, name="low ceiling")
+    env.set_safety_spec(dataclasses.replace(spec, hard=spec.hard + (floor,)))
+    env.native_plant = native
+    _, _, _, _, info = env.step(env.measured_state()[0])
+    assert "low ceiling" in info["safety"]["violated"] and info["safety"]["hard_violation"] > 0.5

@@ -90,14 +90,31 @@ def test_sb3_vector_envs_with_two_workers(kind):
 
 
 def test_an_e_max_given_to_the_wrapper_is_the_one_the_env_measures_against():
-    """E_max has one owner, the task's spec: the wrapper's own limit is set on the env, so info["safety"] (and
-    the cost) measure against the limit the governor enforces, and a wrapper without one keeps the task's."""
-    env = gym.make("cerg_gym/TwoLinkWall-v0")
-    task_limit = env.unwrapped.safety_spec.E_max
+    """E_max has one owner, the env's spec: the wrapper's own limit becomes the env's (and stays), so
+    info["safety"] (and the cost) measure against the limit the governor enforces; the plant is untouched (a
+    native plant switched off stays off), and a wrapper without a limit of its own takes the env's."""
+    env = gym.make("cerg_gym/PandaWallSlide-v0")
+    base = env.unwrapped
+    task_limit = base.safety_spec.E_max
+    base.native_plant = False
     wrapped = cerg_gym.CERGWrapper(env, E_max=0.25 * task_limit)
-    assert wrapped.governor.config.E_max == env.unwrapped.safety_spec.E_max == 0.25 * task_limit
+    assert wrapped.governor.config.E_max == base.safety_spec.E_max == 0.25 * task_limit
+    assert not base.native_plant
     _, info = wrapped.reset(seed=0)
     _, _, _, _, info = wrapped.step(info["cerg"]["v"])
     assert info["safety"]["energy_limit"] == 0.25 * task_limit
-    fresh = gym.make("cerg_gym/TwoLinkWall-v0")
+    assert cerg_gym.CERGWrapper(env).governor.config.E_max == 0.25 * task_limit  # the env's limit now
+    fresh = gym.make("cerg_gym/PandaWallSlide-v0")
     assert cerg_gym.CERGWrapper(fresh).governor.config.E_max == fresh.unwrapped.safety_spec.E_max == task_limit
+
+
+def test_the_mismatch_campaigns_energy_margin_is_the_governors_alone():
+    """The campaign's "E" margin keeps a reserve in the governor while the env still measures against the
+    task's own limit (its docstring's promise), not the reduced one."""
+    from cerg_gym.training.campaigns.mismatch import Margin, governed
+
+    env = gym.make("cerg_gym/TwoLinkWall-v0")
+    task_limit = env.unwrapped.safety_spec.E_max
+    wrapped = governed(env, Margin("E10%", energy=0.10))
+    assert wrapped.governor.config.E_max == task_limit * 0.9
+    assert env.unwrapped.safety_spec.E_max == task_limit

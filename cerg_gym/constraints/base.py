@@ -164,9 +164,10 @@ class Constraint(ABC):
         return ()
 
     def compiled(self, robot: RobotModel, law: GovernedLaw) -> CompiledTerm | None:
-        """Its compiled form under ``law`` (a :class:`CompiledTerm`), or ``None`` for none (the readable
-        path). Only the class that defines this method is compiled: a subclass that changes the readable
-        methods must define its own (:mod:`cerg_gym.registry` checks)."""
+        """Its compiled form under ``law``: a class that has one defines this method and returns its
+        :class:`CompiledTerm` (this base's ``None``: no compiled form, the readable path). Only the class that
+        defines this method is compiled: a subclass that changes the readable methods must define its own
+        (:mod:`cerg_gym.registry` checks)."""
         return None
 
 

@@ -8,6 +8,7 @@ import numpy as np
 
 from cerg_gym.compiled import exact_jit
 from cerg_gym.constraints.base import CompiledTerm, Constraint, SublevelBound, unit_rows
+from cerg_gym.errors import ModelError
 
 
 @exact_jit
@@ -21,7 +22,8 @@ def _reduce(constants, first, v, extremes, block, columns, positions_v, torque_o
         out[k + i] = -(max(extremes[1, 2 * n + i], -extremes[0, 2 * n + i]) / constants[i] - 1.0)
     if sublevel:
         for i in range(n):
-            bound_offset[t + i], bound_slope[t + i] = torque_offset[i] / constants[i] - 1.0, constants[n + i] / constants[i]
+            bound_offset[t + i] = torque_offset[i] / constants[i] - 1.0
+            bound_slope[t + i] = constants[n + i] / constants[i]
 
 
 @dataclass(frozen=True)
@@ -49,6 +51,13 @@ class JointTorque(Constraint):
         return SublevelBound(offset / robot.tau_max - 1.0, slope / robot.tau_max)
 
     def compiled(self, robot, law):
-        # the bound's slope is a constant of the robot and the law (GovernedLaw.torque_bound), its offset is read at v
+        # the bound's slope is a constant of the robot and the law (GovernedLaw.torque_bound), its offset is
+        # read at v: a law whose slope moves with v breaks that contract, and is refused rather than mis-bounded
         slope = law.torque_bound(robot, np.zeros(robot.n))[1]
+        middle = 0.5 * (np.maximum(robot.q_lower, -np.pi) + np.minimum(robot.q_upper, np.pi))
+        elsewhere = law.torque_bound(robot, middle)[1]
+        if not np.array_equal(slope, elsewhere, equal_nan=True):
+            raise ModelError(f"{type(law).__name__}'s torque bound has a slope that depends on v "
+                             f"({slope} at v = 0, {elsewhere} mid-range): GovernedLaw.torque_bound's slope must be a "
+                             "constant of the robot and the law")
         return CompiledTerm(_reduce, np.concatenate([robot.tau_max, slope]), reads_torque_offset=True)

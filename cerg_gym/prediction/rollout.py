@@ -96,8 +96,8 @@ class RolloutPredictor(RebuiltWhenUnpickled, Predictor):
         super().__init__(robot, law, dt, steps, points)
         if not isinstance(law, GovernedLaw) or law.native_gains(robot) is None:
             raise ModelError(
-                f"RolloutPredictor supports the JointPD law only (its PD + gravity is native to MuJoCo), "
-                f"got {law!r}; use cerg_gym.prediction.ReferencePredictor for it"
+                f"RolloutPredictor computes the laws with a native MuJoCo form (GovernedLaw.native_gains: the "
+                f"PD + gravity of JointPD), got {law!r}; use cerg_gym.prediction.ReferencePredictor for it"
             )
         law.check_robot(robot)
         if nthread is None:

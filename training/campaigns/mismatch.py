@@ -150,12 +150,15 @@ def governed(env, margin: Margin):
     from cerg_gym.governor import Governor
 
     spec = env.unwrapped.safety_spec
-    wrapper = CERGWrapper(env, E_max=spec.E_max * (1.0 - margin.energy))
-    if margin.limits > 0 or margin.surface > 0:
+    wrapper = CERGWrapper(env)
+    if margin.energy > 0 or margin.limits > 0 or margin.surface > 0:
+        # the margins are the governor's alone: the env keeps measuring against the task's own limits
+        # (an E_max given to the wrapper would become the env's, the one owner of the limit it measures)
         robot = tightened_robot(spec.robot, margin.limits) if margin.limits > 0 else spec.robot
-        soft = tuple(replace(s, offset=s.offset - margin.surface * s.scale) for s in spec.soft)
-        config = wrapper.governor.config
-        if soft:
+        soft = (tuple(replace(s, offset=s.offset - margin.surface * s.scale) for s in spec.soft)
+                if margin.surface > 0 else spec.soft)
+        config = replace(wrapper.governor.config, E_max=spec.E_max * (1.0 - margin.energy))
+        if margin.surface > 0 and soft:
             config = replace(config, delta_s=config.delta_s + margin.surface * max(s.scale for s in spec.soft))
         wrapper.governor = Governor(robot, spec.law, spec.hard, soft, config)
     return wrapper
