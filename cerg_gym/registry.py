@@ -57,7 +57,7 @@ def _declares(thing: object, form: str, base: type) -> bool:
     return form in type(thing).__dict__ and getattr(type(thing), form) is not getattr(base, form)
 
 
-def _form_reason(thing: object, form: str, base: type, path: str, what: str) -> str:
+def _form_reason(thing: object, form: str, base: type, what: str) -> str:
     kind = type(thing).__name__
     if getattr(type(thing), form, None) is not getattr(base, form, None):
         return (f"{kind} is a subclass that does not define its own {what} (``{form}``; its base's may compute "
@@ -70,7 +70,7 @@ def _law_choice(law: ControllerLaw, form: str, path: str) -> PathChoice:
         return PathChoice(False, f"{type(law).__name__} is not a GovernedLaw: the {path} does not take it")
     if _declares(law, form, GovernedLaw):
         return PathChoice(True)
-    return PathChoice(False, _form_reason(law, form, GovernedLaw, path, f"form in the {path}"))
+    return PathChoice(False, _form_reason(law, form, GovernedLaw, f"form in the {path}"))
 
 
 def chain_law(law: ControllerLaw) -> PathChoice:
@@ -106,7 +106,7 @@ def margin_path(law: ControllerLaw | None, constraints: Sequence[Constraint]) ->
         if not _declares(constraint, "compiled", Constraint):
             name = getattr(constraint, "name", type(constraint).__name__)
             return PathChoice(False, f"constraint {name!r}: "
-                                     f"{_form_reason(constraint, 'compiled', Constraint, 'fused margins', 'compiled form')}")
+                                     f"{_form_reason(constraint, 'compiled', Constraint, 'compiled form')}")
     return PathChoice(True)
 
 
