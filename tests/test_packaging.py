@@ -8,6 +8,8 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
 SCRIPT = textwrap.dedent("""
     import envs, training  # the user's own packages, first on the path
     assert envs.OWN and training.OWN
@@ -25,6 +27,7 @@ SCRIPT = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow  # 5 s of fresh interpreters: make test-slow
 def test_a_directory_with_its_own_envs_and_training_packages(tmp_path):
     for name in ("envs", "training"):
         (tmp_path / name).mkdir()

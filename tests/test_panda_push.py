@@ -242,7 +242,7 @@ def test_ik_reaches_position_and_axis_deterministically(env):
         solve_ik(robot, PUSHER, np.array([np.nan, 0.0, 0.0]), pm.Q_HOME)
 
 
-@pytest.mark.parametrize("start", ("nominal", "distant"))
+@pytest.mark.parametrize("start", ("nominal", pytest.param("distant", marks=pytest.mark.slow)))  # 5 s: make test-slow
 def test_cerg_pushes_the_tower_without_toppling_it(start):
     """The paper's result (Sec. 5.3), Table 1's Pushing/CERG row: from either start the scripted push under
     the CERG is done within the episode, contact energy <= E_max, no hard violation. It failed from both

@@ -15,7 +15,8 @@ def test_the_readme_has_its_snippets():
     assert len(SNIPPETS) >= 2
 
 
-@pytest.mark.parametrize("number", range(len(SNIPPETS)))
+@pytest.mark.parametrize("number", [pytest.param(number, marks=pytest.mark.slow) if "UR5" in snippet else number
+                                    for number, snippet in enumerate(SNIPPETS)])  # the UR5 guide: 8 s, make test-slow
 def test_a_readme_snippet_runs_from_anywhere(number, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # package data must be found by the package, not by the working directory
     namespace: dict = {}

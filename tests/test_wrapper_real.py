@@ -74,7 +74,7 @@ def test_gymnasium_vector_envs_with_two_workers(kind):
     vector.close()
 
 
-@pytest.mark.parametrize("kind", ["dummy", "subproc"])
+@pytest.mark.parametrize("kind", ["dummy", pytest.param("subproc", marks=pytest.mark.slow)])  # 2 processes: make test-slow
 def test_sb3_vector_envs_with_two_workers(kind):
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
