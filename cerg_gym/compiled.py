@@ -12,14 +12,19 @@ fallback are chosen once:
 
 Both cache on disk next to the module (``__pycache__``) and release the GIL. numba's cache of a function is
 invalidated by a change of that function's own file only, not of a compiled function it calls in another
-file: so a compiled function calls compiled functions of its own file only (the prediction kernel's
-callees are in its module, each plane constraint's compiled form beside the projections it calls). Without numba,
+file (its old machine code would run on): so a compiled function calls compiled functions of its own file
+(each plane constraint's compiled form beside the projections it calls), or its module declares the other
+modules it calls with :func:`recompile_with` (the prediction kernel and its kinematics). Without numba,
 :data:`AVAILABLE` is False, the decorators return the Python function itself, and
 :mod:`cerg_gym.registry` sends every spec to the readable margins and predictor (said here once, not by a
 warning per spec; the MuJoCo rollout predictor and the native plant need no numba).
 """
 
 from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+from types import ModuleType
 
 try:  # an optional accelerator: the package works (more slowly) without it
     import numba
@@ -29,7 +34,7 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
     numba = None
     AVAILABLE = False
 
-__all__ = ["AVAILABLE", "exact_jit", "fast_jit"]
+__all__ = ["AVAILABLE", "exact_jit", "fast_jit", "recompile_with"]
 
 
 def fast_jit(function=None, **options):
@@ -48,3 +53,26 @@ def exact_jit(function):
     if not AVAILABLE:
         return function
     return numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")(function)
+
+
+def recompile_with(dispatchers, *callees: ModuleType) -> None:
+    """Flush the disk caches of ``dispatchers`` (compiled functions) when the source of the ``callees``
+    modules, whose compiled functions they call, differs from the one their cache was written with: numba
+    would otherwise run the callees' old machine code. The callees' digest is kept beside each cache; a
+    cache that cannot be read or written (none, or a read-only folder) is left to numba."""
+    if not AVAILABLE:
+        return
+    digest = hashlib.sha256(b"".join(Path(module.__file__).read_bytes() for module in callees)).hexdigest()
+    for dispatcher in dispatchers:
+        cache = getattr(dispatcher, "_cache", None)
+        folder = getattr(cache, "cache_path", None)
+        if folder is None:
+            continue
+        stamp = Path(folder) / f"{dispatcher.py_func.__module__}.{dispatcher.py_func.__qualname__}.callees"
+        try:
+            if stamp.exists() and stamp.read_text() == digest:
+                continue
+            cache.flush()
+            stamp.write_text(digest)
+        except OSError:
+            continue

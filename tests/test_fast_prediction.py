@@ -17,7 +17,7 @@ from cerg_gym import ConfigError, GovernorConfig, HalfSpace, JointSpeed, JointTo
 from cerg_gym.controllers import EndEffectorPD, JointPD
 from cerg_gym.errors import InputError, ModelError
 from cerg_gym.backends import SlowPathWarning, make_predictor
-from cerg_gym.prediction import chain_kernel
+from cerg_gym.prediction import chain_kernel, chain_kinematics
 from cerg_gym.prediction.chain import ChainPredictor, chain_parameters
 from cerg_gym.prediction.rollout import RolloutPredictor
 from cerg_gym.margins import trajectory_margin
@@ -377,7 +377,7 @@ def test_chain_kernel_stops_where_the_mass_matrix_is_not_positive_definite(panda
 def test_chain_kernel_sine_and_cosine_are_the_library_ones():
     """The kernel's own sin and cos (one argument reduction for both) are the library's to 2 ulp, and
     hand inf and nan (a diverging prediction) to the library."""
-    sincos = chain_kernel.numba.njit(lambda x: chain_kernel._sincos(x))
+    sincos = chain_kernel.numba.njit(lambda x: chain_kinematics._sincos(x))
     rng = np.random.default_rng(0)
     for scale in (1.0, 4.0, 100.0, 1e4, 1e6):
         for x in (*rng.uniform(-scale, scale, 2000), *(np.arange(-40, 41) * np.pi / 4)):

@@ -28,13 +28,9 @@ def _compiled(node: ast.FunctionDef) -> bool:
     return bool(names & {"exact_jit", "fast_jit", "_jit", "njit", "jit"})
 
 
-def test_no_module_is_over_400_lines_unless_its_docstring_says_why():
-    too_long = []
-    for path in _sources():
-        text = path.read_text()
-        lines = text.count("\n")
-        if lines > MODULE_LINES and "Over 400 lines" not in (ast.get_docstring(ast.parse(text)) or ""):
-            too_long.append(f"{path.relative_to(ROOT)}: {lines}")
+def test_no_module_is_over_400_lines():
+    too_long = [f"{path.relative_to(ROOT)}: {lines}" for path in _sources()
+                if (lines := path.read_text().count("\n")) > MODULE_LINES]
     assert not too_long, too_long
 
 

@@ -7,118 +7,32 @@ tree of revolute joints (every parent index below its child's), entirely in comp
 work per step. Gravity compensation cancels ``g`` in the dynamics, so each step solves
 ``M qdd = -Kp (q - v) - Kd qd - C qd``; ``g(q)`` is still computed for the recorded torque ``u``.
 
-Everything is computed in world coordinates from the parameters Pinocchio's model holds (joint
-placements, unit axes, masses, centres of mass, rotational inertias, armature); spatial vectors are
-taken about the world origin, so nothing is transformed between a body and its parent:
-
-* kinematics, base out: ``R_i = R_parent P_i Rz(q_i)``, joint origin ``o_i``, motion subspace
-  ``s_i = (z_i, o_i x z_i)`` (``z_i`` the third column of ``R_i``: each joint frame is first turned so
-  that its axis is its local ``z``, ``cerg_gym.prediction.chain.chain_parameters``), body velocity
-  ``V_i = V_parent + s_i qd_i`` and the velocity-product acceleration ``c_i = V_parent x s_i qd_i``;
-* per body: spatial inertia about the origin (``R_i Ib_i R_i'`` moved from the centre of mass), its
-  momentum ``I_i V_i``, the velocity-product force ``V_i x* I_i V_i``, and the kinetic energy
-  ``1/2 V_i' I_i V_i`` (with ``1/2 armature_i qd_i^2``, the sum is ``1/2 qd' M qd``);
-* ``qdd``: the articulated-body algorithm, O(n): leaves in, ``U = I^A s``, ``D = s' U + armature``,
-  ``u = tau - s' p^A``, the parent receives ``I^A - U U' / D`` and ``p^A + I^A c + U (u - U' c) / D``;
-  then base out, ``qdd = (u - U' (a_parent + c)) / D``, ``a = a_parent + c + s qdd``. Every ``D > 0``
-  exactly when ``M`` is positive definite; otherwise the prediction ends (``nan``);
-* ``g``: the subtree weights' moment about ``o_i`` on ``z_i``, from subtree masses and first moments;
-* the Lyapunov function of the law, ``V = 1/2 qd' M qd + 1/2 (q - v)' Kp (q - v)`` (eq. 5), and the
-  world positions of requested points, at every sample.
+Everything is computed in world coordinates from the parameters Pinocchio's model holds, spatial vectors
+about the world origin: kinematics and velocities base out, per-body inertia, momentum and kinetic energy,
+``qdd`` by the articulated-body algorithm (every ``D > 0`` exactly when ``M`` is positive definite; else the
+prediction ends, ``nan``), ``g`` from the subtree weights, ``V`` and the requested points at every sample
+(the passes and their formulas: docs/equations.md, E7).
 
 A law is its terms in this family (``GovernedLaw.chain_form``; the kernel knows no law by name): ``JointPD``
-has ``Kp, Kd`` and no point spring, the end-effector law of the paper's Sec. 5.1 (``EndEffectorPD``)
-``Kp = 0``, ``Kd`` and the point spring ``kp_f`` of its point, with the potential ``1/2 kp_f |f(q) -
-f(v)|^2`` in place of the joint one. The point spring is the ``control`` argument (``None``: no point spring,
-and numba compiles that case without its code, as a branch on ``is None`` of an argument it prunes): ``f(v)``
-by the same kinematics once per prediction, and the point's Jacobian column of joint ``i`` on its path to
-the base ``z_i x f(q) + o_i x z_i`` from the motion subspace the kinematics pass has made.
+``Kp, Kd``; ``EndEffectorPD`` (Sec. 5.1) ``Kd`` and the point spring ``kp_f``, whose potential ``1/2 kp_f
+|f(q) - f(v)|^2`` replaces the joint one. The point spring is the ``control`` argument (``None``: compiled
+out, a branch on ``is None`` numba prunes); its Jacobian column of joint ``i`` is ``z_i x f(q) + o_i x z_i``.
 
 One row per sample ``k = 0 .. N``: ``q`` (n), ``qd`` (n), ``u`` (n), ``V`` (1), then 3 per point. A
 non-finite sample (a diverging prediction) and every later one are ``nan``, and so are the extremes.
 
-``numba`` compiles the kernel (:func:`cerg_gym.compiled.fast_jit`, cached on disk next to this file); without it
-``AVAILABLE`` is False and callers fall back to another predictor. Functions release the GIL, so threads run
-batches in parallel.
-
-Over 400 lines, as one module: the kernel and the compiled functions it calls must share a file, since
-numba's disk cache of the kernel sees a change of its own file only (:mod:`cerg_gym.compiled`).
+``numba`` compiles the kernel (:func:`cerg_gym.compiled.fast_jit`, cached on disk next to this file, and
+recompiled when its callees in :mod:`cerg_gym.prediction.chain_kinematics` change: ``recompile_with``);
+without it ``AVAILABLE`` is False and callers fall back to another predictor. Functions release the GIL.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from cerg_gym.compiled import AVAILABLE, fast_jit as _jit, numba  # noqa: F401  (AVAILABLE, numba: read by callers)
-
-
-# sin and cos of one angle from one argument reduction (fdlibm's: pi/2 in 33-bit parts, so j * part is
-# exact for |j| < 2^20) and fdlibm's polynomials on [-pi/4, pi/4] (__kernel_sin, __kernel_cos): within
-# 1 ulp of the library's for |x| < 100, 2 ulp below _SINCOS_LIMIT; beyond it, and for inf and nan, the
-# library's functions. Inlined, with one predictable branch, it overlaps with the work around it.
-_SINCOS_LIMIT = 1.0e5
-_TWO_OVER_PI = 6.36619772367581382433e-01
-_PIO2_1 = 1.57079632673412561417e00
-_PIO2_2 = 6.07710050630396597660e-11
-_PIO2_3 = 2.02226624871116645580e-21
-_PIO2_3T = 8.47842766036889956997e-32
-_S1, _S2, _S3 = -1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04
-_S4, _S5, _S6 = 2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10
-_C1, _C2, _C3 = 4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.48015872894767294178e-05
-_C4, _C5, _C6 = -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.13596475577881948265e-11
-
-
-@_jit(inline="always")
-def _sincos(x):  # pragma: no cover
-    """``(cos x, sin x)``."""
-    if not abs(x) < _SINCOS_LIMIT:
-        return np.cos(x), np.sin(x)
-    j = np.floor(x * _TWO_OVER_PI + 0.5)
-    r = (((x - j * _PIO2_1) - j * _PIO2_2) - j * _PIO2_3) - j * _PIO2_3T
-    z = r * r
-    sine = r + (z * r) * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))))
-    half = 0.5 * z
-    w = 1.0 - half
-    cosine = w + (((1.0 - w) - half) + (z * z) * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * _C6))))))
-    # x = j pi/2 + r: swap for odd j, then the signs (no branch: the quadrant varies from joint to joint)
-    quadrant = int(j) & 3
-    odd = quadrant & 1
-    first = sine if odd else cosine
-    second = cosine if odd else sine
-    return first * (1.0 - ((quadrant + 1) & 2)), second * (1.0 - (quadrant & 2))
-
-
-@_jit
-def _point_at(parent, placement_rotation, placement_translation, joint, offset, q):  # pragma: no cover
-    """World position of the point ``offset`` in joint ``joint``'s (turned) frame at ``q``: the rollout's
-    kinematics, base out, for that joint's path alone."""
-    n = q.shape[0]
-    rot = np.empty((n, 3, 3))
-    org = np.empty((n, 3))
-    for i in range(joint + 1):  # a parent's index is below its child's
-        c, s = _sincos(q[i])
-        local = np.empty((3, 3))
-        for a in range(3):  # L = P_i Rz(q_i)
-            local[a, 0] = c * placement_rotation[i, a, 0] + s * placement_rotation[i, a, 1]
-            local[a, 1] = c * placement_rotation[i, a, 1] - s * placement_rotation[i, a, 0]
-            local[a, 2] = placement_rotation[i, a, 2]
-        p = parent[i]
-        for a in range(3):
-            if p < 0:
-                org[i, a] = placement_translation[i, a]
-                for b in range(3):
-                    rot[i, a, b] = local[a, b]
-            else:
-                org[i, a] = org[p, a] + (rot[p, a, 0] * placement_translation[i, 0]
-                                         + rot[p, a, 1] * placement_translation[i, 1]
-                                         + rot[p, a, 2] * placement_translation[i, 2])
-                for b in range(3):
-                    rot[i, a, b] = rot[p, a, 0] * local[0, b] + rot[p, a, 1] * local[1, b] + rot[p, a, 2] * local[2, b]
-    position = np.empty(3)
-    for a in range(3):
-        position[a] = (org[joint, a] + rot[joint, a, 0] * offset[0] + rot[joint, a, 1] * offset[1]
-                       + rot[joint, a, 2] * offset[2])
-    return position
+from cerg_gym.compiled import AVAILABLE, fast_jit as _jit, numba, recompile_with  # noqa: F401  (read by callers)
+from cerg_gym.prediction import chain_kinematics
+from cerg_gym.prediction.chain_kinematics import _point_at, _sincos
 
 
 @_jit
@@ -130,10 +44,8 @@ def _rollout(parent, placement_rotation, placement_translation, mass, lever, ine
     spring of the point ``control[2:5]`` in the (turned) frame of joint ``int(control[0])``, stiffness
     ``control[1]``, in place of the joint spring.
 
-    Over 120 lines, as one compiled loop over the samples: its passes (kinematics, per-body inertia, the law,
-    the articulated bodies, the row, the accelerations) share per-body values in locals and arrays, and it is
-    the product's hot loop (a run-time branch in it cost 2.7-7.6 %, measured when the point spring was
-    added)."""
+    Over 120 lines, as one compiled loop over the samples whose passes share per-body values: the product's
+    hot loop (a run-time branch in it cost 2.7-7.6 %, measured when the point spring was added)."""
     n = q0.shape[0]
     controlled, point_kp, target = -1, 0.0, np.zeros(3)
     if control is not None:  # f(v), the end-effector law's set point
@@ -482,3 +394,6 @@ def rollout_batch(params: tuple, qs: np.ndarray, qds: np.ndarray, vs: np.ndarray
     """Run the kernel for a batch (B, n) of initial states and references: ``params`` from
     ``cerg_gym.prediction.chain.chain_parameters``; fills ``out`` (B, N + 1, columns) and ``extremes`` (B, 2, 3n)."""
     _rollout_batch(*params, qs, qds, vs, dt, out, extremes)
+
+
+recompile_with((_rollout, _rollout_batch), chain_kinematics)  # their machine code holds its functions
