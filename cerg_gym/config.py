@@ -52,10 +52,9 @@ class GovernorConfig:
             constraint value must stay below ``-margin`` (not 0) and ``V`` plus the surfaces' stored energy
             below ``(1 - margin) E_max``. It absorbs what the nominal model does not see (model mismatch,
             sensor noise) at the price of that much of each limit. 0 is the paper's governor.
-        predictor: ``"chain"`` (the compiled symplectic-Euler kernel, JointPD or EndEffectorPD on a tree of
-            revolute joints),
-            ``"rollout"`` (native ``mujoco.rollout``, JointPD only), ``"reference"`` (the Python oracle on
-            Pinocchio) or ``"auto"``: the fastest of these that supports the law.
+        predictor: ``"chain"`` (the compiled symplectic-Euler kernel, JointPD, BoundedDampingPD or EndEffectorPD
+            on a tree of revolute joints), ``"rollout"`` (native ``mujoco.rollout``, JointPD and BoundedDampingPD),
+            ``"reference"`` (the Python oracle on Pinocchio) or ``"auto"``: the fastest of these that supports the law.
     """
 
     mode: str = "cerg"

@@ -1,10 +1,10 @@
 """Prestabilising controller laws and their Lyapunov (energy) functions: the interface a plant needs
-(:class:`ControllerLaw`), the one the governor needs on top (:class:`GovernedLaw`), and the paper's two laws.
+(:class:`ControllerLaw`), the one the governor needs on top (:class:`GovernedLaw`), and the paper's two laws and the joint PD whose damping is bounded.
 
 A law object is the single definition of the arm's low-level controller: the simulated plant applies
 ``torque`` at every physics step and the governor's predictor integrates the same ``torque``, so gains
 exist once. A law also carries its compiled forms where it has them: :meth:`GovernedLaw.chain_form` (its
-terms in the chain kernel's law family) and :meth:`GovernedLaw.native_gains` (its form as MuJoCo position
+terms in the chain kernel's law family) and :meth:`GovernedLaw.native_form` (its form as MuJoCo
 actuators); :mod:`cerg_gym.registry` reads them. Each law also bounds what its sublevel sets ``{x : V(x, v) <= E}`` can contain, each bound
 affine in ``sqrt(E)``; the terminal closure of the finite prediction horizon and the certification in
 contact (``docs/contact.md``) are built from those bounds.
@@ -68,12 +68,14 @@ class ControllerLaw(ABC):
 class ChainLaw:
     """A law's terms in the chain kernel's law family (``cerg_gym.prediction.chain_kernel``):
 
-    ``u = -Kp (q - v) - Kd qd - kp_f J_f(q)' (f(q) - f(v)) + g(q)``,
+    ``u = -Kp (q - v) - sat(Kd qd) - kp_f J_f(q)' (f(q) - f(v)) + g(q)``,
     ``V = 1/2 qd' M qd + 1/2 (q - v)' Kp (q - v) + 1/2 kp_f |f(q) - f(v)|^2``,
 
-    ``f`` the position of one point. A term a law does not have is absent: ``Kp = 0``, or no ``point``
-    (``None``: the kernel is compiled without the point's code). The kernel's point spring takes the joint
-    spring's place (its potential replaces the joint one), so a form with a point has ``Kp = 0``.
+    ``f`` the position of one point, ``sat`` the clip of each joint's damping torque to ``+-damping_limit_i``.
+    A term a law does not have is absent: ``Kp = 0``, no clip (``damping_limit`` ``None``: the kernel clips at
+    ``inf``, which leaves every number as it was), or no ``point`` (``None``: the kernel is compiled without
+    the point's code). The kernel's point spring takes the joint spring's place (its potential replaces the
+    joint one), so a form with a point has ``Kp = 0``.
 
     Attributes:
         kp: the joint stiffness ``Kp`` [N m/rad], shape (n,).
@@ -81,16 +83,37 @@ class ChainLaw:
         point: ``None``, or the point spring as ``(joint, kp_f, offset_x, offset_y, offset_z)``: the point's
             joint (in the kernel's order), its stiffness [N/m] and its offset [m] in that joint's frame as the
             kernel turns it.
+        damping_limit: ``None``, or the largest damping torque of each joint [N m], shape (n,), positive.
     """
 
     kp: np.ndarray
     kd: np.ndarray
     point: np.ndarray | None = None
+    damping_limit: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.point is not None and np.any(np.asarray(self.kp) != 0.0):
             raise ModelError("a chain form with a point spring has no joint spring (Kp = 0): the kernel's point "
                              "spring takes its place")
+        if self.damping_limit is not None and not np.all(np.asarray(self.damping_limit) > 0):
+            raise ModelError(f"a chain form's damping limits must be positive, got {self.damping_limit!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class NativeForm:
+    """A law as MuJoCo actuators with gravity compensation (``GovernedLaw.native_form``): per joint a position
+    actuator ``kp (v - q)`` and the damping ``-Kd qd``, in the same actuator when ``damping_limit`` is ``None``,
+    else in a velocity actuator of its own whose force range ``+-damping_limit`` clips it:
+    ``u = -Kp (q - v) - sat(Kd qd) + g(q)``.
+
+    Attributes:
+        kp, kd: ``Kp`` [N m/rad] and ``Kd`` [N m s/rad], shapes (n,).
+        damping_limit: ``None``, or the largest damping torque of each joint [N m], shape (n,).
+    """
+
+    kp: np.ndarray
+    kd: np.ndarray
+    damping_limit: np.ndarray | None = None
 
 
 class GovernedLaw(ControllerLaw):
@@ -131,11 +154,11 @@ class GovernedLaw(ControllerLaw):
         a subclass that changes the torque must define its own (:mod:`cerg_gym.registry` checks)."""
         return None
 
-    def native_gains(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray] | None:
-        """The law as MuJoCo position actuators with gravity compensation (the rollout predictor's and an env's
-        native plant's form): a law that has it defines this method and returns ``(Kp, Kd)`` of ``u = -Kp
-        (q - v) - Kd qd + g(q)``, shapes (n,); this base's ``None``: it has no such form. Only the class that
-        defines this method runs natively (as :meth:`chain_form`)."""
+    def native_form(self, robot: RobotModel) -> NativeForm | None:
+        """The law as MuJoCo actuators with gravity compensation (the rollout predictor's and an env's native
+        plant's form, :class:`NativeForm`): a law that has it defines this method and returns it; this base's
+        ``None``: it has no such form. Only the class that defines this method runs natively (as
+        :meth:`chain_form`)."""
         return None
 
 
@@ -170,8 +193,8 @@ class JointPD(GovernedLaw):
         kp, kd = (np.ascontiguousarray(np.broadcast_to(gain, (robot.n,)), dtype=float) for gain in self.gains(robot))
         return ChainLaw(kp, kd)
 
-    def native_gains(self, robot):
-        return tuple(np.array(np.broadcast_to(gain, (robot.n,)), dtype=float) for gain in self.gains(robot))
+    def native_form(self, robot):
+        return NativeForm(*(np.array(np.broadcast_to(gain, (robot.n,)), dtype=float) for gain in self.gains(robot)))
 
     def check_robot(self, robot: RobotModel) -> None:
         for name, gain in (("kp", self.kp), ("kd", self.kd)):
@@ -225,6 +248,90 @@ class JointPD(GovernedLaw):
         joint = np.sqrt(2.0 * (np.sum(coupling**2 / kp[None, :], axis=1) + kd**2 * inverse_mass))
         apart = np.sqrt(2.0 * (kp + kd**2 * inverse_mass)) + robot.gravity_lipschitz * np.sqrt(2.0 / np.min(kp))
         return np.minimum(joint, apart)
+
+
+@dataclass(frozen=True)
+class BoundedDampingPD(JointPD):
+    """Joint PD + gravity whose damping torque is clipped per joint (docs/contact.md, "The bounded-damping law").
+
+    ``u = -Kp (q - v) - sat(Kd qd) + g(q)``, ``sat_i(x) = clip(x, -kd_i w_i, kd_i w_i)``, with the energy of
+    :class:`JointPD`, ``V = 1/2 qd' M qd + 1/2 (q - v)' Kp (q - v)``. Below the speed ``w_i`` joint ``i`` is
+    damped as by :class:`JointPD`; above it by the constant torque ``kd_i w_i``.
+
+    What the governor reads is unchanged but the torque bound: the clip keeps the damping's sign, so
+    ``dV/dt = -sum_i qd_i sat_i(kd_i qd_i) + qd' tau_c <= qd' tau_c`` (passive, as eq. 5's), and the
+    sublevel bounds of ``q - v``, ``qd`` and the points are :class:`JointPD`'s. The torque is bounded for every
+    state by ``|g_i(q)| + |(Kp (q - v))_i| + kd_i w_i``: the damping's worst case no longer grows with
+    ``sqrt(E)`` (:meth:`torque_bound`).
+
+    Args:
+        kp: stiffness [N m/rad], shape (n,) or a scalar for every joint.
+        kd: damping [N m s/rad], shape (n,) or a scalar.
+        damping_speed: ``w`` [rad/s], the joint speed above which each joint's damping torque stays at
+            ``kd_i w_i``; shape (n,) or a scalar, positive (``inf``: that joint is not clipped).
+    """
+
+    damping_speed: tuple[float, ...]
+    _limit: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        speed = np.atleast_1d(np.asarray(self.damping_speed, dtype=float))
+        if speed.ndim != 1 or speed.size == 0 or np.any(np.isnan(speed)) or not np.all(speed > 0):
+            raise ConfigError(f"damping_speed must be positive speeds [rad/s] (inf: not clipped), got "
+                              f"{self.damping_speed!r}")
+        object.__setattr__(self, "damping_speed", tuple(float(x) for x in speed))
+        if len(self.kd) > 1 and speed.size > 1 and len(self.kd) != speed.size:
+            raise ConfigError(f"damping_speed has {speed.size} values and kd {len(self.kd)}: they must agree")
+        object.__setattr__(self, "_limit", _frozen_array(np.asarray(self.kd) * speed))
+
+    def damping_limit(self, robot: RobotModel) -> np.ndarray:
+        """The largest damping torque of each joint, ``kd_i w_i`` [N m]; shape (n,)."""
+        return np.broadcast_to(self._limit, (robot.n,))
+
+    def check_robot(self, robot: RobotModel) -> None:
+        super().check_robot(robot)
+        if len(self.damping_speed) not in (1, robot.n):
+            raise ModelError(f"BoundedDampingPD damping_speed has {len(self.damping_speed)} values for a robot "
+                             f"with {robot.n} joints")
+
+    def chain_form(self, robot, place):
+        form = super().chain_form(robot, place)
+        return ChainLaw(form.kp, form.kd, damping_limit=np.array(self.damping_limit(robot), dtype=float))
+
+    def native_form(self, robot):
+        form = super().native_form(robot)
+        return NativeForm(form.kp, form.kd, np.array(self.damping_limit(robot), dtype=float))
+
+    def torque(self, robot, q, qd, v):
+        kp, kd = self.gains(robot)
+        limit = self._limit
+        return -kp * (q - v) - np.clip(kd * qd, -limit, limit) + robot.gravity(q)
+
+    def torques(self, robot, qs, qds, v):
+        kp, kd = self.gains(robot)
+        limit = self._limit
+        gravity = np.array([robot.gravity(q) for q in qs]).reshape(qs.shape)
+        return -kp * (qs - v) - np.clip(kd * qds, -limit, limit) + gravity
+
+    def torque_bound(self, robot, v):
+        # a clipped joint's damping is kd_i w_i whatever the state: in the offset, not the slope
+        offset, slope = super().torque_bound(robot, v)
+        limit = self.damping_limit(robot)
+        return offset + np.where(np.isfinite(limit), limit, 0.0), slope
+
+    def _torque_slope(self, robot: RobotModel) -> np.ndarray:
+        """``|u_i| - |g_i(v)| - kd_i w_i <= slope_i sqrt(E)``; shape (n,). As :meth:`JointPD._torque_slope`
+        without the damping: ``u_i + kp_i d_i + sat_i = g_i(q)``, so ``|u_i| - |g_i(v)| - kd_i w_i <= sum_j
+        c_ij |d_j|`` with ``c = L + diag(kp)``, at most ``sqrt(2 E sum_j c_ij^2 / kp_j)`` over ``1/2 sum_j kp_j
+        d_j^2 <= E``; or, apart, ``sqrt(2 E kp_i) + |L_i| sqrt(2 E / min kp)``: the smaller is kept. A joint
+        not clipped (``w_i = inf``) keeps :class:`JointPD`'s slope."""
+        kp = np.broadcast_to(self.gains(robot)[0], (robot.n,))
+        coupling = robot.gravity_jacobian_bound + np.diag(kp)  # (n, n)
+        joint = np.sqrt(2.0 * np.sum(coupling**2 / kp[None, :], axis=1))
+        apart = np.sqrt(2.0 * kp) + robot.gravity_lipschitz * np.sqrt(2.0 / np.min(kp))
+        clipped = np.isfinite(self.damping_limit(robot))
+        return np.where(clipped, np.minimum(joint, apart), super()._torque_slope(robot))
 
 
 @dataclass(frozen=True)

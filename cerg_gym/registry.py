@@ -13,7 +13,7 @@ is named in the :class:`PathChoice`'s ``reason`` and, where the caller asks, in 
 * :func:`chain_law`, :func:`rollout_law`, :func:`native_plant_law`: a law runs on the compiled chain kernel
   when its own class defines :meth:`~cerg_gym.controllers.GovernedLaw.chain_form` (its terms in the
   kernel's law family), on the MuJoCo rollout predictor and an env's native plant when its own class
-  defines :meth:`~cerg_gym.controllers.GovernedLaw.native_gains` (its form as MuJoCo actuators). A subclass
+  defines :meth:`~cerg_gym.controllers.GovernedLaw.native_form` (its form as MuJoCo actuators). A subclass
   that does not define the form again may have changed the torque, so it takes the readable path.
 
 A form "defined by the class itself" is the one rule for laws and constraints alike: the registry never
@@ -83,14 +83,14 @@ def chain_law(law: ControllerLaw) -> PathChoice:
 
 def rollout_law(law: ControllerLaw) -> PathChoice:
     """Whether the MuJoCo rollout predictor (:class:`cerg_gym.prediction.rollout.RolloutPredictor`) computes
-    ``law``: its own class defines ``native_gains``."""
-    return _law_choice(law, "native_gains", "rollout predictor")
+    ``law``: its own class defines ``native_form``."""
+    return _law_choice(law, "native_form", "rollout predictor")
 
 
 def native_plant_law(law: ControllerLaw) -> PathChoice:
     """Whether an env's native plant (MuJoCo actuators, ``cerg_gym.envs.native``) runs ``law``: its own class
-    defines ``native_gains``."""
-    return _law_choice(law, "native_gains", "native plant")
+    defines ``native_form``."""
+    return _law_choice(law, "native_form", "native plant")
 
 
 def margin_path(law: ControllerLaw | None, constraints: Sequence[Constraint]) -> PathChoice:

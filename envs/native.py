@@ -1,11 +1,14 @@
-"""The native plant: an env step of the joint PD law as one ``mujoco.rollout`` call, measured by MuJoCo sensors.
+"""The native plant: an env step of a joint PD law as one ``mujoco.rollout`` call, measured by MuJoCo sensors.
 
 On the Python path (:class:`cerg_gym.envs.plant.PlantRecorder`) the env computes the law's torque through
-Pinocchio and reads MuJoCo's arrays at every physics step. For the law the CERG governs, exactly
-:class:`cerg_gym.controllers.JointPD`, nothing of a physics step needs Python:
+Pinocchio and reads MuJoCo's arrays at every physics step. For a law with a native form
+(``GovernedLaw.native_form``: :class:`cerg_gym.controllers.JointPD`, :class:`~cerg_gym.controllers.BoundedDampingPD`),
+nothing of a physics step needs Python:
 
 * the law is MuJoCo's actuation. The arm's torque motors become PD actuators at run time (force
-  ``kp (ctrl - q) - kd qd``: gain ``kp``, bias ``(0, -kp, -kd)``, control unlimited, ``ctrl = v``), and the
+  ``kp (ctrl - q) - kd qd``: gain ``kp``, bias ``(0, -kp, -kd)``, control unlimited, ``ctrl = v``; a clipped
+  damping instead in each joint's damper, a velocity actuator ``-kd qd`` whose force range is the clip, the
+  motor's bias ``(0, -kp, 0)``), and the
   gravity compensation is MuJoCo's ``gravcomp`` on every robot body, routed through the actuators (joint
   ``actuatorgravcomp``), so that each joint's actuator force range saturates the total torque as the motors'
   ``ctrlrange`` does on the Python path. A body's ``gravcomp`` is its nominal mass over the plant's (1 unless an
@@ -44,7 +47,7 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 
 from cerg_gym import registry
-from cerg_gym.controllers import JointPD
+from cerg_gym.controllers import GovernedLaw
 from cerg_gym.errors import ModelError
 from cerg_gym.compiled import AVAILABLE as COMPILED
 from cerg_gym.mujoco_state import FULL_PHYSICS, state_offset
@@ -54,7 +57,8 @@ from cerg_gym.envs.native_check import CHECK_RTOL, check_native_plant
 from cerg_gym.envs.native_reading import SensorReading
 # the scene's side, its public names importable from here too
 from cerg_gym.envs.plant_sensors import (  # noqa: F401
-    CONTACT_SLOTS, PREFIX, ROBOT_CONTACT_SLOTS, ContactSensor, add_plant_sensors, arm_bodies, collides_with,
+    CONTACT_SLOTS, DAMPER_PREFIX, PREFIX, ROBOT_CONTACT_SLOTS, ContactSensor, add_plant_sensors, arm_bodies,
+    collides_with,
     has_plant_sensors, has_sensor, python_path_plant, sensed_pairs,
 )
 
@@ -69,7 +73,7 @@ class NativeContactWarning(UserWarning):
 
 
 class NativePlant(SensorReading):
-    """The env's plant under a :class:`JointPD` law, stepped and measured natively (module docstring).
+    """The env's plant under a law with a native form, stepped and measured natively (module docstring).
 
     Args:
         model, data: the env's compiled plant (with :func:`add_plant_sensors`) and its data.
@@ -86,7 +90,7 @@ class NativePlant(SensorReading):
 
     sensed_pairs = staticmethod(sensed_pairs)  # the names of the contact pairs a model's plant sensors measure
 
-    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, robot: RobotModel, law: JointPD,
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, robot: RobotModel, law: GovernedLaw,
                  points: Sequence[PointRef], soft_geoms: np.ndarray, undeclared_geoms: np.ndarray,
                  capacity: int) -> None:
         runs = registry.native_plant_law(law)
@@ -116,6 +120,10 @@ class NativePlant(SensorReading):
         self._dofs = np.array([int(j.dofadr[0]) for j in joints])
         self._tau = model.jnt_actfrcrange[[int(j.id) for j in joints], 1].copy()
         self._actuators = np.array([_joint_actuator(model, int(j.id)) for j in joints])
+        try:  # each joint's damper (add_plant_sensors), the clipped damping of a BoundedDampingPD
+            self._dampers = np.array([int(model.actuator(f"{DAMPER_PREFIX}{name}").id) for name in robot.joint_names])
+        except KeyError as error:
+            raise ModelError(f"the plant has no damper actuators (add_plant_sensors): {error}") from error
         self._actuator_columns = as_slice(self._actuators)  # where the step writes v into the controls
         self._motor = (model.actuator_gainprm[self._actuators].copy(), model.actuator_biasprm[self._actuators].copy(),
                        model.actuator_biastype[self._actuators].copy(), model.actuator_ctrllimited[self._actuators].copy())
@@ -248,19 +256,30 @@ class NativePlant(SensorReading):
         ``robot`` as they are now: an env's new safety spec sets them first)."""
         model, actuators = self.model, self._actuators
         self._set_law_constants()
-        kp, kd = self._kp, self._kd
+        kp, kd, limit = self._kp, self._kd, self._damping_limit
+        clipped = limit is not None  # the damping in the joint's damper, its force range the clip (NativeForm)
         model.actuator_gainprm[actuators, 0] = kp
-        model.actuator_biasprm[actuators, :3] = np.stack([np.zeros_like(kp), -kp, -kd], axis=1)
+        model.actuator_biasprm[actuators, :3] = np.stack([np.zeros_like(kp), -kp, 0.0 * kd if clipped else -kd], axis=1)
         model.actuator_biastype[actuators] = int(mujoco.mjtBias.mjBIAS_AFFINE)
         model.actuator_ctrllimited[actuators] = 0
+        dampers = self._dampers
+        model.actuator_gainprm[dampers, 0] = 0.0
+        model.actuator_biasprm[dampers, :3] = np.stack([np.zeros_like(kd), np.zeros_like(kd),
+                                                         -kd if clipped else 0.0 * kd], axis=1)
+        model.actuator_biastype[dampers] = int(mujoco.mjtBias.mjBIAS_AFFINE)
+        model.actuator_forcelimited[dampers] = np.isfinite(limit) if clipped else 0
+        model.actuator_forcerange[dampers] = (np.stack([-limit, limit], axis=1) if clipped
+                                              else np.zeros((kd.size, 2)))
         self._gravcomp_masses = None  # whatever the model's compensation is now, set it for these masses
         self._set_gravcomp()
 
     def _set_law_constants(self) -> None:
         """What the compiled reading takes of the law and the governor's model: the stiffness and the limits."""
         robot = self.robot
-        self._limits = np.array([robot.qd_max, robot.tau_max, self._tau])
-        self._kp, self._kd = self.law.native_gains(robot)  # the law's form as MuJoCo actuators
+        form = self.law.native_form(robot)  # the law's form as MuJoCo actuators
+        self._kp, self._kd, self._damping_limit = form.kp, form.kd, form.damping_limit
+        clip = np.full(robot.n, np.inf) if form.damping_limit is None else form.damping_limit
+        self._limits = np.array([robot.qd_max, robot.tau_max, self._tau, clip])
 
     def disable(self) -> None:
         """Give the motors back their torque control (the Python path) and switch gravity compensation off."""
@@ -270,6 +289,7 @@ class NativePlant(SensorReading):
         model.actuator_biasprm[actuators] = bias
         model.actuator_biastype[actuators] = biastype
         model.actuator_ctrllimited[actuators] = limited
+        model.actuator_biasprm[self._dampers] = 0.0  # the dampers exert nothing on the Python path
         model.body_gravcomp[self._bodies] = 0.0
         self._gravcomp_masses = None
 
@@ -359,8 +379,10 @@ def _descends(model: mujoco.MjModel, body: int, ancestor: int) -> bool:
 
 
 def _joint_actuator(model: mujoco.MjModel, joint: int) -> int:
-    """The one actuator driving ``joint`` directly (``ModelError`` if there is none or several)."""
-    found = np.flatnonzero((model.actuator_trntype == int(mujoco.mjtTrn.mjTRN_JOINT)) & (model.actuator_trnid[:, 0] == joint))
+    """The one actuator driving ``joint`` directly but its damper (``ModelError`` if there is none or several)."""
+    dampers = np.array([model.actuator(a).name.startswith(DAMPER_PREFIX) for a in range(model.nu)], dtype=bool)
+    found = np.flatnonzero((model.actuator_trntype == int(mujoco.mjtTrn.mjTRN_JOINT))
+                           & (model.actuator_trnid[:, 0] == joint) & ~dampers)
     if found.size != 1:
         raise ModelError(f"joint {model.joint(joint).name!r} must have exactly one actuator, has {found.size}")
     return int(found[0])

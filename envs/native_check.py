@@ -28,7 +28,8 @@ def check_native_plant(plant: NativePlant) -> None:
     model, robot = plant.model, plant.robot
     data = mujoco.MjData(model)
     gains = (model.actuator_gainprm.copy(), model.actuator_biasprm.copy(), model.actuator_biastype.copy(),
-             model.actuator_ctrllimited.copy(), model.body_gravcomp.copy())
+             model.actuator_ctrllimited.copy(), model.body_gravcomp.copy(), model.actuator_forcelimited.copy(),
+             model.actuator_forcerange.copy())
     saved_data, plant.data = plant.data, data
     flags = model.opt.disableflags  # the check reads the sensors, which an env switches off while not native
     model.opt.disableflags = flags & ~int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
@@ -69,7 +70,8 @@ def check_native_plant(plant: NativePlant) -> None:
                 _compare("compiled commanded torque [N m]", plant.torques[0], plant.law.torque(robot, q, qd, v), q)
     finally:
         (model.actuator_gainprm[:], model.actuator_biasprm[:], model.actuator_biastype[:],
-         model.actuator_ctrllimited[:], model.body_gravcomp[:]) = gains
+         model.actuator_ctrllimited[:], model.body_gravcomp[:], model.actuator_forcelimited[:],
+         model.actuator_forcerange[:]) = gains
         plant._gravcomp_masses = None  # the compensation restored is not the one enable() set
         plant.data, plant.count = saved_data, 0
         model.opt.disableflags = flags

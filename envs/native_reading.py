@@ -27,14 +27,14 @@ def _read_rows(during, final, states, qpos_cols, qvel_cols, torque_cols, point_c
     ``readable_contacts``) in one compiled pass over the step's sensor rows, into the arrays given (the same
     sums in loop order), with what the env's measurement reduces: ``packed`` the extremes of ``q``, ``qd``,
     ``u`` (2, 3n) as a :class:`~cerg_gym.prediction.base.Extremes` packs them, and ``flags``: every value
-    finite (1 or 0), the largest ``|qd| / qd_max`` and ``|u| / u_max`` (``limits`` (3, n): the governor's
-    speed and torque limits, then the plant's torque range) and the largest excess of a contact sensor's count
+    finite (1 or 0), the largest ``|qd| / qd_max`` and ``|u| / u_max`` (``limits`` (4, n): the governor's
+    speed and torque limits, the plant's torque range, then the law's damping limit, ``inf`` where none) and the largest excess of a contact sensor's count
     over its ``slots``; then the step's largest ``V`` (kinetic plus potential), its largest in soft contact (0
     without), soft contact (1 or 0), the largest soft normal force, undeclared contact (1 or 0) and the largest
     undeclared force. The sensors of the state after step ``k``
     are row ``k + 1`` of ``during``, or ``final`` after the last; ``potential`` is the law's
     ``1/2 (q - v)' Kp (q - v)`` there. Where a step's torque sits at the plant's range (the sensor reads the
-    saturated total), the commanded torque is the law's, ``-Kp (q - v) - Kd qd + g(q)`` at the state before
+    saturated total), the commanded torque is the law's, ``-Kp (q - v) - sat(Kd qd) + g(q)`` at the state before
     the step, with ``g_i = -sum_b m_b gravity . (axis_i x (c_b - anchor_i))`` over the bodies ``b`` the joint
     moves (``subtree``), at their centres of mass ``c_b`` and with their nominal masses. ``body_mass`` and
     ``body_inertia`` are the model's own arrays (the plant's masses, whatever a mismatch made them), read at
@@ -88,7 +88,8 @@ def _read_rows(during, final, states, qpos_cols, qvel_cols, torque_cols, point_c
                         weight -= nominal_mass[b] * (cross0 * gravity[0] + cross1 * gravity[1] + cross2 * gravity[2])
                 before_q = initial[qpos_cols[j]] if k == 0 else q[k - 1, j]
                 before_qd = initial[qvel_cols[j]] if k == 0 else qd[k - 1, j]
-                torques[k, j] = -kp[j] * (before_q - v[j]) - kd[j] * before_qd + weight
+                damping = min(max(kd[j] * before_qd, -limits[3, j]), limits[3, j])  # the law's clip (inf: none)
+                torques[k, j] = -kp[j] * (before_q - v[j]) - damping + weight
         for j in range(n):
             for offset, value in ((0, q[k, j]), (n, qd[k, j]), (2 * n, torques[k, j])):
                 packed[0, offset + j] = min(packed[0, offset + j], value)

@@ -13,13 +13,11 @@ from cerg_gym.controllers import ControllerLaw
 from cerg_gym.envs.base import ArmContactEnv, Scene
 from cerg_gym.envs.kinematics import START_MARGIN
 from cerg_gym.envs.contact import robot_geoms
-from cerg_gym.envs.panda_control import FRAME_SKIP, PANDA_GOVERNOR_DEFAULTS, panda_joint_pd
+from cerg_gym.envs.panda_control import (CONTROLLERS, FRAME_SKIP, PANDA_GOVERNOR_DEFAULTS, panda_bounded_damping,
+                                          panda_joint_pd)
 from cerg_gym.errors import ConfigError
 from cerg_gym.impedance import CartesianImpedance
 from cerg_gym.robot import RobotModel
-
-CONTROLLERS = ("joint", "cartesian_impedance")
-
 
 class PandaTaskEnv(ArmContactEnv):
     """Base of the Panda tasks: the controller the plant runs, the safety spec, the camera, the start.
@@ -27,8 +25,11 @@ class PandaTaskEnv(ArmContactEnv):
     Args:
         controller: the law the plant runs, one of :data:`CONTROLLERS`:
 
-            * ``"joint"`` (default): :func:`~cerg_gym.envs.panda_control.panda_joint_pd`, joint PD +
-              gravity (paper eq. 4), the controller the CERG governs (``CERGWrapper`` filters its reference);
+            * ``"joint"`` (default): :func:`~cerg_gym.envs.panda_control.panda_bounded_damping`, joint PD +
+              gravity (paper eq. 4) with each joint's damping torque clipped
+              (:class:`~cerg_gym.controllers.BoundedDampingPD`), the controller the CERG and the ERG govern
+              (``CERGWrapper`` filters its reference);
+            * ``"joint_pd"``: :func:`~cerg_gym.envs.panda_control.panda_joint_pd`, the same PD unclipped;
             * ``"cartesian_impedance"``: :class:`cerg_gym.impedance.CartesianImpedance` (Albu-Schaeffer,
               Ott and Hirzinger 2003, null-space posture), the paper's hardware baseline. Its reference is
               the same joint reference ``v`` (the action): the pose target is the pose of the task's tool
@@ -78,7 +79,7 @@ class PandaTaskEnv(ArmContactEnv):
                 f"with controller={controller!r}"
             )
         else:
-            name, law = None, panda_joint_pd()
+            name, law = None, (panda_bounded_damping() if controller == "joint" else panda_joint_pd())
         self.controller, self.impedance, self._law = controller, name, law
         super().__init__(**kwargs)
 

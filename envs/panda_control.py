@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cerg_gym.controllers import JointPD
+from cerg_gym.controllers import BoundedDampingPD, JointPD
 from cerg_gym.envs import panda_model as pm
 from cerg_gym.errors import ConfigError
 from cerg_gym.impedance import CartesianImpedance
@@ -36,12 +36,24 @@ PANDA_KD = (50.0, 50.0, 50.0, 50.0, 20.0, 20.0, 10.0)  # [N m s/rad]
 # 1 s horizon changed nothing: first contact and success on the same steps).
 PANDA_GOVERNOR_DEFAULTS = {"horizon": 0.6, "prediction_dt": PHYSICS_DT}
 
-CONTROLLERS = ("joint", "cartesian_impedance")
+# The bounded damping (BoundedDampingPD, docs/contact.md "The bounded-damping law"): the joint speed [rad/s]
+# above which each joint's damping torque stays at kd_i w_i. The damping's worst case over {V <= E} sets the
+# contact energy limit of the plain PD (joint 6: kd = 20 N m s/rad against 12 N m, E_c about 11 mJ); clipped,
+# the torque headroom left by g and the spring is the limit.
+PANDA_DAMPING_SPEED = (0.5, 0.5, 0.5, 0.5, 0.1, 0.1, 0.5)
+
+CONTROLLERS = ("joint", "joint_pd", "cartesian_impedance")
 
 
 def panda_joint_pd() -> JointPD:
-    """The Panda's prestabilising law: joint PD + gravity with :data:`PANDA_KP`, :data:`PANDA_KD`."""
+    """The Panda's plain joint PD + gravity with :data:`PANDA_KP`, :data:`PANDA_KD` (``controller="joint_pd"``)."""
     return JointPD(kp=PANDA_KP, kd=PANDA_KD)
+
+
+def panda_bounded_damping() -> BoundedDampingPD:
+    """The Panda's prestabilising law (``controller="joint"``, the default): :func:`panda_joint_pd` with its
+    damping clipped at :data:`PANDA_DAMPING_SPEED`."""
+    return BoundedDampingPD(kp=PANDA_KP, kd=PANDA_KD, damping_speed=PANDA_DAMPING_SPEED)
 
 
 

@@ -1,8 +1,9 @@
 """The plant sensors: what :func:`add_plant_sensors` compiles into a scene for the native plant
 (:mod:`cerg_gym.envs.native`), and where a model compiled with them holds what the plant measures.
 
-A scene's spec gets, before compiling, the gravity compensation routed through the arm's actuators and
-sensors of four kinds: poses (the world's, every robot body's with a joint, the tracked bodies'), velocities,
+A scene's spec gets, before compiling, the gravity compensation routed through the arm's actuators, a
+damper actuator per arm joint (idle but for a law with a clipped damping, ``NativeForm``) and sensors of four
+kinds: poses (the world's, every robot body's with a joint, the tracked bodies'), velocities,
 inertial axes and centres of mass of the moving robot bodies, each arm joint's actuator force, and contact
 sensors (the robot against anything, against itself, against each collidable geom that is not a soft
 surface, and the task's named pairs). They are named ``{PREFIX}_{kind}_{object}``, which is how the native
@@ -22,6 +23,7 @@ from cerg_gym.errors import ModelError
 from cerg_gym.robot import RobotModel
 
 PREFIX = "cerg_plant"
+DAMPER_PREFIX = f"{PREFIX}_damping_"  # each arm joint's damper actuator, named after the joint
 # Contacts a contact sensor reports (the largest normal forces first): a robot touches a task's surfaces
 # with a handful (a box face on a plane: 4-8), an unfiltered arm crushing the tower with up to 64; a step
 # with more than the robot's sensor reports is named by a NativeContactWarning (cerg_gym.envs.native).
@@ -77,6 +79,14 @@ def add_plant_sensors(spec: mujoco.MjSpec, root: str, soft_geoms: Sequence[mujoc
     for joint in (joint for body in bodies for joint in body.joints):
         spec.add_sensor(name=f"{PREFIX}_torque_{joint.name}", type=_SENSOR.mjSENS_JOINTACTFRC,
                         objtype=_OBJ.mjOBJ_JOINT, objname=joint.name)
+    # each joint's damper, after the model's own actuators (whose controls stay the first): a velocity
+    # actuator exerting nothing until the native plant runs a clipped damping in it (its force range the clip)
+    for joint in (joint for body in bodies for joint in body.joints):
+        damper = spec.add_actuator(name=f"{DAMPER_PREFIX}{joint.name}", target=joint.name,
+                                   trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        damper.set_to_velocity(kv=0.0)
+        damper.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
+        damper.forcelimited = mujoco.mjtLimited.mjLIMITED_FALSE
 
     def contact(name: str, first: tuple[mujoco.mjtObj, str], second: tuple[mujoco.mjtObj, str] | None,
                 slots: int = CONTACT_SLOTS) -> None:

@@ -94,9 +94,10 @@ def chain_parameters(robot: RobotModel, law: GovernedLaw, points: Sequence[Point
     if form is None:
         raise ModelError(f"the chain kernel has no form of {law!r} (GovernedLaw.chain_form)")
     kp, kd, control = form.kp, form.kd, form.point
+    damping_limit = np.full(robot.n, np.inf) if form.damping_limit is None else np.array(form.damping_limit, dtype=float)
     gravity = np.array(model.gravity.linear, dtype=float)
     params = (parent, rotation, translation, mass, lever, inertia, np.array(robot.armature, dtype=float),
-              gravity, kp, kd, control, point_joint, point_offset)
+              gravity, kp, kd, damping_limit, control, point_joint, point_offset)
     for array in params:
         if array is not None:
             array.setflags(write=False)

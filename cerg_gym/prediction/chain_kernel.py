@@ -1,11 +1,11 @@
 """A compiled closed-loop kernel: symplectic Euler of a PD law + gravity on a revolute chain (docs/design.md §7).
 
 The kernel integrates ``M(q) qdd + C(q, qd) qd + g(q) = u`` under the law family of
-:class:`cerg_gym.controllers.ChainLaw`, ``u = -Kp (q - v) - Kd qd - kp_f J_f(q)' (f(q) - f(v)) + g(q)``, with
+:class:`cerg_gym.controllers.ChainLaw`, ``u = -Kp (q - v) - sat(Kd qd) - kp_f J_f(q)' (f(q) - f(v)) + g(q)``, with
 the reference predictor's scheme (eq. 11), ``qd+ = qd + dt qdd``, ``q+ = q + dt qd+``, for a fixed-base
 tree of revolute joints (every parent index below its child's), entirely in compiled code: no Python
 work per step. Gravity compensation cancels ``g`` in the dynamics, so each step solves
-``M qdd = -Kp (q - v) - Kd qd - C qd``; ``g(q)`` is still computed for the recorded torque ``u``.
+``M qdd = -Kp (q - v) - sat(Kd qd) - C qd``; ``g(q)`` is still computed for the recorded torque ``u``.
 
 Everything is computed in world coordinates from the parameters Pinocchio's model holds, spatial vectors
 about the world origin: kinematics and velocities base out, per-body inertia, momentum and kinetic energy,
@@ -14,7 +14,8 @@ prediction ends, ``nan``), ``g`` from the subtree weights, ``V`` and the request
 (the passes and their formulas: docs/equations.md, E7).
 
 A law is its terms in this family (``GovernedLaw.chain_form``; the kernel knows no law by name): ``JointPD``
-``Kp, Kd``; ``EndEffectorPD`` (Sec. 5.1) ``Kd`` and the point spring ``kp_f``, whose potential ``1/2 kp_f
+``Kp, Kd``; ``BoundedDampingPD`` those and the damping's clip ``sat``, to ``+-kd_i w_i`` per joint (``inf`` for
+the others); ``EndEffectorPD`` (Sec. 5.1) ``Kd`` and the point spring ``kp_f``, whose potential ``1/2 kp_f
 |f(q) - f(v)|^2`` replaces the joint one. The point spring is the ``control`` argument (``None``: compiled
 out, a branch on ``is None`` numba prunes); its Jacobian column of joint ``i`` is ``z_i x f(q) + o_i x z_i``.
 
@@ -37,10 +38,12 @@ from cerg_gym.prediction.chain_kinematics import _point_at, _sincos
 
 @_jit
 def _rollout(parent, placement_rotation, placement_translation, mass, lever, inertia, armature,
-             gravity, kp, kd, control, point_joint, point_offset, q0, qd0, v, dt, out, extremes):  # pragma: no cover
+             gravity, kp, kd, damping_limit, control, point_joint, point_offset, q0, qd0, v, dt, out,
+             extremes):  # pragma: no cover
     """Fill ``out`` (N + 1, 3n + 1 + 3P) with the trajectory from ``(q0, qd0)`` under constant ``v``, and
     ``extremes`` (2, 3n) with the smallest and largest ``q``, ``qd``, ``u`` over the samples. The law's terms
-    (``ChainLaw``): the joint spring ``kp`` and damping ``kd``, and when ``control`` is not ``None`` the point
+    (``ChainLaw``): the joint spring ``kp`` and damping ``kd``, the damping torque clipped to
+    ``+-damping_limit`` (``inf``: not clipped, and the same numbers), and when ``control`` is not ``None`` the point
     spring of the point ``control[2:5]`` in the (turned) frame of joint ``int(control[0])``, stiffness
     ``control[1]``, in place of the joint spring.
 
@@ -64,7 +67,7 @@ def _rollout(parent, placement_rotation, placement_translation, mass, lever, ine
     art = np.empty((n, 21))  # articulated inertia [[A, B], [B', C]]: A (6, upper), B (9), C (6, upper)
     art_bias = np.empty((n, 6))  # articulated bias force p_i (moment about the origin, force)
     weight = np.empty((n, 4))  # mass and first moment m c, summed over the subtree: g(q)
-    law = np.empty(n)  # the PD part of the torque, -Kp (q - v) - Kd qd
+    law = np.empty(n)  # the PD part of the torque, -Kp (q - v) - sat(Kd qd)
     gain = np.empty((n, 6))  # W_i = U_i / D_i, U_i = I^A_i s_i
     free = np.empty(n)  # (u_i - U_i' c_i) / D_i, u_i = tau_i - s_i' p_i
     acc = np.empty((n, 6))  # spatial accelerations
@@ -178,7 +181,8 @@ def _rollout(parent, placement_rotation, placement_translation, mass, lever, ine
             kinetic += (wx * nx + wy * ny + wz * nz) + (vx * fx + vy * fy + vz * fz) + armature[i] * qdi * qdi
             error = q[i] - v[i]
             potential += kp[i] * error * error
-            law[i] = -kp[i] * error - kd[i] * qdi
+            # the damping clipped (ChainLaw.damping_limit): min / max, no branch; at inf the plain product
+            law[i] = -kp[i] * error - min(max(kd[i] * qdi, -damping_limit[i]), damping_limit[i])
             # the velocity-product force V x* (I V) and the body's own inertia start the articulated
             # body; the backward pass adds the children's parts into them
             art_bias[i, 0] = (wy * nz - wz * ny) + (vy * fz - vz * fy)
@@ -205,7 +209,7 @@ def _rollout(parent, placement_rotation, placement_translation, mass, lever, ine
             errx, erry, errz = tipx - target[0], tipy - target[1], tipz - target[2]
             potential = point_kp * (errx * errx + erry * erry + errz * errz)
             for i in range(n):
-                law[i] = -kd[i] * qd[i]
+                law[i] = -min(max(kd[i] * qd[i], -damping_limit[i]), damping_limit[i])
             i = controlled
             while i >= 0:  # the joints that move the point: its Jacobian column z_i x f + o_i x z_i
                 zx, zy, zz = axis[i, 0], axis[i, 1], axis[i, 2]
@@ -380,13 +384,14 @@ def _rollout(parent, placement_rotation, placement_translation, mass, lever, ine
 
 @_jit
 def _rollout_batch(parent, placement_rotation, placement_translation, mass, lever, inertia, armature,
-                   gravity, kp, kd, control, point_joint, point_offset, qs, qds, vs, dt, out,
+                   gravity, kp, kd, damping_limit, control, point_joint, point_offset, qs, qds, vs, dt, out,
                    extremes):  # pragma: no cover
     """``_rollout`` for every row of ``qs``, ``qds``, ``vs`` (B, n) into ``out`` (B, N + 1, columns) and
     ``extremes`` (B, 2, 3n)."""
     for b in range(qs.shape[0]):
         _rollout(parent, placement_rotation, placement_translation, mass, lever, inertia, armature,
-                 gravity, kp, kd, control, point_joint, point_offset, qs[b], qds[b], vs[b], dt, out[b], extremes[b])
+                 gravity, kp, kd, damping_limit, control, point_joint, point_offset, qs[b], qds[b], vs[b], dt,
+                 out[b], extremes[b])
 
 
 def rollout_batch(params: tuple, qs: np.ndarray, qds: np.ndarray, vs: np.ndarray, dt: float,

@@ -15,9 +15,11 @@ How the closed loop becomes a MuJoCo model, compiled once at construction from t
 * joint armature is copied from the Pinocchio model (``robot.armature``), gravity from its
   ``model.gravity``; for a URDF, inertias come from the ``<inertial>`` tags only (as in Pinocchio) and the
   geometry is dropped;
-* the law is native: one ``position`` actuator per joint with ``kp``, ``kv`` from the law's gains and
-  ``ctrl = v``, plus gravity compensation ``gravcomp = 1`` on every body routed through the actuators
-  (joint ``actuatorgravcomp``), so the generalised actuator force is ``-Kp (q - v) - Kd qd + g(q)``;
+* the law is native (``GovernedLaw.native_form``): one ``position`` actuator per joint with ``kp``, ``kv``
+  from the law's gains and ``ctrl = v`` (a clipped damping: ``kv = 0`` there and a ``velocity`` actuator per
+  joint after them, ``ctrl = 0``, whose force range is the clip), plus gravity compensation ``gravcomp = 1``
+  on every body routed through the actuators (joint ``actuatorgravcomp``), so the generalised actuator force
+  is ``-Kp (q - v) - sat(Kd qd) + g(q)``;
 * integrator ``Euler`` at ``timestep = dt``: MuJoCo's semi-implicit Euler is ``qd+ = qd + dt qdd``,
   ``q+ = q + dt qd+``, the reference predictor's scheme (with no joint damping nothing is implicit);
 * sensors, in this order: ``jointpos`` and ``jointvel`` per joint, ``jointactuatorfrc`` per joint (the
@@ -61,6 +63,7 @@ _DISABLE = mujoco.mjtDisableBit
 # contacts (and collision detection), all constraints (limits, equalities, friction loss), auto-reset
 _DISABLED = int(_DISABLE.mjDSBL_CONTACT) | int(_DISABLE.mjDSBL_CONSTRAINT) | int(_DISABLE.mjDSBL_AUTORESET)
 _LIMITED_FALSE = mujoco.mjtLimited.mjLIMITED_FALSE
+_LIMITED_TRUE = mujoco.mjtLimited.mjLIMITED_TRUE
 _ONE_DOF_JOINTS = (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE)
 _SITE_PREFIX = "cerg_prediction_point_"
 
@@ -71,7 +74,7 @@ class RolloutPredictor(RebuiltWhenUnpickled, Predictor):
     Args:
         robot: the governor's model; ``robot.source`` must be the URDF or MJCF file it was built from, and
             its joints must be the file's joints (no locked joints), each a hinge or slide.
-        law: a law with a native MuJoCo form (``GovernedLaw.native_gains``: :class:`JointPD`); others raise
+        law: a law with a native MuJoCo form (``GovernedLaw.native_form``: :class:`JointPD`); others raise
             ``ModelError``.
         dt: integration step [s] > 0.
         steps: number of steps ``N`` >= 1; trajectories have ``N + 1`` samples.
@@ -94,10 +97,10 @@ class RolloutPredictor(RebuiltWhenUnpickled, Predictor):
         nthread: int | None = None,
     ) -> None:
         super().__init__(robot, law, dt, steps, points)
-        if not isinstance(law, GovernedLaw) or law.native_gains(robot) is None:
+        if not isinstance(law, GovernedLaw) or law.native_form(robot) is None:
             raise ModelError(
-                f"RolloutPredictor computes the laws with a native MuJoCo form (GovernedLaw.native_gains: the "
-                f"PD + gravity of JointPD), got {law!r}; use cerg_gym.prediction.ReferencePredictor for it"
+                f"RolloutPredictor computes the laws with a native MuJoCo form (GovernedLaw.native_form: the "
+                f"PD + gravity of JointPD and BoundedDampingPD), got {law!r}; use cerg_gym.prediction.ReferencePredictor for it"
             )
         law.check_robot(robot)
         if nthread is None:
@@ -138,7 +141,7 @@ class RolloutPredictor(RebuiltWhenUnpickled, Predictor):
         self._models = [model]
         # predict()'s inputs, reused: the initial state (1, nstate) and ctrl = v (1, N + 1, n)
         self._initial = self._initial_template[None].copy()
-        self._control = np.empty((1, steps + 1, model.nu))
+        self._control = np.zeros((1, steps + 1, model.nu))  # the law's dampers' (columns n..) stay 0
         self._check_against_pinocchio()
 
     # ------------------------------------------------------------------ the model
@@ -186,9 +189,11 @@ class RolloutPredictor(RebuiltWhenUnpickled, Predictor):
             )
         for body in spec.bodies[1:]:  # every body but the world: together g(q)
             body.gravcomp = 1.0
-        kp, kd = self.law.native_gains(robot)
+        form = self.law.native_form(robot)
+        clipped = form.damping_limit is not None
+        limits = form.damping_limit if clipped else np.full(robot.n, np.inf)
         sensor, obj = mujoco.mjtSensor, mujoco.mjtObj
-        for name, armature, stiffness, damping in zip(robot.joint_names, robot.armature, kp, kd):
+        for name, armature, stiffness, damping in zip(robot.joint_names, robot.armature, form.kp, form.kd):
             joint = joints[name]
             if joint.type not in _ONE_DOF_JOINTS:
                 raise ModelError(f"joint {name!r} of {source} has type {joint.type}, expected a hinge or slide")
@@ -200,9 +205,17 @@ class RolloutPredictor(RebuiltWhenUnpickled, Predictor):
             joint.actfrclimited = _LIMITED_FALSE
             joint.actgravcomp = True  # gravity compensation is an actuator force: in jointactuatorfrc
             actuator = spec.add_actuator(name=f"cerg_pd_{name}", target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
-            actuator.set_to_position(kp=float(stiffness), kv=float(damping))
+            actuator.set_to_position(kp=float(stiffness), kv=0.0 if clipped else float(damping))
             actuator.ctrllimited = _LIMITED_FALSE
             actuator.forcelimited = _LIMITED_FALSE
+        # a clipped damping in a velocity actuator of its own per joint (controls n.., held at 0), its force
+        # range the clip (NativeForm)
+        for name, damping, limit in zip(robot.joint_names, form.kd, limits) if clipped else ():
+            damper = spec.add_actuator(name=f"cerg_damping_{name}", target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
+            damper.set_to_velocity(kv=float(damping))
+            damper.ctrllimited = _LIMITED_FALSE
+            damper.forcelimited = _LIMITED_TRUE if np.isfinite(limit) else _LIMITED_FALSE
+            damper.forcerange = np.array([-limit, limit]) if np.isfinite(limit) else np.zeros(2)
         for kind in (sensor.mjSENS_JOINTPOS, sensor.mjSENS_JOINTVEL, sensor.mjSENS_JOINTACTFRC):
             for name in robot.joint_names:
                 spec.add_sensor(type=kind, objtype=obj.mjOBJ_JOINT, objname=name)
@@ -250,7 +263,7 @@ class RolloutPredictor(RebuiltWhenUnpickled, Predictor):
             state = self._initial_template.copy()
             state[self._qpos_cols], state[self._qvel_cols] = q, qd
             mujoco.mj_setState(model, data, state, FULL_PHYSICS)
-            data.ctrl[:] = v
+            data.ctrl[:robot.n] = v
             mujoco.mj_forward(model, data)
             u = law.torque(robot, q, qd, v)
             qdd = robot.forward_dynamics(q, qd, u)
@@ -283,7 +296,7 @@ class RolloutPredictor(RebuiltWhenUnpickled, Predictor):
         q, qd, v = robot.check_q(q, "q"), robot.check_q(qd, "qd"), robot.check_q(v, "v")
         self._initial[0, self._qpos_cols] = q
         self._initial[0, self._qvel_cols] = qd
-        self._control[0] = v
+        self._control[0, :, :robot.n] = v
         sensordata = np.empty((1, self.steps + 1, self._nsensor))
         self._serial.rollout(
             self._models, self._serial_data, self._initial, self._control,
@@ -302,8 +315,8 @@ class RolloutPredictor(RebuiltWhenUnpickled, Predictor):
         initial = np.repeat(self._initial_template[None], batch, axis=0)
         initial[:, self._qpos_cols] = qs
         initial[:, self._qvel_cols] = qds
-        control = np.empty((batch, self.steps + 1, self.mj_model.nu))
-        control[:] = vs[:, None, :]
+        control = np.zeros((batch, self.steps + 1, self.mj_model.nu))
+        control[:, :, :self.robot.n] = vs[:, None, :]
         sensordata = np.empty((batch, self.steps + 1, self._nsensor))
         runner, data = self._runner(batch)
         runner.rollout(
