@@ -8,7 +8,8 @@ rendering.BACKEND_NOTE = rendering.choose_gl_backend()
 from cerg_gym.config import MODES, GovernorConfig
 from cerg_gym.constraints import Constraint, HalfSpace, JointRange, JointSpeed, JointTorque, SphereBox, SphereCapsule, SphereHalfSpace
 from cerg_gym.backends import Backends
-from cerg_gym.controllers import BoundedDampingPD, ControllerLaw, EndEffectorPD, GovernedLaw, JointPD
+from cerg_gym.bounded_damping import BoundedDampingPD
+from cerg_gym.controllers import ControllerLaw, EndEffectorPD, GovernedLaw, JointPD
 from cerg_gym.errors import CERGError, ConfigError, InputError, ModelError, UnsafeStateError
 from cerg_gym.governor import Evaluation, Governor, GovernorResult
 from cerg_gym.prediction import Predictor, ReferencePredictor, Trajectory

@@ -37,7 +37,10 @@ class GovernorConfig:
             unit strength (which holds a unit attraction) halfway from there to ``E_c``
             (``navigation.energy_weight``). So ``v`` comes to rest well inside the energy budget: at its
             boundary the margin, and with it ``v``, would stop for good whenever the steady pressing energy
-            at depth ``delta_s`` exceeds ``E_c`` (eq. 20's condition).
+            at depth ``delta_s`` exceeds ``E_c`` (eq. 20's condition). 0.8, not lower: moving along a surface
+            takes most of the budget in tracking lag and kinetic energy (the wipe: 70-85 % of ``E_c``), and
+            pushing ``v`` out from half of it lifted the felt off the board (in contact 346 of 3000 steps,
+            not done; from 0.8: 1487, done at step 2241).
         dt: governor tick [s], > 0; a whole multiple of the plant's physics step where there is one.
         prediction_dt: step of the symplectic-Euler prediction (eq. 11) [s], in (0, horizon].
         horizon: length of the prediction [s], > 0; closed by the terminal condition below.
@@ -66,7 +69,7 @@ class GovernorConfig:
     zeta: float = 0.3
     delta_h: float = 0.1
     delta_s: float = 0.02
-    energy_repulsion: float = 0.5
+    energy_repulsion: float = 0.8
     dt: float = 0.01
     prediction_dt: float = 0.002
     horizon: float = 1.0

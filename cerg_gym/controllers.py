@@ -1,5 +1,6 @@
 """Prestabilising controller laws and their Lyapunov (energy) functions: the interface a plant needs
-(:class:`ControllerLaw`), the one the governor needs on top (:class:`GovernedLaw`), and the paper's two laws and the joint PD whose damping is bounded.
+(:class:`ControllerLaw`), the one the governor needs on top (:class:`GovernedLaw`), and the paper's two laws (the joint PD whose damping is bounded, :class:`BoundedDampingPD`, is
+:mod:`cerg_gym.bounded_damping`'s).
 
 A law object is the single definition of the arm's low-level controller: the simulated plant applies
 ``torque`` at every physics step and the governor's predictor integrates the same ``torque``, so gains
@@ -145,6 +146,13 @@ class GovernedLaw(ControllerLaw):
         shapes (n,). The slope is a constant of the robot and the law (the compiled margins take it once);
         only the offset may depend on ``v``."""
 
+    def torque_bound_knee(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray] | None:
+        """Where :meth:`torque_bound`'s slope changes: ``(knee [sqrt(J)], slope_after [N m/sqrt(J)])``, shapes
+        (n,), constants of the robot and the law, so that ``|u_i| <= offset_i + slope_i min(sqrt(E), knee_i)
+        + slope_after_i max(sqrt(E) - knee_i, 0)`` (``inf`` where the slope does not change); this base's
+        ``None``: the bound is affine in ``sqrt(E)`` throughout (:class:`~cerg_gym.constraints.SublevelBound`)."""
+        return None
+
     def chain_form(self, robot: RobotModel,
                    place: Callable[[PointRef], tuple[int, np.ndarray]]) -> ChainLaw | None:
         """The law's terms in the chain kernel's family (:class:`ChainLaw`), ``place(point)`` giving a point's
@@ -248,90 +256,6 @@ class JointPD(GovernedLaw):
         joint = np.sqrt(2.0 * (np.sum(coupling**2 / kp[None, :], axis=1) + kd**2 * inverse_mass))
         apart = np.sqrt(2.0 * (kp + kd**2 * inverse_mass)) + robot.gravity_lipschitz * np.sqrt(2.0 / np.min(kp))
         return np.minimum(joint, apart)
-
-
-@dataclass(frozen=True)
-class BoundedDampingPD(JointPD):
-    """Joint PD + gravity whose damping torque is clipped per joint (docs/contact.md, "The bounded-damping law").
-
-    ``u = -Kp (q - v) - sat(Kd qd) + g(q)``, ``sat_i(x) = clip(x, -kd_i w_i, kd_i w_i)``, with the energy of
-    :class:`JointPD`, ``V = 1/2 qd' M qd + 1/2 (q - v)' Kp (q - v)``. Below the speed ``w_i`` joint ``i`` is
-    damped as by :class:`JointPD`; above it by the constant torque ``kd_i w_i``.
-
-    What the governor reads is unchanged but the torque bound: the clip keeps the damping's sign, so
-    ``dV/dt = -sum_i qd_i sat_i(kd_i qd_i) + qd' tau_c <= qd' tau_c`` (passive, as eq. 5's), and the
-    sublevel bounds of ``q - v``, ``qd`` and the points are :class:`JointPD`'s. The torque is bounded for every
-    state by ``|g_i(q)| + |(Kp (q - v))_i| + kd_i w_i``: the damping's worst case no longer grows with
-    ``sqrt(E)`` (:meth:`torque_bound`).
-
-    Args:
-        kp: stiffness [N m/rad], shape (n,) or a scalar for every joint.
-        kd: damping [N m s/rad], shape (n,) or a scalar.
-        damping_speed: ``w`` [rad/s], the joint speed above which each joint's damping torque stays at
-            ``kd_i w_i``; shape (n,) or a scalar, positive (``inf``: that joint is not clipped).
-    """
-
-    damping_speed: tuple[float, ...]
-    _limit: np.ndarray = field(init=False, repr=False, compare=False)
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        speed = np.atleast_1d(np.asarray(self.damping_speed, dtype=float))
-        if speed.ndim != 1 or speed.size == 0 or np.any(np.isnan(speed)) or not np.all(speed > 0):
-            raise ConfigError(f"damping_speed must be positive speeds [rad/s] (inf: not clipped), got "
-                              f"{self.damping_speed!r}")
-        object.__setattr__(self, "damping_speed", tuple(float(x) for x in speed))
-        if len(self.kd) > 1 and speed.size > 1 and len(self.kd) != speed.size:
-            raise ConfigError(f"damping_speed has {speed.size} values and kd {len(self.kd)}: they must agree")
-        object.__setattr__(self, "_limit", _frozen_array(np.asarray(self.kd) * speed))
-
-    def damping_limit(self, robot: RobotModel) -> np.ndarray:
-        """The largest damping torque of each joint, ``kd_i w_i`` [N m]; shape (n,)."""
-        return np.broadcast_to(self._limit, (robot.n,))
-
-    def check_robot(self, robot: RobotModel) -> None:
-        super().check_robot(robot)
-        if len(self.damping_speed) not in (1, robot.n):
-            raise ModelError(f"BoundedDampingPD damping_speed has {len(self.damping_speed)} values for a robot "
-                             f"with {robot.n} joints")
-
-    def chain_form(self, robot, place):
-        form = super().chain_form(robot, place)
-        return ChainLaw(form.kp, form.kd, damping_limit=np.array(self.damping_limit(robot), dtype=float))
-
-    def native_form(self, robot):
-        form = super().native_form(robot)
-        return NativeForm(form.kp, form.kd, np.array(self.damping_limit(robot), dtype=float))
-
-    def torque(self, robot, q, qd, v):
-        kp, kd = self.gains(robot)
-        limit = self._limit
-        return -kp * (q - v) - np.clip(kd * qd, -limit, limit) + robot.gravity(q)
-
-    def torques(self, robot, qs, qds, v):
-        kp, kd = self.gains(robot)
-        limit = self._limit
-        gravity = np.array([robot.gravity(q) for q in qs]).reshape(qs.shape)
-        return -kp * (qs - v) - np.clip(kd * qds, -limit, limit) + gravity
-
-    def torque_bound(self, robot, v):
-        # a clipped joint's damping is kd_i w_i whatever the state: in the offset, not the slope
-        offset, slope = super().torque_bound(robot, v)
-        limit = self.damping_limit(robot)
-        return offset + np.where(np.isfinite(limit), limit, 0.0), slope
-
-    def _torque_slope(self, robot: RobotModel) -> np.ndarray:
-        """``|u_i| - |g_i(v)| - kd_i w_i <= slope_i sqrt(E)``; shape (n,). As :meth:`JointPD._torque_slope`
-        without the damping: ``u_i + kp_i d_i + sat_i = g_i(q)``, so ``|u_i| - |g_i(v)| - kd_i w_i <= sum_j
-        c_ij |d_j|`` with ``c = L + diag(kp)``, at most ``sqrt(2 E sum_j c_ij^2 / kp_j)`` over ``1/2 sum_j kp_j
-        d_j^2 <= E``; or, apart, ``sqrt(2 E kp_i) + |L_i| sqrt(2 E / min kp)``: the smaller is kept. A joint
-        not clipped (``w_i = inf``) keeps :class:`JointPD`'s slope."""
-        kp = np.broadcast_to(self.gains(robot)[0], (robot.n,))
-        coupling = robot.gravity_jacobian_bound + np.diag(kp)  # (n, n)
-        joint = np.sqrt(2.0 * np.sum(coupling**2 / kp[None, :], axis=1))
-        apart = np.sqrt(2.0 * kp) + robot.gravity_lipschitz * np.sqrt(2.0 / np.min(kp))
-        clipped = np.isfinite(self.damping_limit(robot))
-        return np.where(clipped, np.minimum(joint, apart), super()._torque_slope(robot))
 
 
 @dataclass(frozen=True)

@@ -58,7 +58,7 @@ from cerg_gym.envs.native_reading import SensorReading
 # the scene's side, its public names importable from here too
 from cerg_gym.envs.plant_sensors import (  # noqa: F401
     CONTACT_SLOTS, DAMPER_PREFIX, PREFIX, ROBOT_CONTACT_SLOTS, ContactSensor, add_plant_sensors, arm_bodies,
-    collides_with,
+    collides_with, set_dampers,
     has_plant_sensors, has_sensor, python_path_plant, sensed_pairs,
 )
 
@@ -262,14 +262,7 @@ class NativePlant(SensorReading):
         model.actuator_biasprm[actuators, :3] = np.stack([np.zeros_like(kp), -kp, 0.0 * kd if clipped else -kd], axis=1)
         model.actuator_biastype[actuators] = int(mujoco.mjtBias.mjBIAS_AFFINE)
         model.actuator_ctrllimited[actuators] = 0
-        dampers = self._dampers
-        model.actuator_gainprm[dampers, 0] = 0.0
-        model.actuator_biasprm[dampers, :3] = np.stack([np.zeros_like(kd), np.zeros_like(kd),
-                                                         -kd if clipped else 0.0 * kd], axis=1)
-        model.actuator_biastype[dampers] = int(mujoco.mjtBias.mjBIAS_AFFINE)
-        model.actuator_forcelimited[dampers] = np.isfinite(limit) if clipped else 0
-        model.actuator_forcerange[dampers] = (np.stack([-limit, limit], axis=1) if clipped
-                                              else np.zeros((kd.size, 2)))
+        set_dampers(model, self._dampers, kd if clipped else 0.0 * kd, limit if clipped else np.inf)
         self._gravcomp_masses = None  # whatever the model's compensation is now, set it for these masses
         self._set_gravcomp()
 
@@ -289,7 +282,7 @@ class NativePlant(SensorReading):
         model.actuator_biasprm[actuators] = bias
         model.actuator_biastype[actuators] = biastype
         model.actuator_ctrllimited[actuators] = limited
-        model.actuator_biasprm[self._dampers] = 0.0  # the dampers exert nothing on the Python path
+        set_dampers(model, self._dampers, np.zeros(self._dampers.size), np.inf)  # idle on the Python path
         model.body_gravcomp[self._bodies] = 0.0
         self._gravcomp_masses = None
 

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from cerg_gym.controllers import BoundedDampingPD, JointPD
+from cerg_gym.bounded_damping import BoundedDampingPD
+from cerg_gym.controllers import JointPD
 from cerg_gym.envs import panda_model as pm
 from cerg_gym.errors import ConfigError
 from cerg_gym.impedance import CartesianImpedance

@@ -174,6 +174,19 @@ def arm_bodies(model: mujoco.MjModel, robot: RobotModel) -> np.ndarray:
     return np.flatnonzero((model.body_rootid == root) & (np.arange(model.nbody) > 0))
 
 
+def set_dampers(model: mujoco.MjModel, dampers: np.ndarray, kd: np.ndarray, limit) -> None:
+    """Make the joints' ``dampers`` (actuator ids, :func:`add_plant_sensors`') exert ``-kd qd`` [N m], clipped to
+    ``+-limit`` (``inf``: not clipped); ``kd = 0``: nothing."""
+    limit = np.broadcast_to(np.asarray(limit, dtype=float), kd.shape)
+    model.actuator_gainprm[dampers, 0] = 0.0
+    model.actuator_biasprm[dampers, :3] = 0.0
+    model.actuator_biasprm[dampers, 2] = -kd
+    model.actuator_biastype[dampers] = int(mujoco.mjtBias.mjBIAS_AFFINE)
+    finite = np.isfinite(limit)
+    model.actuator_forcelimited[dampers] = finite
+    model.actuator_forcerange[dampers] = np.where(finite[:, None], np.stack([-limit, limit], axis=1), 0.0)
+
+
 def python_path_plant(model: mujoco.MjModel, robot: RobotModel) -> None:
     """Leave a scene with plant sensors to the Python path when no native plant runs it: the arm's bodies
     without MuJoCo's gravity compensation (the law computes ``g`` itself) and the sensors off (only the native

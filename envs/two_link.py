@@ -11,7 +11,8 @@ controller's 16 N/m) and ``B = 2000 N s/m^2`` are this project's choice. The wal
 it), which the soft constraint declares as its ``stiffness`` so the governor counts it with ``V``.
 
 Controllers (``controller=``): ``"joint"``, joint PD + gravity with ``Kp = 16 N m/rad``,
-``Kd = 10 N m s/rad``; ``"end_effector"``, Cartesian PD + gravity with ``kp = 16 N/m``,
+``Kd = 10 N m s/rad``, joint 2's damping torque clipped at 3 N m (0.3 rad/s, :class:`BoundedDampingPD`);
+``"joint_pd"``, the same PD unclipped (the paper's); ``"end_effector"``, Cartesian PD + gravity with ``kp = 16 N/m``,
 ``kd = 10 N m s/rad`` (the paper's gains).
 
 Observation (8,): ``q`` [rad] (2), ``qd`` [rad/s] (2), tool position ``p_x, p_z`` [m] (2), wall
@@ -29,6 +30,7 @@ import mujoco
 import numpy as np
 
 from cerg_gym.constraints import HalfSpace, JointSpeed, JointTorque
+from cerg_gym.bounded_damping import BoundedDampingPD
 from cerg_gym.controllers import EndEffectorPD, JointPD
 from cerg_gym.errors import ConfigError
 from cerg_gym.robot import PointRef, RobotModel
@@ -54,6 +56,7 @@ FRAME_SKIP = 10  # physics steps per action: a 10 ms control step
 # storage of eq. 19's Hunt-Crossley force, whose damping only dissipates).
 TWO_LINK_GOVERNOR = {
     "joint": {"delta_s": 0.1, "horizon": 1.5, "prediction_dt": PHYSICS_DT},
+    "joint_pd": {"delta_s": 0.1, "horizon": 1.5, "prediction_dt": PHYSICS_DT},
     "end_effector": {"delta_s": 0.1, "horizon": 1.5, "prediction_dt": PHYSICS_DT},
 }
 
@@ -63,20 +66,35 @@ def build_two_link_robot() -> RobotModel:
     return RobotModel.from_urdf(URDF_PATH)
 
 
+# The joint law's damping clip [rad/s] (BoundedDampingPD, docs/contact.md "The bounded-damping law"). Joint 2's
+# plain damping worst case (kd^2 (M^-1)_22 = 890 in the torque bound's slope squared) held the contact energy
+# limit at 0.09-0.10 J (its 20 N m), below the 0.175 J of pressing 0.1 m deep (E_ss): v rested at 0.062 m.
+# Clipped at 1 rad/s (10 N m of its 20 in the bound's offset) the limit at the contact pose was 0.14 J and v
+# rested at 0.077 m; at 0.3 rad/s (3 N m) the torque allows more than the joint's speed limit, 0.35 J, which
+# binds, and v rests at delta_s. Joint 1 is not clipped: its damping is a small part of its bound (60 N m
+# against |g| up to 42 N m), and a clip's kd w in the offset would cost more than it saves.
+TWO_LINK_DAMPING_SPEED = (np.inf, 0.3)
+CONTROLLERS = ("joint", "joint_pd", "end_effector")
+
+
 def two_link_law(controller: str):
-    """The paper's controller laws for the RR arm: ``"joint"`` or ``"end_effector"``."""
+    """The controller laws for the RR arm, the paper's gains: ``"joint"`` (joint PD + gravity, its damping
+    clipped at :data:`TWO_LINK_DAMPING_SPEED`), ``"joint_pd"`` (the paper's plain joint PD) or
+    ``"end_effector"``."""
     if controller == "joint":
+        return BoundedDampingPD(kp=16.0, kd=10.0, damping_speed=TWO_LINK_DAMPING_SPEED)
+    if controller == "joint_pd":
         return JointPD(kp=16.0, kd=10.0)
     if controller == "end_effector":
         return EndEffectorPD(point=TOOL, kp=16.0, kd=10.0)
-    raise ConfigError(f"controller must be 'joint' or 'end_effector', got {controller!r}")
+    raise ConfigError(f"controller must be one of {CONTROLLERS}, got {controller!r}")
 
 
 class TwoLinkWallEnv(ArmContactEnv):
     """The RR arm reaching past a soft wall. See the module docstring for spaces and reward.
 
     Args:
-        controller: ``"joint"`` or ``"end_effector"``.
+        controller: one of :data:`CONTROLLERS` (:func:`two_link_law`).
         wall_stiffness: ``K`` [N/m] > 0; wall_damping: ``B`` [N s/m^2] >= 0.
         E_max: the task's contact energy limit [J] > 0.
         start_noise: half-width [rad] of a uniform perturbation of ``q0`` at reset (default
@@ -98,7 +116,7 @@ class TwoLinkWallEnv(ArmContactEnv):
         if not (0 < wall_stiffness < np.inf and 0 <= wall_damping < np.inf):
             raise ConfigError(f"need K > 0 and B >= 0, got K={wall_stiffness!r}, B={wall_damping!r}")
         if controller not in TWO_LINK_GOVERNOR:
-            raise ConfigError(f"controller must be 'joint' or 'end_effector', got {controller!r}")
+            raise ConfigError(f"controller must be one of {CONTROLLERS}, got {controller!r}")
         if not start_noise >= 0:
             raise ConfigError(f"start_noise must be >= 0 [rad], got {start_noise!r}")
         self.controller = controller

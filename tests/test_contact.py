@@ -275,7 +275,7 @@ def test_a_recovering_wrapper_says_so_on_the_plant():
 # path strays from the 2 ms prediction by a fraction of a millimetre, grazes the board with twice the
 # contact energy limit.
 GRAZE = {"task": "cerg_gym/PandaWipe-v0", "seed": 0, "start": "nominal", "steps": 600, "prefix": 214,
-         "env_kwargs": {"start_noise": 0.0},  # found from the exact start
+         "env_kwargs": {"start_noise": 0.0, "controller": "joint_pd"},  # found from the exact start, plain PD
          "program": {"kind": "limit_push", "delay": 41,
                      "r1": [-0.33992932816208166, 1.8628, 2.9973, 0.0302, -2.9973, -0.1175, 2.9973],
                      "r2": [-2.9973, 1.5701582600248654, 2.9973, -3.1718, 2.9973, 3.8525, 0.9653848841255614]}}
@@ -283,7 +283,8 @@ GRAZE = {"task": "cerg_gym/PandaWipe-v0", "seed": 0, "start": "nominal", "steps"
 
 def test_predicting_at_the_plants_step_keeps_a_graze_within_the_contact_limit():
     """Assumption A5 on the plant: with the prediction at the physics step (the task's default) the graze
-    stays within the contact energy limit that certified each tick (``V / E_c <= 1``; E_c is 11-12 mJ here).
+    stays within the contact energy limit that certified each tick (``V / E_c <= 1``; E_c is 11-12 mJ here,
+    under the plain PD the adversary found it with).
     The adversary found it predicting at 2 ms over a 1 s horizon, where it reached twice the limit; since the
     soft field holds the tool's orientation (docs/design.md §9) the same program stays within the limit at
     2 ms too (measured: V / E_c 0.992), so the recipe is kept as a regression at the plant's step."""
@@ -293,3 +294,7 @@ def test_predicting_at_the_plants_step_keeps_a_graze_within_the_contact_limit():
     assert at_plant_step["contact_steps"] > 100
     assert at_plant_step["max_certificate_ratio_in_contact"] <= 1.0
     assert at_plant_step["max_energy_ratio_in_contact"] <= 0.0125 / 0.5  # V <= 12.5 mJ, E_max = 0.5 J
+    # the same program under the default law, the bounded damping (E_c 0.16-0.17 J here)
+    bounded = attack.replay({**GRAZE, "env_kwargs": {"start_noise": 0.0}})
+    assert bounded["max_certificate_ratio_in_contact"] <= 1.0
+    assert bounded["max_energy_ratio_in_contact"] <= 1.0

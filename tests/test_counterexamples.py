@@ -20,9 +20,12 @@ HARD = 1e-6
 ENERGY = 1e-3
 
 
+# each under the default law (the bounded damping) and under the plain PD they were found with
+@pytest.mark.parametrize("controller", ["joint", pytest.param("joint_pd", marks=pytest.mark.slow)])
 @pytest.mark.parametrize("case", CASES, ids=[case["name"] for case in CASES])
-def test_each_counterexample_now_keeps_every_guarantee(case):
-    measured = attack.replay(case["recipe"])
+def test_each_counterexample_now_keeps_every_guarantee(case, controller):
+    recipe = case["recipe"]
+    measured = attack.replay({**recipe, "env_kwargs": {**recipe.get("env_kwargs", {}), "controller": controller}})
     assert measured["exception"] is None and not measured["nonfinite"] and not measured["unstable"]
     assert measured["max_hard_violation"] <= HARD, measured["hard_violation_kinds"]
     assert measured["max_energy_ratio_in_contact"] <= 1 + ENERGY

@@ -120,14 +120,15 @@ def test_mujoco_flags_every_injected_divergence(fault):
 # ---------------------------------------------------------------------------------------------- no margin
 @pytest.fixture(scope="module")
 def rr_governor():
-    robot, law = build_two_link_robot(), two_link_law("joint")
+    # the plain PD: its damping worst case at FAST exceeds joint 2's torque limit (the bounded damping's does not)
+    robot, law = build_two_link_robot(), two_link_law("joint_pd")
     wall = HalfSpace(TOOL, normal=(1.0, 0.0, 0.0), offset=WALL_X, name="wall")
     config = GovernorConfig(delta_s=0.1, horizon=1.5, prediction_dt=0.001)
     return Governor(robot, law, (JointSpeed(), JointTorque()), (wall,), config)
 
 
 Q0 = np.array([np.pi / 2, np.pi / 5])
-FAST = np.array([0.0, 2.3])  # [rad/s]: under the 2.5 rad/s limit, but damping it takes 23 N m > 20 N m
+FAST = np.array([0.0, 2.3])  # [rad/s]: under the 2.5 rad/s limit, but damping it takes 23 N m > 20 N m (plain PD)
 FAR = np.array([-1.0, 2.0])
 
 
@@ -157,7 +158,8 @@ def test_a_candidate_that_fails_certification_is_not_applied(rr_governor):
 
 
 def test_the_wrapper_holds_v_on_the_plant_after_a_kick():
-    env = cerg_gym.make("cerg_gym/TwoLinkWall-v0", observe_reference=False, normalize_actions=False)
+    env = cerg_gym.make("cerg_gym/TwoLinkWall-v0", controller="joint_pd", observe_reference=False,
+                        normalize_actions=False)
     env.reset(seed=0)
     for _ in range(5):
         _, _, _, _, info = env.step(FAR)

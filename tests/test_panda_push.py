@@ -204,8 +204,10 @@ def test_render_gives_an_rgb_image():
 
 # ------------------------------------------------------------------------------------------------ policy
 def test_scripted_policy_makes_contact_with_the_tower():
-    """Without a filter the policy reaches the face of the pushed level and presses on it."""
-    environment = PandaPushEnv()
+    """Without a filter the policy reaches the face of the pushed level and presses on it. Under the plain PD:
+    the bounded damping is made for a governed reference, and unfiltered it overshoots the via point into the
+    tower (measured: contact at step 19 with V = 115 J; docs/contact.md, "What the clip costs")."""
+    environment = PandaPushEnv(controller="joint_pd")
     policy = scripted_policy(environment)
     observation, _ = environment.reset(seed=0)
     policy.reset()

@@ -11,6 +11,7 @@ import pytest
 from cerg_gym import GovernorConfig, HalfSpace, JointRange, JointSpeed, JointTorque, SphereBox, SphereHalfSpace
 from cerg_gym.backends import CompiledMargin, ReadableMargin, SlowPathWarning, make_margin
 from cerg_gym.prediction import chain_kernel
+from cerg_gym.bounded_damping import BoundedDampingPD
 from cerg_gym.controllers import EndEffectorPD, JointPD
 from cerg_gym.margins.fused import FusedMargin
 from cerg_gym.prediction.chain import ChainPredictor
@@ -21,6 +22,7 @@ from cerg_gym.robot import PointRef
 from cerg_gym.envs import panda_model as pm
 
 PANDA_LAW = JointPD(kp=[600, 600, 600, 600, 250, 150, 50], kd=[50, 50, 50, 20, 20, 20, 10])
+PANDA_BOUNDED = BoundedDampingPD(kp=PANDA_LAW.kp, kd=PANDA_LAW.kd, damping_speed=(0.5, 0.5, 0.5, 0.5, 0.1, 0.1, 0.5))
 WALL = HalfSpace(pm.TCP, normal=(1.0, 0.0, 0.0), offset=0.45, name="wall")
 HARD = (JointRange(), JointSpeed(), JointTorque())
 # a whole-arm sentinel on a slanted plane: spheres on three joints' frames, the tool's point among them
@@ -100,7 +102,8 @@ def test_a_non_finite_sample_takes_the_per_sample_path_and_certifies_nothing(pan
 
 
 @needs_numba
-def test_the_fused_margin_is_trajectory_margin_bit_for_bit(panda):
+@pytest.mark.parametrize("law", [PANDA_LAW, PANDA_BOUNDED], ids=["joint_pd", "bounded_damping"])
+def test_the_fused_margin_is_trajectory_margin_bit_for_bit(panda, law):
     """Over random states (some far outside the limits, so that every kind of component binds somewhere),
     on the kernel's trajectories (packed extremes) and the reference's (extremes from the arrays), with
     and without the terminal closure, zero, negative and positive energies: the same value, binding and
@@ -111,7 +114,7 @@ def test_the_fused_margin_is_trajectory_margin_bit_for_bit(panda):
              (JointSpeed(), JointRange(scale=0.4)), (JointRange(), near_wall), (WALL, SENTINEL),
              (SENTINEL, JointSpeed(), near_wall, SENTINEL), (BOX,), (JointRange(), WALL, BOX, SENTINEL, BOX))
     # the sentinel's points recorded in another order than the lists name them, the TCP shared
-    chain = ChainPredictor(panda, PANDA_LAW, 0.002, 150, (*SENTINEL.points[::-1], pm.TCP), nthread=0)
+    chain = ChainPredictor(panda, law, 0.002, 150, (*SENTINEL.points[::-1], pm.TCP), nthread=0)
     lower, upper = np.maximum(panda.q_lower, -np.pi), np.minimum(panda.q_upper, np.pi)
     bindings = set()
     for trial in range(12):
@@ -127,25 +130,31 @@ def test_the_fused_margin_is_trajectory_margin_bit_for_bit(panda):
         if trial % 3 == 0:  # the same samples without the kernel's packed extremes and point block
             trajectory = Trajectory(trajectory.q, trajectory.qd, trajectory.u, trajectory.points, trajectory.dt)
         for constraints in lists:
-            fused = FusedMargin(panda, PANDA_LAW, constraints)
-            for energy in (None, 0.0, -1.0, float(rng.uniform(0.01, 50.0)), float(trajectory.energy[-1])
+            fused = FusedMargin(panda, law, constraints)
+            for energy in (None, 0.0, -1.0, 1e-4, float(rng.uniform(0.01, 50.0)), float(trajectory.energy[-1])
                            if trajectory.energy is not None else 3.0):
                 blocks = []
                 for constraint in constraints:
                     blocks.append(-np.max(constraint.values(panda, trajectory), axis=0))
                     if energy is not None:
-                        blocks.append(-constraint.terminal(panda, PANDA_LAW, v, energy))
+                        blocks.append(-constraint.terminal(panda, law, v, energy))
                 every = np.concatenate(blocks)
                 np.testing.assert_array_equal(fused.candidates(trajectory, v, energy)[0], np.where(np.isnan(every), -np.inf, every))
-                expected = trajectory_margin(panda, PANDA_LAW, constraints, trajectory, v, energy, 2.0)
+                expected = trajectory_margin(panda, law, constraints, trajectory, v, energy, 2.0)
                 got, bound = fused(trajectory, v, energy, 2.0, bound=True)
                 assert (got.value, got.binding, got.at_terminal) == (
                     expected.value, expected.binding, expected.at_terminal
                 )
                 assert fused(trajectory, v, energy, 2.0) == (got, None)
-                readable = sublevel_bounds(panda, PANDA_LAW, constraints, v)
+                readable = sublevel_bounds(panda, law, constraints, v)
                 np.testing.assert_array_equal(bound.offset, readable.offset)
                 np.testing.assert_array_equal(bound.slope, readable.slope)
+                torque = any(isinstance(c, JointTorque) for c in constraints)
+                for knees in (bound.knee, readable.knee, bound.slope_after, readable.slope_after):
+                    assert (knees is None) == (law is PANDA_LAW or not torque)  # the bounded damping's knee
+                if readable.knee is not None:
+                    np.testing.assert_array_equal(bound.knee, readable.knee)
+                    np.testing.assert_array_equal(bound.slope_after, readable.slope_after)
                 assert fused.labels == tuple(label for c in constraints for label in c.labels(panda))
                 bindings.add(got.binding.split("[")[0])
     assert {"joint_range", "joint_speed", "joint_torque", "wall", "sentinel", "box"} <= bindings, bindings

@@ -33,26 +33,40 @@ def unit_rows(rows: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True, eq=False)
 class SublevelBound:
     """``c <= offset + slope sqrt(E)`` for every state of the sublevel set ``{x : V(x, v) <= E}``, component
-    by component (every bound of this package is affine in ``sqrt(E)``).
+    by component; a component with a ``knee`` has the slope ``slope_after`` beyond it:
+    ``c <= offset + slope min(sqrt(E), knee) + slope_after max(sqrt(E) - knee, 0)`` (the smaller of two bounds
+    affine in ``sqrt(E)``, which cross at ``knee``: ``BoundedDampingPD``'s torque).
 
     Attributes:
         offset: the bound at ``E = 0``, i.e. at the equilibrium ``x = [v; 0]``; shape (m,).
         slope: its growth per ``sqrt(E)`` [1/sqrt(J)], >= 0; shape (m,).
+        knee: ``None`` (no component has one), or where the slope changes [sqrt(J)], ``inf`` for a component
+            without; shape (m,).
+        slope_after: with ``knee``, the slope beyond it (``0 <= slope_after <= slope``); shape (m,).
     """
 
     offset: np.ndarray
     slope: np.ndarray
+    knee: np.ndarray | None = None
+    slope_after: np.ndarray | None = None
 
     def at(self, energy: float) -> np.ndarray:
         """The bound over ``{V <= energy}``; shape (m,). A negative energy counts as 0, NaN stays NaN."""
-        return self.offset + self.slope * math.sqrt(max(energy, 0.0))
+        root = math.sqrt(max(energy, 0.0))
+        if self.knee is None:
+            return self.offset + self.slope * root
+        return self.offset + self.slope * np.minimum(root, self.knee) + self.slope_after * np.maximum(root - self.knee, 0.0)
 
     def energy_limits(self, limit: float) -> np.ndarray:
-        """Per component, the largest ``E`` [J] whose bound is ``<= limit``: ``((limit - offset) / slope)^2``,
-        ``+inf`` for a component that does not grow, 0 where the equilibrium itself exceeds ``limit``;
-        shape (m,)."""
+        """Per component, the largest ``E`` [J] whose bound is ``<= limit``: ``((limit - offset) / slope)^2``
+        (beyond a knee, ``(knee + (limit - bound at the knee) / slope_after)^2``), ``+inf`` for a component that
+        does not grow, 0 where the equilibrium itself exceeds ``limit``; shape (m,)."""
         with np.errstate(divide="ignore", invalid="ignore"):
             root = np.where(self.slope > 0, (limit - self.offset) / self.slope, np.inf)
+            if self.knee is not None:
+                at_knee = self.offset + self.slope * self.knee  # inf - inf where no knee: not taken
+                beyond = self.knee + np.where(self.slope_after > 0, (limit - at_knee) / self.slope_after, np.inf)
+                root = np.where(root > self.knee, beyond, root)
         return np.where(self.offset > limit, 0.0, root * root)
 
 
@@ -65,7 +79,12 @@ def points_of(constraints) -> tuple[PointRef, ...]:
 def concatenate_bounds(bounds) -> SublevelBound:
     """One :class:`SublevelBound` of several constraints' components, in order."""
     bounds = list(bounds)
-    return SublevelBound(np.concatenate([b.offset for b in bounds]), np.concatenate([b.slope for b in bounds]))
+    offset, slope = np.concatenate([b.offset for b in bounds]), np.concatenate([b.slope for b in bounds])
+    if all(b.knee is None for b in bounds):
+        return SublevelBound(offset, slope)
+    knee = np.concatenate([np.full(b.offset.shape, np.inf) if b.knee is None else b.knee for b in bounds])
+    after = np.concatenate([np.zeros(b.offset.shape) if b.knee is None else b.slope_after for b in bounds])
+    return SublevelBound(offset, slope, knee, after)
 
 
 @dataclass(frozen=True, eq=False)
@@ -105,6 +124,9 @@ class CompiledTerm:
         placed_alone: its points at ``v`` by :meth:`RobotModel.position`, one call each (the readable form's
             own call); else by one :meth:`RobotModel.positions` for every such point of the list.
         reads_torque_offset: whether it reads ``torque_offset``.
+        bound_knees: ``None``, or its components' :attr:`SublevelBound.knee` and ``slope_after`` (constants of
+            the robot and the law, shapes (m,)): the fused margin applies them in the terminal closure and the
+            bound it returns.
     """
 
     function: Callable
@@ -112,6 +134,7 @@ class CompiledTerm:
     points: tuple[PointRef, ...] = ()
     placed_alone: bool = False
     reads_torque_offset: bool = False
+    bound_knees: tuple[np.ndarray, np.ndarray] | None = None
 
     def __post_init__(self) -> None:
         constants = np.ascontiguousarray(self.constants, dtype=float)

@@ -48,7 +48,17 @@ class JointTorque(Constraint):
 
     def sublevel(self, robot, law, v):
         offset, slope = law.torque_bound(robot, v)
-        return SublevelBound(offset / robot.tau_max - 1.0, slope / robot.tau_max)
+        knees = self._knees(robot, law)
+        if knees is None:
+            return SublevelBound(offset / robot.tau_max - 1.0, slope / robot.tau_max)
+        return SublevelBound(offset / robot.tau_max - 1.0, slope / robot.tau_max, *knees)
+
+    @staticmethod
+    def _knees(robot, law) -> tuple[np.ndarray, np.ndarray] | None:
+        """The law's :meth:`~cerg_gym.controllers.GovernedLaw.torque_bound_knee`, its slope scaled as the
+        components are; ``None`` without one."""
+        knee = law.torque_bound_knee(robot)
+        return None if knee is None else (np.asarray(knee[0], dtype=float), knee[1] / robot.tau_max)
 
     def compiled(self, robot, law):
         # the bound's slope is a constant of the robot and the law (GovernedLaw.torque_bound), its offset is
@@ -60,4 +70,5 @@ class JointTorque(Constraint):
             raise ModelError(f"{type(law).__name__}'s torque bound has a slope that depends on v "
                              f"({slope} at v = 0, {elsewhere} mid-range): GovernedLaw.torque_bound's slope must be a "
                              "constant of the robot and the law")
-        return CompiledTerm(_reduce, np.concatenate([robot.tau_max, slope]), reads_torque_offset=True)
+        return CompiledTerm(_reduce, np.concatenate([robot.tau_max, slope]), reads_torque_offset=True,
+                            bound_knees=self._knees(robot, law))

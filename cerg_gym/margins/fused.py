@@ -57,14 +57,22 @@ class _ValuesOnly:
     def torque_bound(robot, v):
         return np.full(robot.n, np.nan), np.full(robot.n, np.nan)
 
+    @staticmethod
+    def torque_bound_knee(robot):
+        return None
+
 
 @exact_jit
-def _finish(out, terminal, terminal_index, bound_offset, bound_slope, root):  # pragma: no cover - compiled
-    """With ``terminal``, the terminal candidates ``out[terminal_index[j]] = -(offset_j + slope_j root)``; then
-    the index of the first smallest of ``out``, NaN read (and written) as ``-inf``."""
+def _finish(out, terminal, terminal_index, bound_offset, bound_slope, knee, slope_after,
+            root):  # pragma: no cover - compiled
+    """With ``terminal``, the terminal candidates ``out[terminal_index[j]] = -(offset_j + slope_j min(root,
+    knee_j) + slope_after_j max(root - knee_j, 0))`` (``SublevelBound.at``; ``knee_j = inf``, ``slope_after_j =
+    0`` where no slope changes: the affine bound, the same number); then the index of the first smallest of
+    ``out``, NaN read (and written) as ``-inf``."""
     if terminal:
         for j in range(terminal_index.shape[0]):
-            out[terminal_index[j]] = -(bound_offset[j] + bound_slope[j] * root)
+            out[terminal_index[j]] = -(bound_offset[j] + bound_slope[j] * min(root, knee[j])
+                                       + slope_after[j] * max(root - knee[j], 0.0))
     best = 0
     for i in range(out.shape[0]):
         if np.isnan(out[i]):
@@ -105,6 +113,11 @@ class FusedMargin:
         self._terminal_index = np.array([2 * start + count + p for start, count in zip(starts, counts)
                                          for p in range(count)], dtype=np.int64)
         self._surface_points = tuple(points)
+        # the components' knees (SublevelBound.knee), constants of the law: inf and 0 where none
+        knees = [term.bound_knees or (np.full(count, np.inf), np.zeros(count)) for term, count in zip(terms, counts)]
+        self._knee = np.concatenate([np.zeros(0), *(k[0] for k in knees)])
+        self._slope_after = np.concatenate([np.zeros(0), *(k[1] for k in knees)])
+        self._has_knees = any(term.bound_knees is not None for term in terms)
         self._uses_torque = any(term.reads_torque_offset for term in terms)
         # at v, as the readable terms place them: a lone point by position(), the others by one positions()
         self._single_rows = tuple((first + i, point) for term, first in zip(terms, firsts) if term.placed_alone
@@ -193,8 +206,11 @@ class FusedMargin:
         for function, constants, first, k_terminal, k in self._calls:
             function(constants, first, v, packed, block, index_in_block, positions_v, torque_offset, sublevel,
                      out, k_terminal if terminal else k, offsets, slopes, k)
-        index = _finish(out, terminal, self._terminal_index, offsets, slopes, root)
-        return out, int(index), (SublevelBound(offsets, slopes) if bound else None)
+        index = _finish(out, terminal, self._terminal_index, offsets, slopes, self._knee, self._slope_after, root)
+        if not bound:
+            return out, int(index), None
+        knees = (self._knee, self._slope_after) if self._has_knees else ()
+        return out, int(index), SublevelBound(offsets, slopes, *knees)
 
     def _points_of(self, trajectory: Trajectory) -> tuple[np.ndarray, np.ndarray]:
         """The recorded positions (N + 1, P, 3) holding the surfaces' points, and each point's index in it:

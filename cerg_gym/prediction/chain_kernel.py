@@ -1,30 +1,27 @@
 """A compiled closed-loop kernel: symplectic Euler of a PD law + gravity on a revolute chain (docs/design.md §7).
 
-The kernel integrates ``M(q) qdd + C(q, qd) qd + g(q) = u`` under the law family of
-:class:`cerg_gym.controllers.ChainLaw`, ``u = -Kp (q - v) - sat(Kd qd) - kp_f J_f(q)' (f(q) - f(v)) + g(q)``, with
-the reference predictor's scheme (eq. 11), ``qd+ = qd + dt qdd``, ``q+ = q + dt qd+``, for a fixed-base
-tree of revolute joints (every parent index below its child's), entirely in compiled code: no Python
-work per step. Gravity compensation cancels ``g`` in the dynamics, so each step solves
-``M qdd = -Kp (q - v) - sat(Kd qd) - C qd``; ``g(q)`` is still computed for the recorded torque ``u``.
+It integrates ``M(q) qdd + C(q, qd) qd + g(q) = u`` under the law family of :class:`cerg_gym.controllers.ChainLaw`,
+``u = -Kp (q - v) - sat(Kd qd) - kp_f J_f(q)' (f(q) - f(v)) + g(q)``, with the reference predictor's scheme
+(eq. 11), ``qd+ = qd + dt qdd``, ``q+ = q + dt qd+``, for a fixed-base tree of revolute joints (every parent
+index below its child's), in compiled code: no Python work per step. Gravity compensation cancels ``g``, so
+each step solves ``M qdd = -Kp (q - v) - sat(Kd qd) - C qd``; ``g(q)`` is still computed for the torque ``u``.
 
-Everything is computed in world coordinates from the parameters Pinocchio's model holds, spatial vectors
-about the world origin: kinematics and velocities base out, per-body inertia, momentum and kinetic energy,
-``qdd`` by the articulated-body algorithm (every ``D > 0`` exactly when ``M`` is positive definite; else the
-prediction ends, ``nan``), ``g`` from the subtree weights, ``V`` and the requested points at every sample
-(the passes and their formulas: docs/equations.md, E7).
+All in world coordinates from Pinocchio's parameters, spatial vectors about the world origin: kinematics and
+velocities base out, per-body inertia, momentum and kinetic energy, ``qdd`` by the articulated-body algorithm
+(every ``D > 0`` exactly when ``M`` is positive definite; else the prediction ends, ``nan``), ``g`` from the
+subtree weights, ``V`` and the requested points at every sample (docs/equations.md, E7).
 
 A law is its terms in this family (``GovernedLaw.chain_form``; the kernel knows no law by name): ``JointPD``
-``Kp, Kd``; ``BoundedDampingPD`` those and the damping's clip ``sat``, to ``+-kd_i w_i`` per joint (``inf`` for
-the others); ``EndEffectorPD`` (Sec. 5.1) ``Kd`` and the point spring ``kp_f``, whose potential ``1/2 kp_f
-|f(q) - f(v)|^2`` replaces the joint one. The point spring is the ``control`` argument (``None``: compiled
-out, a branch on ``is None`` numba prunes); its Jacobian column of joint ``i`` is ``z_i x f(q) + o_i x z_i``.
+``Kp, Kd``; ``BoundedDampingPD`` those and the clip ``sat`` to ``+-kd_i w_i`` (``inf`` for the others: the same
+numbers); ``EndEffectorPD`` ``Kd`` and the point spring ``kp_f``, its potential ``1/2 kp_f |f(q) - f(v)|^2`` in
+place of the joint one, the ``control`` argument (``None``: compiled out, a branch numba prunes).
 
-One row per sample ``k = 0 .. N``: ``q`` (n), ``qd`` (n), ``u`` (n), ``V`` (1), then 3 per point. A
-non-finite sample (a diverging prediction) and every later one are ``nan``, and so are the extremes.
+One row per sample ``k = 0 .. N``: ``q`` (n), ``qd`` (n), ``u`` (n), ``V`` (1), then 3 per point; a non-finite
+sample (a diverging prediction), every later one and the extremes are ``nan``.
 
 ``numba`` compiles the kernel (:func:`cerg_gym.compiled.fast_jit`, cached on disk next to this file, and
-recompiled when its callees in :mod:`cerg_gym.prediction.chain_kinematics` change: ``recompile_with``);
-without it ``AVAILABLE`` is False and callers fall back to another predictor. Functions release the GIL.
+recompiled when its callees in :mod:`cerg_gym.prediction.chain_kinematics` change: ``recompile_with``); without
+it ``AVAILABLE`` is False and callers fall back to another predictor. Functions release the GIL.
 """
 
 from __future__ import annotations
@@ -42,10 +39,9 @@ def _rollout(parent, placement_rotation, placement_translation, mass, lever, ine
              extremes):  # pragma: no cover
     """Fill ``out`` (N + 1, 3n + 1 + 3P) with the trajectory from ``(q0, qd0)`` under constant ``v``, and
     ``extremes`` (2, 3n) with the smallest and largest ``q``, ``qd``, ``u`` over the samples. The law's terms
-    (``ChainLaw``): the joint spring ``kp`` and damping ``kd``, the damping torque clipped to
-    ``+-damping_limit`` (``inf``: not clipped, and the same numbers), and when ``control`` is not ``None`` the point
-    spring of the point ``control[2:5]`` in the (turned) frame of joint ``int(control[0])``, stiffness
-    ``control[1]``, in place of the joint spring.
+    (``ChainLaw``): the joint spring ``kp`` and damping ``kd`` (clipped to ``+-damping_limit``), and when
+    ``control`` is not ``None`` the point spring of the point ``control[2:5]`` in the (turned) frame of joint
+    ``int(control[0])``, stiffness ``control[1]``, in place of the joint spring.
 
     Over 120 lines, as one compiled loop over the samples whose passes share per-body values: the product's
     hot loop (a run-time branch in it cost 2.7-7.6 %, measured when the point spring was added)."""

@@ -147,13 +147,12 @@ def wipe_cerg_note(results: dict, runs: list[Run]) -> str:
               and run.key in results for result in results[run.key].values()]
     if not forces:
         return ""
-    return (f"  The CERG certifies the wrist torque limits in contact too (docs/contact.md), which caps the energy in "
-            f"contact at E_c of about 11 mJ whatever E_max (0.25, 0.5 or 1 J); a marker is wiped only under at least "
-            f"5 N, and with most of that energy spent on the PD's lag behind the moving reference the pad pressed "
-            f"with at most {max(forces):.3g} N in these runs. Pressing 5 N holds 2.8-6.3 mJ and moving the pad costs "
-            f"about 1.9 mJ per (cm/s)^2, so no policy wipes 95 % of the dirt within the task's 30 s under this limit "
-            f"(it would take more than 40 s: docs/contact.md). The paper's governor does not certify the hard limits "
-            f"in contact.")
+    return (f"  The CERG certifies the hard limits in contact too (docs/contact.md), which caps the energy in contact "
+            f"at the smaller of E_max and the contact energy limit E_c the wrist torques allow (about 0.18 J under the "
+            f"bounded damping, 11 mJ under the plain PD); a marker is wiped only under at least 5 N, and the pad "
+            f"pressed with at most {max(forces):.3g} N in these runs, most of the energy going to the PD's lag behind "
+            f"the moving reference and the kinetic energy (docs/contact.md, \"What it costs\"). The paper's governor "
+            f"does not certify the hard limits in contact.")
 
 
 def table_notes(rows: list[dict], results: dict | None = None, runs: list[Run] | None = None) -> str:
