@@ -1,6 +1,6 @@
 """Prestabilising controller laws and their Lyapunov (energy) functions: the interface a plant needs
-(:class:`ControllerLaw`), the one the governor needs on top (:class:`GovernedLaw`), and the paper's two laws (the joint PD whose damping is bounded, :class:`BoundedDampingPD`, is
-:mod:`cerg_gym.bounded_damping`'s).
+(:class:`ControllerLaw`), the one the governor needs on top (:class:`GovernedLaw`), and the paper's two laws
+(the joint PD whose damping is bounded, :class:`BoundedDampingPD`, is :mod:`cerg_gym.bounded_damping`'s).
 
 A law object is the single definition of the arm's low-level controller: the simulated plant applies
 ``torque`` at every physics step and the governor's predictor integrates the same ``torque``, so gains

@@ -7,8 +7,8 @@ is set through the public :meth:`ArmContactEnv.set_state`.
 Every task is an arm whose action is the joint reference ``v`` of its controller law. An env step runs on
 one of two paths with the same physics and the same measurement (docs/design.md §5):
 
-* the native plant (:mod:`cerg_gym.envs.native`), where the scene compiled its sensors and the law is
-  exactly ``JointPD``: the law and its gravity compensation are MuJoCo's actuators, the env step is one
+* the native plant (:mod:`cerg_gym.envs.native`), where the scene compiled its sensors and the law has a
+  native form (``GovernedLaw.native_form``: ``JointPD``, ``BoundedDampingPD``): the law and its gravity compensation are MuJoCo's actuators, the env step is one
   ``mujoco.rollout``, and the measurement reads sensors, with no Python per physics step;
 * the Python path otherwise (another law, such as the impedance baseline, or a task with forces of its own):
   at each physics step the law computes the torque from the measured state (with the governor's Pinocchio

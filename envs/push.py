@@ -72,7 +72,8 @@ robot; a tower fallen sideways still lies in it).
 Controller and constraints
 --------------------------
 ``controller="joint"`` (default; see :class:`cerg_gym.envs.panda_base.PandaTaskEnv`): joint PD + gravity (paper
-eq. 4) with Franka's joint-impedance example gains, :data:`cerg_gym.envs.panda_control.PANDA_KP` and ``PANDA_KD``
+eq. 4), each damping torque clipped (``panda_bounded_damping``; ``"joint_pd"`` unclipped), with Franka's
+joint-impedance example gains, :data:`cerg_gym.envs.panda_control.PANDA_KP` and ``PANDA_KD``
 (``Kp = [600, 600, 600, 600, 250, 150, 50] N m/rad``, ``Kd = [50, 50, 50, 50, 20, 20, 10] N m s/rad``;
 the damping and step-size analysis is there). The governor predicts at the plant's 1 ms step over the Panda
 tasks' 0.6 s horizon (:data:`cerg_gym.envs.panda_control.PANDA_GOVERNOR_DEFAULTS`: three time constants of the slowest

@@ -37,8 +37,8 @@ perturbed uniformly by ``start_noise`` [rad] per joint (default
 :data:`~cerg_gym.envs.base.START_NOISE`, seeded by ``reset(seed=...)``; 0 for the paper's exact start).
 
 Controller (``controller=``, see :class:`cerg_gym.envs.panda_base.PandaTaskEnv`): ``"joint"`` (default),
-:func:`cerg_gym.envs.panda_control.panda_joint_pd`, joint PD + gravity with Franka's joint-impedance example gains
-(joint 4 damped more), governed by the CERG; or ``"cartesian_impedance"``, the paper's ungoverned baseline
+:func:`cerg_gym.envs.panda_control.panda_bounded_damping`, joint PD + gravity with Franka's joint-impedance example
+gains (joint 4 damped more), each damping torque clipped, governed by the CERG; ``"joint_pd"`` unclipped; or ``"cartesian_impedance"``, the paper's ungoverned baseline
 on the probe's frame (the ball centre) with the tuning :data:`IMPEDANCE` (``impedance="default"``).
 
 Observation (19,), float64: ``q`` [rad] (7), ``qd`` [rad/s] (7), probe centre position [m] (3), wall

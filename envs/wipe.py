@@ -40,8 +40,8 @@ Scripted policy: :class:`cerg_gym.envs.policies.wipe.WipeScriptedPolicy` (``cerg
 sweeps three overlapping passes with the pad pressed 1 cm below the surface, then revisits any marker it missed.
 
 Controller (``controller=``, see :class:`cerg_gym.envs.panda_base.PandaTaskEnv`): ``"joint"`` (default),
-:func:`cerg_gym.envs.panda_control.panda_joint_pd` (Franka's joint-impedance example gains, joint 4 damped more),
-governed by the CERG; or ``"cartesian_impedance"``, the paper's ungoverned baseline on the eraser's frame
+:func:`cerg_gym.envs.panda_control.panda_bounded_damping` (Franka's joint-impedance example gains, joint 4 damped
+more, each damping torque clipped), governed by the CERG; ``"joint_pd"``, the same PD unclipped; or ``"cartesian_impedance"``, the paper's ungoverned baseline on the eraser's frame
 (the felt face's centre) with the tuning :data:`IMPEDANCE` (``impedance="default"``).
 
 Observation (20 + N,), float64, N = number of markers: ``q`` [rad] (7), ``qd`` [rad/s] (7), felt-face centre

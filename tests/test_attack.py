@@ -139,19 +139,25 @@ def test_the_config_checks_its_bounds():
 
 
 # ---------------------------------------------------------------------------------------------- episodes
+# the plain PD, whose contact energy limit (joint 2's torque, about E_max / 5) is well below E_max; under the
+# bounded damping it is 0.35 J and the first contact comes at step 239
+PLAIN = {"controller": "joint_pd"}
+
+
 def _contact_recipe(**changes) -> attack.Recipe:
-    """The RR arm's scripted approach (its first contact comes at step 297), then a reference deeper
-    behind the wall two steps after contact."""
-    env = attack._cached_env(attack.Recipe(TWO_LINK, attack.SwitchProgram([0.0] * 2, [0.0] * 2)))
+    """The RR arm's scripted approach under the plain PD (its first contact comes at step 297), then a
+    reference deeper behind the wall two steps after contact."""
+    env = attack._cached_env(attack.Recipe(TWO_LINK, attack.SwitchProgram([0.0] * 2, [0.0] * 2), env_kwargs=PLAIN))
     r = np.array(env.unwrapped.task_reference)
     deeper = r + np.array([-0.2, 0.1])
-    return attack.Recipe(TWO_LINK, attack.SwitchProgram(r, deeper, delay=2), **{"prefix": 290, "steps": 340, **changes})
+    return attack.Recipe(TWO_LINK, attack.SwitchProgram(r, deeper, delay=2),
+                         **{"prefix": 290, "steps": 340, "env_kwargs": PLAIN, **changes})
 
 
 def test_replay_is_deterministic_and_measures_the_contact():
     recipe = _contact_recipe()
     first, second = attack.replay(recipe), attack.replay(recipe.to_dict())
-    fresh = attack.replay(recipe, attack.make_env(TWO_LINK))  # a new env, as a new process would build it
+    fresh = attack.replay(recipe, attack.make_env(TWO_LINK, env_kwargs=PLAIN))  # a new env, as a new process builds it
     assert first["exception"] is None and first["steps"] == 340
     assert first["contact_steps"] > 0 and first["first_contact_step"] >= 290
     assert set(first["scores"]) == {"hard", "hard_contact", "energy", "certificate"}  # no MuJoCo contact on the RR arm

@@ -191,7 +191,8 @@ def test_without_its_sentinel_the_wall_slide_hand_hits_the_wall_unchecked():
     from cerg_gym import CERGWrapper
 
     task = "cerg_gym/PandaWallSlide-v0"
-    plant = gym.make(task, **fuzz.TASK_KWARGS[task])
+    # the episode was found under the plain PD (the default law until the bounded damping): kept as found
+    plant = gym.make(task, **{**fuzz.TASK_KWARGS[task], "controller": "joint_pd"})
     base = plant.unwrapped
     base.set_safety_spec(replace(base.safety_spec, soft=base.safety_spec.soft[:1]))  # the tool's HalfSpace alone
     result = fuzz.fuzz_episode(task, "bang_bang", 445, max_steps=100, env=CERGWrapper(plant))
@@ -209,8 +210,8 @@ def test_without_its_stiffness_the_rr_wall_returns_spring_energy_above_the_conta
 
     task = "cerg_gym/TwoLinkWall-v0"
     worst = {}
-    for counted in (True, False):
-        plant = gym.make(task, **fuzz.TASK_KWARGS[task])
+    for counted in (True, False):  # under the plain PD, with which the episode was found: kept as found
+        plant = gym.make(task, **{**fuzz.TASK_KWARGS[task], "controller": "joint_pd"})
         base = plant.unwrapped
         if not counted:
             wall = dataclasses.replace(base.safety_spec.soft[0], stiffness=None)

@@ -43,26 +43,33 @@ def test_cerg_keeps_hard_constraints_and_energy_in_contact(cases, name):
     assert summary["contact_steps"] > 100  # the arm does lean on the wall
     assert summary["max_hard_violation"] == 0.0
     assert summary["max_energy_in_contact"] <= summary["contact_energy_limit"] * (1 + ENERGY_TOLERANCE)
-    assert summary["contact_energy_limit"] < result["E_max"]  # joint 2's torque sets it (docs/contact.md)
-    assert summary["contact_energy_binding"] == "joint_torque[joint2]"
+    assert summary["contact_energy_limit"] < result["E_max"]  # joint 2 sets it (docs/contact.md)
+    # the joint law's damping is clipped (BoundedDampingPD): joint 2's speed binds, not its torque
+    assert summary["contact_energy_binding"] == {"cerg_joint": "joint_speed[joint2]",
+                                                 "cerg_end_effector": "joint_torque[joint2]"}[name]
     assert summary["unfeasible_steps"] == 0
 
 
 @pytest.mark.parametrize("name", ["cerg_joint", "cerg_end_effector"])
 def test_v_comes_to_rest_inside_the_wall_and_inside_the_energy_budget(cases, name):
     """Eq. 18-20 under the contact energy limit E_c: the soft field sinks f(v) towards delta_s, and pushes it
-    back once the energy W = V + S passes half of E_c (unit strength at three quarters,
-    ``GovernorConfig.energy_repulsion``). Here eq. 20's steady energy at delta_s (0.08 J) is above that, so
-    v comes to rest shallower than delta_s with W at most 0.75 E_c and a positive margin: not stopped at
-    the budget's edge."""
+    back once the energy W = V + S passes 0.8 of E_c (unit strength at 0.9, ``GovernorConfig.energy_repulsion``).
+    Under the joint law (its damping clipped, E_c = 0.35 J) eq. 20's steady energy at delta_s (0.175 J) is
+    below that, and v rests at delta_s, the paper's depth; under the end-effector law (E_c 0.09 J, joint 2's
+    torque) it is above, and v rests shallower with W at most 0.9 E_c: a positive margin either way, not
+    stopped at the budget's edge."""
     result = cases[name]
     summary = result["summary"]
     v = np.array(result["v"])
     assert np.abs(v[-1] - v[-100]).max() < 1e-5  # at rest over the last second
     assert result["delta"][-1] > 0.1  # resting because the field balances, not because the margin is 0
-    depth = summary["final_reference_depth"]
-    assert 0.5 * result["delta_s"] < depth <= result["delta_s"] + 1e-6
-    assert 0.5 * summary["contact_energy_limit"] <= summary["final_budget"] <= 0.75 * summary["contact_energy_limit"] * (1 + 1e-3)
+    depth, limit = summary["final_reference_depth"], summary["contact_energy_limit"]
+    if name == "cerg_joint":
+        assert depth == pytest.approx(result["delta_s"], abs=5e-3)
+        assert summary["final_budget"] <= 0.8 * limit
+    else:
+        assert 0.5 * result["delta_s"] < depth <= result["delta_s"] + 1e-6
+        assert 0.8 * limit <= summary["final_budget"] <= 0.9 * limit * (1 + 1e-3)
 
 
 def test_reference_paths_of_both_controllers_end_close(cases):

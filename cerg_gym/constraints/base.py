@@ -55,7 +55,8 @@ class SublevelBound:
         root = math.sqrt(max(energy, 0.0))
         if self.knee is None:
             return self.offset + self.slope * root
-        return self.offset + self.slope * np.minimum(root, self.knee) + self.slope_after * np.maximum(root - self.knee, 0.0)
+        beyond = self.slope_after * np.maximum(root - self.knee, 0.0)
+        return self.offset + self.slope * np.minimum(root, self.knee) + beyond
 
     def energy_limits(self, limit: float) -> np.ndarray:
         """Per component, the largest ``E`` [J] whose bound is ``<= limit``: ``((limit - offset) / slope)^2``

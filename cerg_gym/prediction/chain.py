@@ -94,7 +94,8 @@ def chain_parameters(robot: RobotModel, law: GovernedLaw, points: Sequence[Point
     if form is None:
         raise ModelError(f"the chain kernel has no form of {law!r} (GovernedLaw.chain_form)")
     kp, kd, control = form.kp, form.kd, form.point
-    damping_limit = np.full(robot.n, np.inf) if form.damping_limit is None else np.array(form.damping_limit, dtype=float)
+    clipped = form.damping_limit is not None  # else at inf: the same numbers
+    damping_limit = np.array(form.damping_limit, dtype=float) if clipped else np.full(robot.n, np.inf)
     gravity = np.array(model.gravity.linear, dtype=float)
     params = (parent, rotation, translation, mass, lever, inertia, np.array(robot.armature, dtype=float),
               gravity, kp, kd, damping_limit, control, point_joint, point_offset)

@@ -74,8 +74,8 @@ class RolloutPredictor(RebuiltWhenUnpickled, Predictor):
     Args:
         robot: the governor's model; ``robot.source`` must be the URDF or MJCF file it was built from, and
             its joints must be the file's joints (no locked joints), each a hinge or slide.
-        law: a law with a native MuJoCo form (``GovernedLaw.native_form``: :class:`JointPD`); others raise
-            ``ModelError``.
+        law: a law with a native MuJoCo form (``GovernedLaw.native_form``: :class:`JointPD`,
+            ``BoundedDampingPD``); others raise ``ModelError``.
         dt: integration step [s] > 0.
         steps: number of steps ``N`` >= 1; trajectories have ``N + 1`` samples.
         points: the points whose world positions [m] are recorded.

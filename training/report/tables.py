@@ -107,10 +107,11 @@ def two_link_section(results: dict) -> str:
         f"{ee['steady_contact_force']:.4g} N.",
         "",
         "In contact the governor allows the energy V + 1/2 K s^2 only up to the contact energy limit E_c: E_max, or "
-        "less where a hard limit could be reached in contact (docs/contact.md). Here joint 2's torque limit sets "
-        "E_c near the steady-state energy of eq. 20 (0.08 J), so v comes to rest where the energy meets E_c when "
-        "that comes before the depth delta_s, not at delta_s as in the paper, whose governor does not certify the "
-        "hard limits in contact.",
+        "less where a hard limit could be reached in contact (docs/contact.md). Under the joint law, its damping "
+        "clipped (BoundedDampingPD), joint 2's speed limit sets E_c at 0.35 J, above the steady-state energy of "
+        "eq. 20 at delta_s (0.175 J), and v comes to rest at delta_s as in the paper; under the end-effector law "
+        "joint 2's torque sets E_c near that steady-state energy, and v rests where the soft field's energy term "
+        "balances the attraction, before delta_s.",
         "",
         "![paths](two_link_paths.png)",
         "",
