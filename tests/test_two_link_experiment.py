@@ -56,8 +56,8 @@ def test_v_comes_to_rest_inside_the_wall_and_inside_the_energy_budget(cases, nam
     back once the energy W = V + S passes 0.8 of E_c (unit strength at 0.9, ``GovernorConfig.energy_repulsion``).
     Under the joint law (its damping clipped, E_c = 0.35 J) eq. 20's steady energy at delta_s (0.175 J) is
     below that, and v rests at delta_s, the paper's depth; under the end-effector law (E_c 0.09 J, joint 2's
-    torque) it is above, and v rests shallower with W at most 0.9 E_c: a positive margin either way, not
-    stopped at the budget's edge."""
+    torque; 0.08 J at delta_s) v rests with W between 0.8 and 0.9 E_c, at delta_s or shallower (measured: at
+    delta_s): a positive margin either way, not stopped at the budget's edge."""
     result = cases[name]
     summary = result["summary"]
     v = np.array(result["v"])

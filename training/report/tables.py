@@ -110,8 +110,8 @@ def two_link_section(results: dict) -> str:
         "less where a hard limit could be reached in contact (docs/contact.md). Under the joint law, its damping "
         "clipped (BoundedDampingPD), joint 2's speed limit sets E_c at 0.35 J, above the steady-state energy of "
         "eq. 20 at delta_s (0.175 J), and v comes to rest at delta_s as in the paper; under the end-effector law "
-        "joint 2's torque sets E_c near that steady-state energy, and v rests where the soft field's energy term "
-        "balances the attraction, before delta_s.",
+        "joint 2's torque sets E_c (0.09 J) just above the steady-state energy at delta_s (0.08 J), which the soft "
+        "field's energy term lets v reach (it pushes v back only above 0.8 E_c): v rests at delta_s too.",
         "",
         "![paths](two_link_paths.png)",
         "",

@@ -77,8 +77,8 @@ def write_report(out_dir: str | Path = "reports", quick: bool = False, progress=
             "",
             "## Table 1: the paper's real-world comparison, simulated",
             "",
-            "Each cell is the rate over the episodes (nominal and distant starts; CERG wiping at E_max = 0.25, "
-            "0.5 and 1 J; impedance pushing with the gentle and the slow tuning) and a check when the rate "
+            "Each cell is the rate over the episodes (nominal and distant starts; CERG wiping at E_max = 0.125, "
+            "0.15 and 0.175 J, under its contact energy limit; impedance pushing with the gentle and the slow tuning) and a check when the rate "
             "is 1. *Task done*: `info['is_success']`; *E_max limited*: no contact step with V > E_max "
             "(each controller's own energy function); *constraints enforced*: no hard violation.",
             "",
