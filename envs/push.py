@@ -42,7 +42,11 @@ Contact parameters (documented choices, not fitted to an outcome)
   ten times stiffer than the normal direction cut the lag to 2-3 mm.
 * Stiffness: ``solref = (0.005, 1)`` (5 ms time constant, critically damped; five physics steps, above
   MuJoCo's 2-step minimum) and ``solimp = (0.95, 0.99, 0.001)``: wood is stiff, and with the default
-  ``(0.02, 1)`` a 12-level tower sinks 4.5 mm under its own weight; these keep it to 0.2 mm.
+  ``(0.02, 1)`` a 12-level tower sinks 4.5 mm under its own weight; these keep it to 0.2 mm. MuJoCo scales
+  a contact's stiffness by the effective mass of its bodies, and a block weighs 18 g: the pusher on a block
+  gives 1.34e4 N/m at first touch (measured quasi-statically, tests/test_surface_stiffness.py), by MuJoCo's
+  formula about 7.3e4 N/m from 1 mm on (not reached: the tower moves first). Pressed slowly, the tower
+  creeps on MuJoCo's soft friction (17 um in 0.6 s at 0.14 N, 0.5 mm at 0.8 N).
 * The physics step is 1 ms (semi-implicit Euler, as the arm); a standing tower stays put at this step
   (tests/test_panda_push.py checks 3 s untouched, with and without sleeping).
 
@@ -57,6 +61,14 @@ the whole gap ``0 <= s <= d`` as contact (the energy limit applies there too), a
 ``delta_s`` must exceed the push distance (the default is ``push_distance + 0.02 m``) or ``v`` could not
 follow the tower. The force that pressing against an immovable face could build is then bounded by
 ``E_max``, not by ``delta_s``: ``V <= E_max`` caps the spring energy ``1/2 F^2 / k``.
+
+The face is declared without a ``stiffness``: its ``s`` is measured from the face where it started, so once
+the tower has moved ``1/2 k s^2`` would count the push distance, not a penetration. What the tower stores is
+small because the force on it is: the tower slides rather than letting the pusher build force, and the
+governed push presses with at most 1.9 N (0.13 mm deep), which the pusher's contact (1.34e4 N/m at first
+touch, stiffer deeper) stores as at most ``F^2 / (2 k)`` = 0.13 mJ, 0.4 % of ``E_max``. The tower's
+rocking, a gravity storage no stiffness describes, gives back up to 0.13 % of ``W``
+(``tests/test_contact.py``).
 
 The soft field acts on the pusher sphere alone; the rest of the arm is covered by ``tower_arm``, a
 :class:`~cerg_gym.constraints.SphereBox` contact sentinel over spheres holding every collision geom from

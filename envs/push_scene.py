@@ -20,6 +20,10 @@ from cerg_gym.envs.tower import Block, add_tower
 # ---------------------------------------------------------------------------------------------- contact, table, pusher
 TABLE_FRICTION = 0.25  # block on the (laminated) table
 PUSHER_FRICTION = 0.3  # pusher tip on a block
+# Contact of every block (and the pusher, the table): the push module's docstring says why. Measured (tests/
+# test_surface_stiffness.py): the pusher on a block 1.34e4 N/m at first touch (MuJoCo scales the stiffness by
+# the 18 g block's mass), by MuJoCo's formula 7.3e4 N/m from 1 mm on (not reached: the tower moves first);
+# the 12-level tower sinks 0.19 mm under its weight (4.5 mm with MuJoCo's default contact).
 CONTACT_SOLREF = (0.005, 1.0)  # (time constant [s], damping ratio)
 CONTACT_SOLIMP = (0.95, 0.99, 0.001, 0.5, 2.0)  # MuJoCo's impedance (d0, dwidth, width [m], midpoint, power)
 IMPRATIO = 10.0  # MuJoCo's frictional-to-normal impedance ratio, with elliptic friction cones

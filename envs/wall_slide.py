@@ -27,7 +27,9 @@ condition ``V <= E_max`` applies as it does for the ball. The box is the wall, n
 pose the wrist is past the plane ``x = 0.2`` above the 0.62 m high wall, and a plane sentinel applied the
 energy limit over the whole approach (free-motion energy 0.2-0.4 J where ERG's reached 2.8 J). An adversarial
 campaign without the sentinel drove the hand into the wall face at 3.3 ``E_max`` (``tests/test_fuzz.py``).
-The unfiltered arm, slamming into the wall, rides over its top.
+The sentinel also carries the wall's declared stiffness (:data:`WALL_STIFFNESS`), so that the energy the wall
+stores is counted with ``V`` (docs/contact.md, A3). The unfiltered arm, slamming into the wall, rides over
+its top (the ball 0.5 mm deep in the top face while ``p_x`` is 10-12 cm past the face's plane).
 
 Start (``reset(options={"start": ...})``): ``"nominal"`` (default) is ``r`` with joint 1 turned by
 ``-pi/2``, the probe at ``[0.0, -0.3, 0.59]`` in free motion, as in the paper; the arm swings towards the
@@ -103,15 +105,34 @@ WALL_WIDTH = 1.0  # [m], along y
 WALL_HEIGHT = 0.62  # [m]: 3 cm above the ball centre at the reference, 7.7 cm below the fingertips
 WALL_SIZE = (WALL_THICKNESS, WALL_WIDTH, WALL_HEIGHT)
 # POM ball on a painted panel: Coulomb friction 0.3 (acetal on painted wood or steel, 0.2-0.4 in engineering
-# tables); torsional and rolling friction negligible.
+# tables); torsional and rolling friction negligible. MuJoCo takes the larger of two geoms' friction, and the
+# probe's geoms keep its default 1, so the ball's contact has 1 (with which the stiffness below is measured).
 WALL_FRICTION = (0.3, 0.001, 0.0001)
 # MuJoCo's default soft contact, written out: time constant 20 ms, critically damped, impedance 0.9-0.95
-# over the first millimetre. Pressing the probe onto the wall with the PD law at the task's contact pose
-# gives a quasi-static stiffness of about 1e5 N/m (the tests measure it): a panel with a thin rubber or felt
-# cover under a plastic ball, 80 times the arm's own Cartesian stiffness there (about 1.2e3 N/m), so the
-# arm, not the wall, sets the contact force; and no bounce.
+# over the first millimetre. Measured quasi-statically on this scene (the arm's PD holding the touching pose,
+# a force ramped at the ball's centre; tests/test_surface_stiffness.py), the ball's normal force per depth is
+# 8.9e4 N/m at first touch, rising through the impedance's width to 1.98e5 N/m at 1 mm and constant from
+# there (linear: 400 N at 2 mm, 3000 N at 15 mm), on the face and on the top alike. A stiff panel under a
+# plastic ball: 75-165 times the arm's own Cartesian stiffness there (about 1.2e3 N/m), so the arm, not the
+# wall, sets the contact force, and a critically damped one (no bounce). MuJoCo scales a contact's
+# stiffness by the body's effective mass: at saturation it is 1 / ((1 - 0.95) * 0.02^2 s^2) times
+# 1 / body_invweight0 (the probe's 3.95 kg; the contact's friction is MuJoCo's larger of the two geoms',
+# the probe's default 1, with which the pyramidal cone's factor is 1). The arm's own bodies are heavier
+# and meet the wall stiffer per depth: 3.9e5 N/m a finger box, 4.6e5 the hand, 4.3-6.9e5 links 7-5,
+# 1.4-2.0e6 links 4-3, 1.6e8 link 2 near the shoulder (per contact).
 WALL_SOLREF = (0.02, 1.0)
 WALL_SOLIMP = (0.9, 0.95, 0.001, 0.5, 2.0)
+# [N/m]: the wall's declared stiffness (A3 of docs/contact.md), an upper bound of the probe's measured
+# 1.975e5 N/m at every depth to 15 mm (3000 N), where the rod starts to touch the face too: deeper, the pair
+# gives more (2.1e5 N/m at 16.6 mm, 2.55e5 at 19.6 mm), and 1/2 k d^2 bounds what it stores to about 17 mm.
+# Pressing, the unfiltered PD drove the wall at most 0.5 mm deep (up to 320 N, over several parts); thrown
+# at it, the ball sinks further than its force would press it (5.6 mm at 1 m/s; from the paper's start the
+# unfiltered arm slams it 17 mm in at 80-320 N, then the contact pushes it out over some 50 ms and the arm
+# rides over the top, the ball 0.5 mm deep in the top face while its plane distance reads 10-12 cm).
+# Declared on the sentinel, whose depth is the ball's own penetration on the face and on the top. Not an
+# upper bound for the arm's heavier bodies (above), which the sentinel counts only through their spheres'
+# depth.
+WALL_STIFFNESS = 2.0e5
 DELTA_S = 0.01  # [m]: the soft field lets f(v) sink 1 cm into the wall
 # [J]: above the energy of steady pressing (1/2 F^2 / k, about 0.1 J at 10-20 N), below what the ERG brings
 # into contact from the paper's start (2.6 J): the limit binds while the probe is on the wall.
@@ -161,6 +182,8 @@ class PandaWallSlideEnv(PandaTaskEnv):
         if not (np.isfinite(start_noise) and start_noise >= 0):
             raise ConfigError(f"start_noise must be >= 0 [rad], got {start_noise!r}")
         self._E_max, self._delta_s, self.start_noise = float(E_max), float(delta_s), float(start_noise)
+        # no stiffness here: what the wall stores is counted once, by the sentinel wall_arm, whose spheres hold
+        # the ball exactly (WALL_STIFFNESS)
         self.wall = HalfSpace(TOOL, normal=(1.0, 0.0, 0.0), offset=WALL_X - PROBE_TIP_RADIUS, scale=0.1, name="wall")
         super().__init__(**kwargs)
         robot = self.safety_spec.robot
@@ -206,7 +229,8 @@ class PandaWallSlideEnv(PandaTaskEnv):
         # the wall's box (module docstring); the outside of a box is not convex, so the probe is covered too
         cover = sphere_cover(model)
         self.wall_arm = SphereBox(sphere_cover(model, tools={TOOL_BODY: pm.HAND_FRAME}),
-                                  centre=(WALL_X + half[0], 0.0, half[2]), half_extents=tuple(half), name="wall_arm")
+                                  centre=(WALL_X + half[0], 0.0, half[2]), half_extents=tuple(half), name="wall_arm",
+                                  stiffness=WALL_STIFFNESS)
         # the floor, the one other object the arm can reach: forbidden to the arm and the probe's ball (the
         # rod lies in the hull of the hand's spheres and the ball, and a plane's far side is convex)
         self.floor = keep_above(cover + ((TOOL, PROBE_TIP_RADIUS),), 0.0, "floor")

@@ -28,7 +28,9 @@ hull) and spheres holding every collision geom of the arm from link 2 to the fin
 (:func:`cerg_gym.envs.cover.sphere_cover`) form a second soft surface against the board's plane, ``board_arm``
 (a :class:`~cerg_gym.constraints.SphereHalfSpace` contact sentinel): whenever any of them may reach the
 plane, Theorem 1's energy condition applies as it does for the face centre. Without it an adversarial
-campaign pressed a tilted pad edge into the board at 1.28 ``E_max`` (``tests/test_fuzz.py``).
+campaign pressed a tilted pad edge into the board at 1.28 ``E_max`` (``tests/test_fuzz.py``). The sentinel
+also carries the board's declared stiffness (:data:`~cerg_gym.envs.wipe_scene.BOARD_STIFFNESS`), so that
+what the pad's corners store is counted with ``V`` (docs/contact.md, A3).
 
 Start (``reset(options={"start": ...})``): ``"nominal"`` (the default; the paper gives no start for this
 task) hovers the eraser 0.15 m above the first pass's start, eraser flat; ``"distant"`` adds
@@ -84,10 +86,10 @@ from cerg_gym.envs.panda_control import cartesian_impedance
 from cerg_gym.envs.panda_tool import panda_robot_with_tool
 # the scene (its constants, marker_grid), its public names importable from here too
 from cerg_gym.envs.wipe_scene import (  # noqa: F401
-    BOARD_CENTRE_X, BOARD_FRICTION, BOARD_SIZE, BOARD_TOP, ERASER_PAD, ERASER_SIZE, ERASER_TOP, FELT_DENSITY,
-    FELT_FRICTION, FELT_SOLIMP, FELT_SOLREF, MARKER_COLUMNS, MARKER_RADIUS, MARKER_ROWS, MARKER_X, MARKER_Y,
-    PINE_DENSITY, TABLE_CENTRE_X, TABLE_FRICTION, TABLE_HEIGHT, TABLE_SIZE, TOOL, TOOL_BODY, TOOL_Z, marker_grid,
-    wipe_spec,
+    BOARD_CENTRE_X, BOARD_FRICTION, BOARD_SIZE, BOARD_STIFFNESS, BOARD_TOP, ERASER_PAD, ERASER_SIZE, ERASER_TOP,
+    FELT_DENSITY, FELT_FRICTION, FELT_SOLIMP, FELT_SOLREF, MARKER_COLUMNS, MARKER_RADIUS, MARKER_ROWS, MARKER_X,
+    MARKER_Y, PINE_DENSITY, TABLE_CENTRE_X, TABLE_FRICTION, TABLE_HEIGHT, TABLE_SIZE, TOOL, TOOL_BODY, TOOL_Z,
+    marker_grid, wipe_spec,
 )
 
 # ---------------------------------------------------------------------------------------------- wiping
@@ -222,6 +224,8 @@ class PandaWipeEnv(PandaTaskEnv):
         self.wipe_force = float(wipe_force)
         self.success_fraction = float(success_fraction)
         self.start_noise = float(start_noise)
+        # no stiffness here: what the board stores is counted once, by the sentinel board_arm, whose points
+        # include the pad's corners (a tilted pad presses a corner in while the face's centre stays above)
         self.board = HalfSpace(TOOL, normal=(0.0, 0.0, -1.0), offset=-BOARD_TOP, scale=0.1, name="board")
         self.markers = marker_grid()
         super().__init__(**kwargs)
@@ -256,7 +260,8 @@ class PandaWipeEnv(PandaTaskEnv):
         corners = tuple((PointRef(pm.HAND_FRAME, (sx * ERASER_SIZE[0] / 2, sy * ERASER_SIZE[1] / 2, z)), 0.0)
                         for sx in (-1, 1) for sy in (-1, 1) for z in (ERASER_TOP, TOOL_Z))
         spheres = corners + sphere_cover(model)
-        self.board_arm = SphereHalfSpace(spheres, normal=(0.0, 0.0, -1.0), offset=-BOARD_TOP, name="board_arm")
+        self.board_arm = SphereHalfSpace(spheres, normal=(0.0, 0.0, -1.0), offset=-BOARD_TOP, name="board_arm",
+                                         stiffness=BOARD_STIFFNESS)
         # the board and the table are under the soft plane; the floor, below the table, is forbidden
         self.floor = keep_above(spheres, -TABLE_HEIGHT, "floor")
         return self._panda_scene(

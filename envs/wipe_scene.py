@@ -36,12 +36,29 @@ FELT_DENSITY = 300.0  # [kg/m^3]
 TOOL_Z = ERASER_TOP + ERASER_SIZE[2]  # [m] along the hand z axis: the felt's face
 TOOL = PointRef(pm.HAND_FRAME, (0.0, 0.0, TOOL_Z))
 TOOL_BODY = "eraser"  # the MuJoCo body and the governor's tool frame (at TOOL)
-# Contact of the felt with the board: MuJoCo soft contact with a 50 ms time constant (critically damped) and
-# impedance 0.9-0.95 over 2 mm. Pressing the eraser down with the PD law gives a quasi-static stiffness of
-# about 8e5 N/m (the tests measure it): pressed wool felt, E ~ 1.3 MPa over 0.006 m^2 and 10 mm. That is
-# rigid next to the arm's own vertical stiffness there (about 3e3 N/m), which sets the pressing force.
+# Contact of the felt with the board (and the table: the felt's priority makes its parameters the pair's):
+# MuJoCo soft contact with a 50 ms time constant (critically damped) and impedance 0.9-0.95 over 2 mm.
+# Measured quasi-statically on this scene (the arm's PD holding the pad on the board, a force ramped at the
+# face; tests/test_surface_stiffness.py), the normal force per depth of the deepest corner is, per corner in
+# contact, 4.1e5 N/m at first touch rising through the impedance's width to 9.0e5 N/m from 2 mm on: the pad
+# flat (four corners) 1.6e6 N/m to 0.4 mm, 2.1e6 at 0.9 mm, 3.58e6 from 2 mm (7000 N) on; on an edge (two)
+# 7.5e5; on a corner (one) 4.2e5; the same on the table. Stiffer than the pressed wool felt it stands for
+# (E ~ 1.3 MPa over 0.006 m^2 and 10 mm: 7.8e5 N/m) by up to 4.6 times, and rigid next to the arm's own
+# vertical stiffness there (about 3e3 N/m), which sets the pressing force. So stiff with friction 0.3
+# because MuJoCo's pyramidal cone scales a contact's normal stiffness by 2 / (mu^2 (1 + mu^2)), 20 here,
+# besides 1 / ((1 - 0.95) * 0.05^2 s^2) times the eraser's effective mass (1 / body_invweight0, 5.5 kg).
 FELT_SOLREF = (0.05, 1.0)
 FELT_SOLIMP = (0.9, 0.95, 0.002, 0.5, 2.0)
+# [N/m]: the board's declared stiffness (A3 of docs/contact.md), on the sentinel board_arm, whose deepest
+# point is the pad's deepest corner: an upper bound of the pad's measured force per depth at every depth (at
+# most 3.58e6 N/m, flat from 2 mm on), so 1/2 k d^2 bounds what its four corners store, pressed flat or
+# tilted; also of the pine block's four corners (default contact, 2.7e5 N/m each) and of each other part
+# that reaches the board: links 7-5 (4.4-6.9e5 N/m) and the hand (4.6e5), one contact each, a finger box
+# (3.9e5 a contact, up to four). Over the table, 15 mm below the board's plane, it overcounts by far.
+# Measured to 5.6 mm (20 kN flat); the scripted sweep dug a corner of the tilted pad 3.1 mm in unfiltered
+# (V up to 21 J in contact), 0.064 mm under the CERG: dynamically, deeper than the force alone would press
+# it, and the contact gives that back as it recovers, which this declaration counts.
+BOARD_STIFFNESS = 3.6e6
 
 # ---------------------------------------------------------------------------------------------- dirt
 MARKER_ROWS = 5  # along x

@@ -4,7 +4,9 @@
    sqrt(E)`` (``Constraint.sublevel``), sampled on the Panda and the RR arm.
 2. The contact energy limit ``E_c`` is the largest energy those bounds allow (closed form against a
    bisection of ``Constraint.terminal``).
-3. Passivity: with ``v`` held, ``W = V + S`` does not grow on the plant, in contact too.
+3. Passivity: with ``v`` held, ``V`` never passes ``W = V + S`` of an earlier instant on the plant, in contact
+   too (``S`` by the surfaces' declared stiffness; the RR wall's is its exact storage, so there ``W`` does not
+   grow at all).
 4. Together: a ``v`` certified in contact keeps every hard limit and ``V <= E_max`` on the plant, whatever
    the contact does, where the contact-free prediction alone certifies nothing.
 5. Recovery: a held ``v`` that a disturbance left uncertified is moved until a margin is restored.
@@ -101,13 +103,14 @@ def test_the_contact_energy_limit_is_the_largest_energy_the_bounds_allow(task, r
 
 # ---------------------------------------------------------------------------------------------- passivity
 def _hold(base, v, steps):
-    """``steps`` physics steps of the plant with ``v`` held (the law's torque, saturated by the plant):
-    ``W = V + S`` at each, whether the surface was touched, and the largest torque / limit."""
+    """``steps`` physics steps of the plant with ``v`` held (the law's torque, saturated by the plant): ``V``
+    and ``S`` (what the surfaces store by their declared stiffness) at each, whether the surface was touched,
+    and the largest torque / limit."""
     spec = base.safety_spec
     robot, law = spec.robot, spec.law
     base.native_plant = False  # the law's torque into the motors, by hand: the Python path's actuation
     compliant = [s for s in spec.soft if s.stiffness is not None]
-    energies, touching, torque = [], 0, 0.0
+    energies, stored, touching, torque = [], [], 0, 0.0
     for _ in range(steps):
         q, qd = base.measured_state()
         u = law.torque(robot, q, qd, v)
@@ -117,14 +120,17 @@ def _hold(base, v, steps):
         mujoco.mj_step(base.model, base.data)
         touching += base._contact().touching
         q, qd = base.measured_state()
-        energies.append(law.energy(robot, q, qd, v) + sum(s.stored_energy(robot, q) for s in compliant))
-    return np.array(energies), touching, torque
+        energies.append(law.energy(robot, q, qd, v))
+        stored.append(sum(s.stored_energy(robot, q) for s in compliant))
+    return np.array(energies), np.array(stored), touching, torque
 
 
 def _contact_snapshots(task, episodes, per_episode, seed=0):
     """States of CERG-governed episodes (the scripted policy, then an attack behind the surface) at
-    steps in contact that press (the tool's point at ``v`` past its surface, or more than 0.5 N), with the
-    governor's ``v`` there: ``(env, data copy, v)`` lists."""
+    steps in contact that press (the tool's point at ``v`` past its surface, or more than 0.5 N) and whose
+    ``v`` the governor certified there (a tick that holds a ``v`` it cannot certify anew, what a surface
+    stores counting against it, keeps the guarantee of the tick that certified it), with the governor's
+    ``v``: ``(env, data copy, v)`` lists."""
     env = cerg_gym.make(task, filter="cerg", observe_reference=False, normalize_actions=False, **fuzz.TASK_KWARGS.get(task, {}))
     base = env.unwrapped
     from cerg_gym.envs.policies import scripted_policy
@@ -145,7 +151,7 @@ def _contact_snapshots(task, episodes, per_episode, seed=0):
             if info["safety"]["in_contact"] and touched is None:
                 touched = step
             # a hold that presses: in contact with the tool's reference point past the surface, or pressing
-            pressing = info["safety"]["in_contact"] and (
+            pressing = info["safety"]["in_contact"] and info["cerg"]["feasible"] and (
                 tool.distance(robot, env.governor.v) > 0 or info["safety"]["contact_force"] > 0.5)
             if pressing and rng.random() < 0.1 and taken < per_episode:
                 state = mujoco.MjData(base.model)
@@ -157,25 +163,31 @@ def _contact_snapshots(task, episodes, per_episode, seed=0):
     return base, snapshots
 
 
-# the measured energy a surface without a declared stiffness gives back (relative to W at the hold): the wall
-# and the board return none; the tower, a free body that rocks and slides, returns up to this
+# the measured energy the tower, declared without a stiffness (a free body that rocks and slides), gives back
+# (relative to W at the hold); the wall and the board give back no more than their declared stiffness counts
 TOWER_RETURN = 2e-3
 
 
 @pytest.mark.parametrize("task", ("cerg_gym/TwoLinkWall-v0", *PANDA_TASKS))
-def test_with_v_held_the_energy_plus_what_the_surface_stores_never_grows_in_contact(task):
-    """Step 3 (assumption: passive contact). The RR wall counts its spring energy (W = V + 1/2 K s^2);
-    MuJoCo's wall and board are declared without stiffness (what they store is negligible: measured 0 here)."""
+def test_with_v_held_the_energy_never_passes_what_was_counted_earlier_in_contact(task):
+    """Step 1 (assumptions: passive contact, what a surface stores bounded by its declared stiffness): from
+    every instant of a hold, ``V`` stays at or below that instant's ``W = V + S``. The RR wall's ``S`` is its
+    exact storage ``1/2 K s^2``, so ``W`` itself never grows there. MuJoCo's wall and board declare an upper
+    bound of their stiffness (tests/test_surface_stiffness.py), so ``S`` can count more than a contact pressed
+    in stores, and ``W`` can rise, but ``V`` never passes it; the tower is declared without one."""
     base, snapshots = _contact_snapshots(task, episodes=4, per_episode=4)
     assert len(snapshots) >= 6
     worst, touched = 0.0, 0
     for state, v, _ in snapshots:
         mujoco.mj_copyData(base.data, base.model, state)
-        energies, touching, torque = _hold(base, v, 300)
+        energies, stored, touching, torque = _hold(base, v, 300)
         assert torque <= 1.0  # the plant applies the law unsaturated (the certificate's torque limit)
         touched += touching > 50
-        rise = float(np.max(energies - np.minimum.accumulate(energies)))
-        worst = max(worst, rise / energies[0])
+        counted = energies + stored
+        later = np.maximum.accumulate(energies[::-1])[::-1]  # the largest V from each instant on
+        worst = max(worst, float(np.max(later - counted)) / counted[0])
+        if task == "cerg_gym/TwoLinkWall-v0":
+            assert float(np.max(counted - np.minimum.accumulate(counted))) <= 1e-9 * counted[0]
     assert touched >= len(snapshots) // 2  # most holds press on the surface
     allowed = TOWER_RETURN if task == "cerg_gym/PandaPush-v0" else 1e-9
     assert worst <= allowed, worst

@@ -29,13 +29,15 @@ def test_each_counterexample_now_keeps_every_guarantee(case):
     assert measured["undeclared_contact_steps"] == 0, measured["undeclared_pairs"]
 
 
-def test_the_board_returns_at_most_a_few_percent_of_the_contact_limit():
-    """MuJoCo's soft contacts are declared without stiffness (docs/contact.md, "What is not proven"): the
-    ``certificate`` objective found the board giving back energy, ``V`` 1.9 % over the ``E_c`` that
-    certified ``v`` (measured 1.0191). The guarantees still held; this keeps the breach of the premise
-    from growing unseen (1.05 is a measured allowance for this recipe, not a bound), and a replay that no
-    longer reaches 1 no longer tests it: then the recipe, or the contact model, has changed."""
+def test_what_the_board_gave_back_is_counted_by_its_declared_stiffness():
+    """With the board declared without stiffness, the ``certificate`` objective found it giving back energy:
+    ``V`` 1.9 % over the ``E_c`` that certified ``v`` (measured 1.0191), a corner of the tilted pad pressed
+    0.35 mm into the board at 8 N and pushed back out by the contact. With the stiffness the board's sentinel
+    declares (``BOARD_STIFFNESS``, tests/test_surface_stiffness.py) the governor counts what that corner
+    stores, and the replay stays within the ``E_c`` that certified each ``v`` (measured 0.990) while it still
+    presses the board and comes close to the limit, so it still tests the premise."""
     case = next(c for c in CASES if c["name"] == "wipe-board-returns-energy")
     measured = attack.replay(case["recipe"])
-    assert 1.0 <= measured["max_certificate_ratio_in_contact"] <= 1.05
+    assert 0.95 <= measured["max_certificate_ratio_in_contact"] <= 1.0 + ENERGY
+    assert measured["contact_steps"] > 100 and measured["max_contact_force"] > 5.0
     assert measured["max_hard_value"] < 0

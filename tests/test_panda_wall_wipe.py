@@ -217,7 +217,7 @@ def test_wall_stiffness_is_as_documented(wall):
     (f1, d1), (f2, d2) = (
         _settle(wall, [x + depth, 0.0, 0.59], [x - 0.002, 0.0, 0.59], ws.TOOL, rotation) for depth in (0.005, 0.02)
     )
-    assert 5e4 < (f2 - f1) / (d2 - d1) < 2e5  # module comment: about 1e5 N/m
+    assert 5e4 < (f2 - f1) / (d2 - d1) < 2e5  # module: 8.9e4 rising to 1.98e5 N/m
     assert 1.0e3 < f2 / (0.02 - d2) < 1.5e3  # the arm's Cartesian stiffness: about 1.2e3 N/m
 
 
@@ -226,7 +226,7 @@ def test_felt_stiffness_is_as_documented(wipe):
         _settle(wipe, [0.5, 0.0, wp.BOARD_TOP - depth], [0.5, 0.0, wp.BOARD_TOP + 0.002], wp.TOOL, wipe.tool_rotation)
         for depth in (0.005, 0.02)
     )
-    assert 3e5 < (f2 - f1) / (d2 - d1) < 2e6  # module comment: about 8e5 N/m
+    assert 3e5 < (f2 - f1) / (d2 - d1) < 2e6  # scene: 4.2e5-3.6e6 N/m, corner to flat
     assert 2e3 < f2 / 0.02 < 4e3  # the arm's vertical stiffness: about 3e3 N/m
 
 
