@@ -170,11 +170,15 @@ def test_the_wall_top_is_as_stiff_as_its_face_where_the_balls_plane_distance_is_
     assert plane == pytest.approx(0.07, abs=1e-3)  # 5 cm onto the top, 2 cm of the ball's radius
 
 
-def test_an_unfiltered_arm_rides_over_the_wall_rather_than_into_it(wall):
+def test_an_unfiltered_arm_rides_over_the_wall_rather_than_into_it():
     """Why the wall's plane distance is no penetration, and how deep an unfiltered arm gets: from the paper's
-    start the unfiltered PD slams the ball into the face, 17 mm deep at most (the impact, at far less force
-    than that depth holds statically), then rides over the top, the ball's centre 4.5 cm and more past the
-    face's plane while it rests on the top under a millimetre deep."""
+    start the unfiltered plain PD slams the ball into the face, 17 mm deep at most (the impact, at far less
+    force than that depth holds statically), then rides over the top, the ball's centre 4.5 cm and more past
+    the face's plane while it rests on the top under a millimetre deep. (Under the bounded damping, less
+    damped above its clip speeds, the unfiltered impact reaches 26 mm, past the 15 mm the declared stiffness
+    was measured to: an unfiltered arm is outside what the declaration covers; a governed one stays far
+    inside, its energy in contact under E_c.)"""
+    wall = gym.make("cerg_gym/PandaWallSlide-v0", controller="joint_pd").unwrapped
     wall.native_plant = wall.native_plant_available
     observation, _ = wall.reset(seed=0)
     surface = np.array([wall.model.geom("wall").id])
@@ -215,7 +219,8 @@ def test_what_the_wall_gives_back_is_counted_by_its_declared_stiffness(wall):
         given_back = np.maximum.accumulate(works[::-1])[::-1] - works  # from each instant on
         assert np.all(given_back <= stored + 1e-5), float(np.max(given_back - stored))
         returned.append(float(given_back.max()))
-    assert returned[0] > 0 and returned[-1] > 1e-2  # 0.06 mJ at 0.1 m/s, 25 mJ at 1 m/s
+    # under the bounded damping 0.14 mJ at 0.1 m/s, 9.6 mJ at 1 m/s (the plain PD: 0.06 and 25 mJ)
+    assert returned[0] > 0 and returned[-1] > 5e-3
 
 
 # ---------------------------------------------------------------------------------------------- the wipe
