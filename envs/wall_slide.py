@@ -228,9 +228,13 @@ class PandaWallSlideEnv(PandaTaskEnv):
         # every other part of the arm and the probe that could reach the wall itself: a contact sentinel on
         # the wall's box (module docstring); the outside of a box is not convex, so the probe is covered too
         cover = sphere_cover(model)
-        self.wall_arm = SphereBox(sphere_cover(model, tools={TOOL_BODY: pm.HAND_FRAME}),
-                                  centre=(WALL_X + half[0], 0.0, half[2]), half_extents=tuple(half), name="wall_arm",
-                                  stiffness=WALL_STIFFNESS)
+        spheres = sphere_cover(model, tools={TOOL_BODY: pm.HAND_FRAME})
+        # what the wall stores is read at the ball's sphere alone, which holds the ball exactly: the others are
+        # larger than their parts, and counted at this stiffness a sphere of the rod 0.8 mm into the box, the
+        # rod itself clear, held the governor's budget over E_c for good (tests/test_fuzz.py)
+        ball = tuple(i for i, (point, _) in enumerate(spheres) if point == TOOL)
+        self.wall_arm = SphereBox(spheres, centre=(WALL_X + half[0], 0.0, half[2]), half_extents=tuple(half),
+                                  name="wall_arm", stiffness=WALL_STIFFNESS, stiffness_spheres=ball)
         # the floor, the one other object the arm can reach: forbidden to the arm and the probe's ball (the
         # rod lies in the hull of the hand's spheres and the ball, and a plane's far side is convex)
         self.floor = keep_above(cover + ((TOOL, PROBE_TIP_RADIUS),), 0.0, "floor")

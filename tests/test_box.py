@@ -185,3 +185,21 @@ def test_a_box_rejects_bad_arguments(kwargs, match):
     arguments.update(kwargs)
     with pytest.raises(ConfigError, match=match):
         SphereBox(**arguments)
+
+
+def test_the_stored_energy_reads_only_the_spheres_named():
+    """``stiffness_spheres``: a sphere larger than its part that overlaps the box counts nothing when the
+    stiffness is read at another sphere; errors name the value."""
+    robot = pm.build_panda_robot()
+    q = pm.Q_HOME
+    tcp = robot.position(q, pm.TCP)
+    spheres = ((pm.TCP, 0.01), (PointRef(pm.FLANGE_FRAME), 0.01))
+    # a box whose face lies 5 mm into the TCP's sphere, far from the flange's
+    box = dict(centre=tuple(tcp + np.array([0.0, 0.0, -0.5 - 0.005])), half_extents=(0.5, 0.5, 0.5), stiffness=1e5)
+    every = SphereBox(spheres, **box)
+    assert every.stored_energy(robot, q) == pytest.approx(0.5 * 1e5 * 0.005**2, rel=1e-6)
+    assert SphereBox(spheres, stiffness_spheres=(0,), **box).stored_energy(robot, q) == every.stored_energy(robot, q)
+    assert SphereBox(spheres, stiffness_spheres=(1,), **box).stored_energy(robot, q) == 0.0
+    for bad in ((), (2,), (0, 0), (True,), (-1,)):
+        with pytest.raises(ConfigError, match="stiffness_spheres"):
+            SphereBox(spheres, stiffness_spheres=bad, **box)

@@ -28,6 +28,7 @@ import numpy as np
 from cerg_gym.compiled import exact_jit
 from cerg_gym.constraints.base import CompiledTerm, SoftSurface, unit_rows
 from cerg_gym.constraints.plane import set_stiffness
+from cerg_gym.constraints.spheres import set_stiffness_spheres
 from cerg_gym.constraints.spheres import OutsideObject, set_spheres
 from cerg_gym.errors import ConfigError
 from cerg_gym.robot import PointRef
@@ -144,6 +145,10 @@ class SphereBox(OutsideObject, SoftSurface):
         stiffness: as a soft surface, an upper bound [N/m] of the box's stiffness: pressed ``r_i - sd_i``
             in (the deepest sphere), it stores at most ``1/2 stiffness depth^2``. ``None`` counts nothing
             (say why where you declare it).
+        stiffness_spheres: ``None`` (every sphere's depth counts), or the indices of the spheres whose depth
+            the stored energy reads: those that hold a touching part exactly (a tool's ball), where the other
+            spheres are larger than their parts and would count a surface they do not touch (say what the
+            others' contact stores where you declare it).
     """
 
     spheres: tuple[tuple[PointRef, float], ...]
@@ -153,6 +158,7 @@ class SphereBox(OutsideObject, SoftSurface):
     scale: float = 0.1
     name: str = "sphere_box"
     stiffness: float | None = None
+    stiffness_spheres: tuple[int, ...] | None = None
     _centre: np.ndarray = field(init=False, repr=False, compare=False)
     _half: np.ndarray = field(init=False, repr=False, compare=False)
     _axes: np.ndarray = field(init=False, repr=False, compare=False)
@@ -162,6 +168,7 @@ class SphereBox(OutsideObject, SoftSurface):
     def __post_init__(self) -> None:
         set_spheres(self)
         set_stiffness(self)
+        set_stiffness_spheres(self)
         centre = np.asarray(self.centre, dtype=float)
         if centre.shape != (3,) or not np.all(np.isfinite(centre)):
             raise ConfigError(f"SphereBox centre must be a finite 3-vector [m], got {self.centre!r}")

@@ -32,6 +32,21 @@ def set_spheres(constraint) -> None:
     object.__setattr__(constraint, "_points", tuple(point for point, _ in spheres))  # read every tick
 
 
+def set_stiffness_spheres(constraint) -> None:
+    """Check ``constraint.stiffness_spheres`` (``None``, or distinct indices of its spheres, at least one) and
+    store it as a tuple."""
+    chosen = constraint.stiffness_spheres
+    if chosen is None:
+        return
+    chosen = tuple(chosen)
+    count = len(constraint.spheres)
+    if (not chosen or len(set(chosen)) != len(chosen)
+            or not all(isinstance(i, (int, np.integer)) and not isinstance(i, bool) and 0 <= i < count for i in chosen)):
+        raise ConfigError(f"{type(constraint).__name__} stiffness_spheres must be distinct indices of its {count} "
+                          f"spheres, got {constraint.stiffness_spheres!r}")
+    object.__setattr__(constraint, "stiffness_spheres", tuple(int(i) for i in chosen))
+
+
 class SphereSet:
     """The methods of a constraint over ``spheres`` whose ``depths(robot, q)`` [m] are positive where a
     sphere crosses into the forbidden side (a mixin: no fields of its own)."""
@@ -49,10 +64,13 @@ class SphereSet:
         return tuple(f"{self.name}[{point.frame}#{i}]" for i, (point, _) in enumerate(self.spheres))
 
     def stored_energy(self, robot: RobotModel, q: np.ndarray) -> float:
-        """Energy [J] the surface holds at ``q`` by its ``stiffness``: ``1/2 k max(max_i depth_i, 0)^2``."""
+        """Energy [J] the surface holds at ``q`` by its ``stiffness``: ``1/2 k max(max_i depth_i, 0)^2``, over
+        the spheres ``stiffness_spheres`` names where it names some."""
         if self.stiffness is None:
             return 0.0
-        return spring_energy(self.stiffness, float(np.max(self.depths(robot, q))))
+        depths = self.depths(robot, q)
+        chosen = getattr(self, "stiffness_spheres", None)
+        return spring_energy(self.stiffness, float(np.max(depths if chosen is None else depths[list(chosen)])))
 
     def check(self, robot, law):
         for point in self.points:
