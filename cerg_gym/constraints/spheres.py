@@ -68,9 +68,18 @@ class SphereSet:
         the spheres ``stiffness_spheres`` names where it names some."""
         if self.stiffness is None:
             return 0.0
-        depths = self.depths(robot, q)
         chosen = getattr(self, "stiffness_spheres", None)
-        return spring_energy(self.stiffness, float(np.max(depths if chosen is None else depths[list(chosen)])))
+        if chosen is None:
+            return spring_energy(self.stiffness, float(np.max(self.depths(robot, q))))
+        # the named spheres alone, placed by one forward kinematics of their points (read every tick): a
+        # point's position is the same bit for bit however the points are grouped (RobotModel.positions)
+        cached = self.__dict__.get("_stiffness_layout")  # (robot, its layout of the named spheres' points)
+        if cached is None or cached[0] is not robot:
+            cached = (robot, robot.point_layout([self._points[i] for i in chosen]))
+            object.__setattr__(self, "_stiffness_layout", cached)
+        centres = robot.positions(q, cached[1])
+        depths = self._radii[list(chosen)] - self.signed_distance_of_points(centres)
+        return spring_energy(self.stiffness, float(np.max(depths)))
 
     def check(self, robot, law):
         for point in self.points:
