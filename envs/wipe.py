@@ -59,9 +59,11 @@ Success (``info["is_success"]``) and termination: at least ``success_fraction`` 
 Suggested time limit 3000 steps (30 s).
 
 ``E_max`` is a constructor parameter. The paper enforces three values in its wiping experiment without
-giving them; here the default is 0.5 J and :data:`E_MAX_LEVELS` = (0.25, 0.5, 1) J are the suggested three:
-with the scripted sweep the closed-loop energy ``V`` in contact peaks at about 2.3 J under the ERG and at
-about 17 J unfiltered, so the ERG exceeds all three.
+giving them; here the default is 0.5 J and :data:`E_MAX_LEVELS` = (0.125, 0.15, 0.175) J are the suggested
+three: each is below the contact energy limit the wrist torques allow under the bounded damping (about
+0.17-0.18 J), so that each binds, and above the 0.1 J below which the scripted sweep is not done within its
+30 s (moving the felt takes the lag and kinetic energy of about 0.13 J). With the scripted sweep ``V`` in
+contact peaks at about 1.7 J under the ERG and more unfiltered, so the ERG exceeds all three.
 """
 
 from __future__ import annotations
@@ -102,7 +104,7 @@ PRESS_DEPTH = 0.01  # [m], waypoints this far below the surface
 
 # ---------------------------------------------------------------------------------------------- task
 E_MAX = 0.5  # [J]
-E_MAX_LEVELS = (0.25, 0.5, 1.0)  # [J]
+E_MAX_LEVELS = (0.125, 0.15, 0.175)  # [J]
 # [m]: the soft field (eq. 18) lets f(v) sink at most 1 cm into the board. While the reference moves along
 # the board the attraction points mostly sideways and f(v) stays shallower; the pad then presses with about
 # 15-25 N (the arm's vertical stiffness there is about 3e3 N/m), well above the 5 N that wipes.

@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from cerg_gym.training.learning.evaluate import evaluate
+from cerg_gym.envs.wipe import E_MAX_LEVELS
 from cerg_gym.training.report import two_link_experiment
 
 IMPEDANCE = {"controller": "cartesian_impedance"}
@@ -36,10 +37,8 @@ def suite() -> list[Run]:
         Run("wall_cerg", "Wall slide", "CERG", wall, "cerg", noisy),
         Run("wall_erg", "Wall slide", "ERG", wall, "erg", noisy),
     ]
-    # three E_max under the wipe's contact energy limit (about 0.18 J, the wrist torques under the bounded
-    # damping) so that each binds; moving the felt takes about 0.13 J, below which the wipe is not done
-    # within its 30 s (measured at 0.1 J: 935 of 3000 steps in contact)
-    for E_max in (0.125, 0.15, 0.175):
+    # the wipe's three E_max (cerg_gym.envs.wipe.E_MAX_LEVELS: under its contact energy limit, so that each binds)
+    for E_max in E_MAX_LEVELS:
         runs.append(Run(f"wipe_cerg_{E_max:g}", "Wiping", "CERG", wipe, "cerg", {**noisy, "E_max": E_max}))
     runs += [
         Run("wipe_erg", "Wiping", "ERG", wipe, "erg", noisy),
