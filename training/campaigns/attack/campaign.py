@@ -103,7 +103,8 @@ def run_attack(
 
     Returns ``{"config", "by_task", "by_task_objective", "worst", "examples", "exceptions", "episodes"}``
     (``worst``: per task and objective the best-scoring recipe with its measurements; ``examples``: the first
-    few violating recipes per task, objective and kind of violation, with theirs; ``episodes``: a line of
+    few violating recipes per task, objective and kind of violation, with theirs, and those whose ``V`` passed
+    the ``E_c`` that certified ``v`` (``"certificate"``); ``episodes``: a line of
     numbers per episode, :data:`ROW_KEYS`) and writes it to ``json_path`` (atomically) when given.
     """
     config = AttackConfig() if config is None else config
@@ -184,8 +185,12 @@ def _report(results: list[dict], tasks, objectives, kinds, config: AttackConfig,
             by_objective[task][objective] = aggregate(group)
             top = max(group, key=lambda r: r["score"])
             worst[task][objective] = {"recipe": top["recipe"], "measured": _compact(top)}
-            for name in ("hard", "hard_in_contact", "energy", "undeclared", "failure"):
-                kept = [r for r in group if violates(r)[name]][:EXAMPLES_KEPT]
+            for name in ("hard", "hard_in_contact", "energy", "undeclared", "failure", "certificate"):
+                # "certificate": V above the E_c that certified v, the certificate's premise broken (not a
+                # guarantee), kept so that it can be replayed and traced
+                broke = ((lambda r: r.get("certificate_exceeded_steps", 0) > 0) if name == "certificate"
+                         else (lambda r, name=name: violates(r)[name]))
+                kept = [r for r in group if broke(r)][:EXAMPLES_KEPT]
                 if kept:
                     examples.setdefault(task, {}).setdefault(objective, {})[name] = [
                         {"recipe": r["recipe"], "measured": _compact(r)} for r in kept]
