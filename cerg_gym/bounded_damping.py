@@ -36,6 +36,7 @@ class BoundedDampingPD(JointPD):
 
     damping_speed: tuple[float, ...]
     _limit: np.ndarray = field(init=False, repr=False, compare=False)
+    _knees: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -81,11 +82,16 @@ class BoundedDampingPD(JointPD):
         # Both bounds hold for every state, since |sat_i| <= min(kd_i |qd_i|, kd_i w_i): JointPD's, |g_i(v)| +
         # S_i sqrt(E), and the clipped one, |g_i(v)| + kd_i w_i + C_i sqrt(E) (_clipped_slope). They cross at
         # sqrt(E) = kd_i w_i / (S_i - C_i), which does not depend on v; below it JointPD's is the smaller.
-        plain, clipped = self._torque_slope(robot), self._clipped_slope(robot)
-        limit = self.damping_limit(robot)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            knee = np.where(np.isfinite(limit) & (clipped < plain), limit / (plain - clipped), np.inf)
-        return knee, np.where(np.isfinite(knee), clipped, 0.0)
+        cached = self._knees.get(id(robot))
+        if cached is None or cached[0] is not robot:  # constants of the robot and the law
+            plain, clipped = self._torque_slope(robot), self._clipped_slope(robot)
+            limit = self.damping_limit(robot)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                knee = np.where(np.isfinite(limit) & (clipped < plain), limit / (plain - clipped), np.inf)
+            after = np.where(np.isfinite(knee), clipped, 0.0)
+            knee.setflags(write=False), after.setflags(write=False)
+            cached = self._knees[id(robot)] = (robot, knee, after)
+        return cached[1], cached[2]
 
     def _clipped_slope(self, robot: RobotModel) -> np.ndarray:
         """``|u_i| - |g_i(v)| - kd_i w_i <= slope_i sqrt(E)``; shape (n,). As :meth:`JointPD._torque_slope`

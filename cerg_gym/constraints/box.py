@@ -27,11 +27,10 @@ import numpy as np
 
 from cerg_gym.compiled import exact_jit
 from cerg_gym.constraints.base import CompiledTerm, SoftSurface, unit_rows
-from cerg_gym.constraints.plane import set_stiffness
-from cerg_gym.constraints.spheres import set_stiffness_spheres
+from cerg_gym.constraints.plane import set_stiffness, spring_energy
 from cerg_gym.constraints.spheres import OutsideObject, set_spheres
 from cerg_gym.errors import ConfigError
-from cerg_gym.robot import PointRef
+from cerg_gym.robot import PointRef, RobotModel
 
 IDENTITY_AXES = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 
@@ -125,6 +124,21 @@ def _reduce(constants, first, v, extremes, block, columns, positions_v, torque_o
             bound_slope[t + p] = constants[16 + m + p] / scale
 
 
+def set_stiffness_spheres(constraint) -> None:
+    """Check ``constraint.stiffness_spheres`` (``None``, or distinct indices of its spheres, at least one) and
+    store it as a tuple."""
+    chosen = constraint.stiffness_spheres
+    if chosen is None:
+        return
+    chosen = tuple(chosen)
+    count = len(constraint.spheres)
+    if (not chosen or len(set(chosen)) != len(chosen)
+            or not all(isinstance(i, (int, np.integer)) and not isinstance(i, bool) and 0 <= i < count for i in chosen)):
+        raise ConfigError(f"{type(constraint).__name__} stiffness_spheres must be distinct indices of its {count} "
+                          f"spheres, got {constraint.stiffness_spheres!r}")
+    object.__setattr__(constraint, "stiffness_spheres", tuple(int(i) for i in chosen))
+
+
 @dataclass(frozen=True)
 class SphereBox(OutsideObject, SoftSurface):
     """Spheres fixed on the robot stay outside an oriented box: ``c_i = (r_i - sd(p_i(q))) / scale``.
@@ -164,6 +178,7 @@ class SphereBox(OutsideObject, SoftSurface):
     _axes: np.ndarray = field(init=False, repr=False, compare=False)
     _radii: np.ndarray = field(init=False, repr=False, compare=False)
     _points: tuple[PointRef, ...] = field(init=False, repr=False, compare=False)
+    _stiffness_layout: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         set_spheres(self)
@@ -190,6 +205,20 @@ class SphereBox(OutsideObject, SoftSurface):
         object.__setattr__(self, "_centre", centre)
         object.__setattr__(self, "_half", half)
         object.__setattr__(self, "_axes", axes)
+
+    def stored_energy(self, robot: RobotModel, q: np.ndarray) -> float:
+        """Energy [J] the box holds at ``q`` by its ``stiffness``: ``1/2 k max(max_i depth_i, 0)^2`` over every
+        sphere, or over ``stiffness_spheres`` where it names some."""
+        chosen = self.stiffness_spheres
+        if self.stiffness is None or chosen is None:
+            return super().stored_energy(robot, q)
+        # the named spheres alone, by one forward kinematics of their points (read every tick); a point's
+        # position is the same bit for bit however the points are grouped (RobotModel.positions)
+        cached = self._stiffness_layout.get(id(robot))
+        if cached is None or cached[0] is not robot:
+            cached = self._stiffness_layout[id(robot)] = (robot, robot.point_layout([self._points[i] for i in chosen]))
+        depths = self._radii[list(chosen)] - self.signed_distance_of_points(robot.positions(q, cached[1]))
+        return spring_energy(self.stiffness, float(np.max(depths)))
 
     def signed_distance_of_points(self, points: np.ndarray) -> np.ndarray:
         """Signed distance [m] of world points (..., 3) to the box (positive outside); shape (...)."""

@@ -32,21 +32,6 @@ def set_spheres(constraint) -> None:
     object.__setattr__(constraint, "_points", tuple(point for point, _ in spheres))  # read every tick
 
 
-def set_stiffness_spheres(constraint) -> None:
-    """Check ``constraint.stiffness_spheres`` (``None``, or distinct indices of its spheres, at least one) and
-    store it as a tuple."""
-    chosen = constraint.stiffness_spheres
-    if chosen is None:
-        return
-    chosen = tuple(chosen)
-    count = len(constraint.spheres)
-    if (not chosen or len(set(chosen)) != len(chosen)
-            or not all(isinstance(i, (int, np.integer)) and not isinstance(i, bool) and 0 <= i < count for i in chosen)):
-        raise ConfigError(f"{type(constraint).__name__} stiffness_spheres must be distinct indices of its {count} "
-                          f"spheres, got {constraint.stiffness_spheres!r}")
-    object.__setattr__(constraint, "stiffness_spheres", tuple(int(i) for i in chosen))
-
-
 class SphereSet:
     """The methods of a constraint over ``spheres`` whose ``depths(robot, q)`` [m] are positive where a
     sphere crosses into the forbidden side (a mixin: no fields of its own)."""
@@ -64,22 +49,10 @@ class SphereSet:
         return tuple(f"{self.name}[{point.frame}#{i}]" for i, (point, _) in enumerate(self.spheres))
 
     def stored_energy(self, robot: RobotModel, q: np.ndarray) -> float:
-        """Energy [J] the surface holds at ``q`` by its ``stiffness``: ``1/2 k max(max_i depth_i, 0)^2``, over
-        the spheres ``stiffness_spheres`` names where it names some."""
+        """Energy [J] the surface holds at ``q`` by its ``stiffness``: ``1/2 k max(max_i depth_i, 0)^2``."""
         if self.stiffness is None:
             return 0.0
-        chosen = getattr(self, "stiffness_spheres", None)
-        if chosen is None:
-            return spring_energy(self.stiffness, float(np.max(self.depths(robot, q))))
-        # the named spheres alone, placed by one forward kinematics of their points (read every tick): a
-        # point's position is the same bit for bit however the points are grouped (RobotModel.positions)
-        cached = self.__dict__.get("_stiffness_layout")  # (robot, its layout of the named spheres' points)
-        if cached is None or cached[0] is not robot:
-            cached = (robot, robot.point_layout([self._points[i] for i in chosen]))
-            object.__setattr__(self, "_stiffness_layout", cached)
-        centres = robot.positions(q, cached[1])
-        depths = self._radii[list(chosen)] - self.signed_distance_of_points(centres)
-        return spring_energy(self.stiffness, float(np.max(depths)))
+        return spring_energy(self.stiffness, float(np.max(self.depths(robot, q))))
 
     def check(self, robot, law):
         for point in self.points:
