@@ -11,6 +11,9 @@ two batch predictions (run on the predictor's threads where it has them):
 2. for the governors whose first candidate failed certification, all their other candidates *and* their
    held ``v`` at once (speculatively: on threads this costs no more latency than one prediction).
 
+A candidate that the early stop decides (``Governor.evaluate_early``: energy decides its margin after the
+prediction's first step) is not predicted over the whole horizon in either batch, as a lone governor does not.
+
 Each governor then takes, exactly as :meth:`Governor.step` does, the first certified candidate in order,
 else settles as :meth:`Governor.settle_tick` does (holds ``v``, or, recovering, takes the best move). So the results are those of ``count``
 independent governors, bit for bit (``tests/test_batch.py``), and the certification argument is
@@ -132,39 +135,59 @@ class BatchGovernor:
         # Each member's first candidate is predicted from the moment it is proposed, and its margins are
         # computed as soon as its prediction is done: the Python work of the members (fields, margins)
         # overlaps the threads' predictions of the others.
+        # A candidate that the early stop decides (Governor.evaluate_early) is not predicted over the whole
+        # horizon, as a lone governor would not predict it.
+        def decide(i: int, evaluation: Evaluation) -> None:
+            tick = ticks[i]
+            if not tick.candidates or evaluation.delta >= 0.0:  # decided by this one evaluation
+                results[i] = self.governors[i].run_tick(tick, lambda _, __, e=evaluation: e, lambda e=evaluation: e)
+            else:
+                pending.append((i, evaluation))
+
         with self.predictor.stream(len(self)) as stream:
-            for governor, q, qd, r in zip(self.governors, qs, qds, rs):
+            submitted = {}
+            for i, (governor, q, qd, r) in enumerate(zip(self.governors, qs, qds, rs)):
                 tick = governor.begin_tick(q, qd, r, dt)
                 ticks.append(tick)
                 firsts.append(tick.candidates[0] if tick.candidates else tick.v_old)
-                stream.submit(tick.q, tick.qd, firsts[-1])
-            for i, trajectory in stream.results():
-                governor, tick, first = self.governors[i], ticks[i], firsts[i]
-                evaluation = governor.evaluate_trajectory(tick.q, tick.qd, first, trajectory)
-                if not tick.candidates or evaluation.delta >= 0.0:  # decided by this one evaluation
-                    results[i] = governor.run_tick(tick, lambda _, __, e=evaluation: e, lambda e=evaluation: e)
+                early = governor.evaluate_early(tick.q, tick.qd, firsts[-1])
+                if early is not None:
+                    decide(i, early)
                 else:
-                    pending.append((i, evaluation))
+                    submitted[stream.submit(tick.q, tick.qd, firsts[-1])] = i
+            for row, trajectory in stream.results():
+                i = submitted[row]
+                decide(i, self.governors[i].evaluate_trajectory(ticks[i].q, ticks[i].qd, firsts[i], trajectory))
         if pending:
             pending.sort(key=lambda item: item[0])
-            # the remaining candidates and the held v of every failed member, in one batch
-            queue = [(i, v) for i, _ in pending for v in (*ticks[i].candidates[1:], ticks[i].v_old)]
-            trajectories = self.predictor.predict_batch(
-                np.array([ticks[i].q for i, _ in queue]), np.array([ticks[i].qd for i, _ in queue]),
-                np.array([v for _, v in queue]),
-            )
-            position = 0
-            for i, first_evaluation in pending:
-                governor, tick = self.governors[i], ticks[i]
-
-                def evaluate(k, v, governor=governor, tick=tick, first=first_evaluation, at=position):
-                    return first if k == 0 else governor.evaluate_trajectory(tick.q, tick.qd, v, trajectories[at + k - 1])
-
-                held = trajectories[position + len(tick.candidates) - 1]
-                results[i] = governor.run_tick(tick, evaluate, lambda governor=governor, tick=tick, held=held:
-                                               governor.evaluate_trajectory(tick.q, tick.qd, tick.v_old, held))
-                position += len(tick.candidates)
+            self._finish_pending(ticks, pending, results)
         return results  # type: ignore[return-value]  (every member was finished above)
+
+    def _finish_pending(self, ticks: list[Tick], pending: list[tuple[int, Evaluation]],
+                        results: list[GovernorResult | None]) -> None:
+        """The members whose first candidate failed: their remaining candidates and their held ``v``, those
+        the early stop does not decide predicted in one batch."""
+        queue = [(i, v) for i, _ in pending for v in (*ticks[i].candidates[1:], ticks[i].v_old)]
+        evaluations = [self.governors[i].evaluate_early(ticks[i].q, ticks[i].qd, v) for i, v in queue]
+        whole = [k for k, evaluation in enumerate(evaluations) if evaluation is None]
+        if whole:
+            trajectories = self.predictor.predict_batch(
+                np.array([ticks[queue[k][0]].q for k in whole]), np.array([ticks[queue[k][0]].qd for k in whole]),
+                np.array([queue[k][1] for k in whole]),
+            )
+            for k, trajectory in zip(whole, trajectories):
+                i, v = queue[k]
+                evaluations[k] = self.governors[i].evaluate_trajectory(ticks[i].q, ticks[i].qd, v, trajectory)
+        position = 0
+        for i, first_evaluation in pending:
+            governor, tick = self.governors[i], ticks[i]
+
+            def evaluate(k, _, first=first_evaluation, at=position):
+                return first if k == 0 else evaluations[at + k - 1]
+
+            held = evaluations[position + len(tick.candidates) - 1]
+            results[i] = governor.run_tick(tick, evaluate, lambda held=held: held)
+            position += len(tick.candidates)
 
     def close(self) -> None:
         """Stop the shared predictor's threads, if it has any."""

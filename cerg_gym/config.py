@@ -46,6 +46,9 @@ class GovernorConfig:
         horizon: length of the prediction [s], > 0; closed by the terminal condition below.
         terminal_closure: close the finite horizon by requiring the sublevel set ``{V <= V(x_N, v)}``
             to lie inside the constraints (``docs/contact.md``). Turning it off gives up the guarantee.
+        early_stop: stop a prediction as soon as energy decides the margin (``Governor.evaluate``): the
+            same ``Delta`` as the whole horizon's, not an approximation; ``False`` predicts every horizon
+            whole (to measure what the stop saves, or to record whole predictions).
         max_backtracks: halvings of a step of ``v`` whose candidate fails certification, >= 0, before
             the governor holds its last certified ``v``.
         recovery_ticks: ticks in a row, >= 1, with the applied ``v`` uncertified from the measured state
@@ -74,6 +77,7 @@ class GovernorConfig:
     prediction_dt: float = 0.002
     horizon: float = 1.0
     terminal_closure: bool = True
+    early_stop: bool = True
     max_backtracks: int = 3
     recovery_ticks: int = 3
     margin: float = 0.0
@@ -109,8 +113,9 @@ class GovernorConfig:
             raise ConfigError(f"recovery_ticks must be an integer >= 1, got {self.recovery_ticks!r}")
         if self.predictor not in PREDICTORS:
             raise ConfigError(f"predictor must be one of {PREDICTORS}, got {self.predictor!r}")
-        if not isinstance(self.terminal_closure, bool):
-            raise ConfigError(f"terminal_closure must be a bool, got {self.terminal_closure!r}")
+        for name in ("terminal_closure", "early_stop"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"{name} must be a bool, got {getattr(self, name)!r}")
 
     @property
     def prediction_steps(self) -> int:

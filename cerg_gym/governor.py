@@ -39,7 +39,7 @@ never touched).
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -54,12 +54,18 @@ from cerg_gym.prediction import Predictor, Trajectory
 from cerg_gym.robot import RobotModel
 from cerg_gym.tick import Evaluation, GovernorResult, Tick
 
-__all__ = ["Evaluation", "Governor", "GovernorResult", "MIN_STEP_SCALE", "RECOVERY_FRACTIONS", "Tick",
+__all__ = ["EARLY_STOP_SAMPLES", "Evaluation", "Governor", "GovernorResult", "MIN_STEP_SCALE", "RECOVERY_FRACTIONS", "Tick",
            "check_governed", "governed_constraints"]
 
 
 # how far towards the measured configuration a recovering governor tries to move v, in order
 RECOVERY_FRACTIONS = (0.25, 0.5, 1.0)
+# the samples after which an early-stopping evaluation (Governor.evaluate) asks whether energy decides, before
+# the whole horizon. One ask, after the first step: each ask costs the margins over the samples so far (about
+# 100 us, as much as 130 samples' prediction), and energy decides at once or not at all. Measured over 600
+# scripted ticks per Panda task: 87 / 86 / 61 % of the evaluations (wall slide / wipe / push) decided after
+# the first step, after 25 samples no more, and asks after 50, 100 and 200 samples added 1 to 5 of 600-762.
+EARLY_STOP_SAMPLES = (1,)
 # the smallest step scale (begin_tick): held ticks shrink it no further, so that one certified step after
 # any run of holds restores it within 24 ticks
 MIN_STEP_SCALE = 2.0**-24
@@ -135,6 +141,10 @@ class Governor:
         if missing:
             raise ConfigError(f"the predictor does not record the constrained points {sorted(map(str, missing))}")
         self.predictor = predictor
+        # the early stop's stages (evaluate, under config.early_stop): none without a surface in the margin
+        self._stage_ends: tuple[int, ...] = ()
+        if self.active_soft and predictor.stops_early:
+            self._stage_ends = tuple(k for k in EARLY_STOP_SAMPLES if k < predictor.steps) + (predictor.steps,)
         self._hard_margin: MarginBackend = backends.margin(robot, law, self.hard_constraints)
         self._soft_margin: MarginBackend = backends.margin(robot, law, self.active_soft)
         self._hard_labels = tuple(label for c in self.hard_constraints for label in c.labels(robot))
@@ -171,25 +181,64 @@ class Governor:
 
     # ------------------------------------------------------------------ the two halves of the law
     def evaluate(self, q: np.ndarray, qd: np.ndarray, v: np.ndarray) -> Evaluation:
-        """The margins ``Delta_h``, ``Delta_s``, ``Delta_E`` and their composition at ``(x, v)``."""
-        return self.evaluate_trajectory(q, qd, v, self.predictor.predict(q, qd, v))
+        """The margins ``Delta_h``, ``Delta_s``, ``Delta_E`` and their composition at ``(x, v)``: by
+        :meth:`evaluate_early` where energy decides on a prefix of the prediction, else on the whole horizon
+        (the prediction continued from that prefix)."""
+        early, rest = self._early(q, qd, v)
+        if early is not None:
+            return early
+        trajectory = next(rest) if rest is not None else self.predictor.predict(q, qd, v)
+        return self.evaluate_trajectory(q, qd, v, trajectory)
+
+    def evaluate_early(self, q: np.ndarray, qd: np.ndarray, v: np.ndarray) -> Evaluation | None:
+        """:meth:`evaluate` where energy decides ``Delta`` on the prediction's first
+        :data:`EARLY_STOP_SAMPLES` samples, else ``None`` (and ``None`` without ``config.early_stop``, a
+        surface in the margin or a predictor that stops early: ``Predictor.stops_early``).
+
+        ``Delta_E`` needs no prediction, and once the smallest margin over the samples so far,
+        ``min(Delta_h, Delta_s)`` of the prefix, is below it, no later sample can raise it, so ``Delta =
+        max(min(Delta_h, Delta_s), Delta_E) = Delta_E`` exactly (docs/equations.md, E17b). ``Delta``,
+        ``binding`` and every energy term are then the whole horizon's; ``delta_hard`` and ``delta_soft`` are
+        the prefix's (upper bounds of the whole horizon's) and ``trajectory`` is the prefix.
+        """
+        return self._early(q, qd, v)[0]
+
+    def _early(self, q, qd, v) -> tuple[Evaluation | None, Iterator[Trajectory] | None]:
+        """The early stop's evaluation, or ``None`` and the prediction's remaining stage (``None`` when it
+        was not staged)."""
+        if not (self.config.early_stop and len(self._stage_ends) > 1):
+            return None, None
+        stages = self.predictor.stages(q, qd, v, self._stage_ends)
+        for _ in self._stage_ends[:-1]:  # the prefixes: the whole horizon is the caller's
+            evaluation, decided = self._evaluate(q, qd, v, next(stages), closed=False)
+            if decided:
+                return evaluation, None
+        return None, stages
 
     def evaluate_trajectory(self, q: np.ndarray, qd: np.ndarray, v: np.ndarray, trajectory: Trajectory) -> Evaluation:
         """:meth:`evaluate` on a prediction already made from ``(q, qd)`` under ``v`` (by this governor's
-        predictor, or one batch of it): no further prediction. ``V`` comes from the trajectory where the
-        predictor records it (``Trajectory.energy``), else from the law."""
+        predictor, or one batch of it) over the whole horizon: no further prediction. ``V`` comes from the
+        trajectory where the predictor records it (``Trajectory.energy``), else from the law."""
+        return self._evaluate(q, qd, v, trajectory, closed=True)[0]
+
+    def _evaluate(self, q: np.ndarray, qd: np.ndarray, v: np.ndarray, trajectory: Trajectory,
+                  closed: bool) -> tuple[Evaluation, bool]:
+        """The evaluation of ``(x, v)`` on ``trajectory`` and whether it decides ``Delta``: ``closed``, the whole
+        horizon with its terminal closure, always; else a prefix of it, whose margins are over its samples
+        alone, only where energy decides (``min(Delta_h, Delta_s) < Delta_E`` on the prefix, so on the
+        horizon too: :meth:`evaluate`)."""
         robot, law, config = self.robot, self.law, self.config
         recorded = trajectory.energy
         energy = float(recorded[0]) if recorded is not None else law.energy(robot, q, qd, v)
         terminal_energy = None
-        if config.terminal_closure:
+        if config.terminal_closure and closed:
             terminal_energy = (float(recorded[-1]) if recorded is not None
                                else law.energy(robot, trajectory.q[-1], trajectory.qd[-1], v))
         contact = bool(self.active_soft)
         hard, bound = self._margin(self._hard_margin, trajectory, v, terminal_energy, config.kappa_h, bound=contact)
         if not contact:  # no surface to respect (erg, erg-strict, or none in the scene): free motion only
             return Evaluation(hard.value, hard.value, np.inf, np.inf, f"hard:{hard.binding}", energy, 0.0, np.inf, "",
-                              trajectory)
+                              trajectory), closed
         soft, _ = self._margin(self._soft_margin, trajectory, v, terminal_energy, config.kappa_s)
         stored = self.stored_energy(q)
         budget = energy + stored  # W = V + S: no passive contact makes it grow while v is constant
@@ -203,8 +252,10 @@ class Governor:
             binding = f"hard:{hard.binding}" if hard.value <= soft.value else f"soft:{soft.binding}"
         else:
             binding = "energy" if limit_binding == "E_max" else f"energy:{limit_binding}"
-        return Evaluation(delta, hard.value, soft.value, delta_energy, binding, energy, stored, limit, limit_binding,
-                          trajectory)
+        evaluation = Evaluation(delta, hard.value, soft.value, delta_energy, binding, energy, stored, limit,
+                                limit_binding, trajectory)
+        # on a prefix, a later sample or the closure may still lower min(Delta_h, Delta_s), but not raise it
+        return evaluation, closed or min(hard.value, soft.value) < delta_energy
 
     def stored_energy(self, q: np.ndarray) -> float:
         """``S`` [J]: the energy the soft surfaces with a ``stiffness`` store at ``q`` (0 without one); kept

@@ -60,7 +60,8 @@ def test_a_batch_filters_exactly_as_independent_governors(wall_spec, nthread):
             expected = single.step(qs[i], qds[i], targets[i])
             _assert_same(result, expected)
             seen_held += result.held
-            trajectory = result.evaluation.trajectory
+            # the plant follows the whole prediction under the applied v (the evaluation's may have stopped early)
+            trajectory = batch.predictor.predict(qs[i], qds[i], result.v)
             qs[i], qds[i] = trajectory.q[ticks], trajectory.qd[ticks]
         if tick % 3 == 2:  # an unmodelled push: the next first candidates are certified from a new state
             qds += rng.normal(0.0, 0.6, qds.shape) * robot.qd_max

@@ -72,6 +72,7 @@ def configs(draw, modes=MODES, closure=None):
         terminal_closure=draw(st.booleans()) if closure is None else closure,
         max_backtracks=draw(st.integers(0, 4)),
         predictor=draw(st.sampled_from(("auto", "rollout"))),
+        early_stop=False,  # these properties read the whole horizon's margins and samples (tests/test_early_stop.py)
     )
     return config
 
@@ -248,7 +249,7 @@ def invalid_settings(draw):
     if name == "recovery_ticks":
         return {name: draw(st.one_of(st.integers(max_value=0), st.floats(0.5, 10.5).filter(lambda x: x != int(x)),
                                      st.booleans(), st.text(max_size=2)))}
-    assert name == "terminal_closure"
+    assert name in ("terminal_closure", "early_stop")
     return {name: draw(st.one_of(st.integers(), st.floats(), st.text(max_size=3), st.none()))}
 
 

@@ -247,7 +247,9 @@ def test_a_governor_on_the_chain_kernel_filters_the_panda_as_on_the_reference(pa
         assert abs(native.evaluation.delta - reference.evaluation.delta) <= 1e-9
         assert native.evaluation.binding == reference.evaluation.binding
         assert native.evaluation.energy == pytest.approx(reference.evaluation.energy, abs=1e-10)
-        q, qd = native.evaluation.trajectory.q[ticks].copy(), native.evaluation.trajectory.qd[ticks].copy()
+        # the plant follows the whole prediction under the applied v (the evaluation's may have stopped early)
+        followed = governors[1].predictor.predict(q, qd, native.v)
+        q, qd = followed.q[ticks].copy(), followed.qd[ticks].copy()
     assert np.linalg.norm(native.v - governors[1].v) == 0.0
     # the tool starts beyond the wall, so v moves only within the contact energy limit (11 mJ here)
     assert np.linalg.norm(native.v - np.array([0.0, 0.3, 0.0, -1.8, 0.0, 2.1, 0.8])) > 0.01, "v moved"

@@ -114,6 +114,10 @@ class BlockPoints(Mapping):
         """The recorded positions the mapping's arrays are views of, shape (N + 1, P, 3)."""
         return self._block
 
+    def rows(self, rows: slice) -> BlockPoints:
+        """The same points at the samples ``rows`` alone (views)."""
+        return BlockPoints(self._block[rows], self._index)
+
     def __iter__(self):
         return iter(self._index)
 
@@ -158,6 +162,17 @@ class Trajectory:
     known_extremes: Extremes | None = field(default=None, repr=False, compare=False)
     point_block: np.ndarray | None = field(default=None, repr=False, compare=False)
 
+    def prefix(self, end: int) -> Trajectory:
+        """The samples ``0 .. end`` alone (views, no copy); their extremes are computed when asked for."""
+        rows = slice(0, end + 1)
+        block = None if self.point_block is None else self.point_block[rows]
+        if isinstance(self.points, BlockPoints):
+            points: Mapping[PointRef, np.ndarray] = self.points.rows(rows)
+        else:
+            points = {point: positions[rows] for point, positions in self.points.items()}
+        return Trajectory(self.q[rows], self.qd[rows], self.u[rows], points, self.dt,
+                          None if self.energy is None else self.energy[rows], point_block=block)
+
     @property
     def extremes(self) -> Extremes:
         """Per-joint extremes of ``q``, ``qd``, ``u`` over the samples and whether all is finite."""
@@ -172,6 +187,12 @@ class Trajectory:
             )
             object.__setattr__(self, "known_extremes", extremes)  # a cache: the trajectory is read-only
         return self.known_extremes
+
+
+def check_stage_ends(ends: tuple[int, ...], steps: int) -> None:
+    """Raise ``InputError`` unless ``ends`` increase from above 0 to ``steps`` (``Predictor.stages``)."""
+    if not (ends and ends[-1] == steps and all(a < b for a, b in zip((0,) + tuple(ends), ends))):
+        raise InputError(f"stage ends must increase from above 0 to the steps ({steps}), got {ends!r}")
 
 
 class Predictor(ABC):
@@ -198,6 +219,20 @@ class Predictor(ABC):
         if qs.ndim != 2 or not qs.shape == qds.shape == vs.shape:
             raise InputError(f"qs, qds and vs must have one shape (B, n), got {qs.shape}, {qds.shape} and {vs.shape}")
         return [self.predict(q, qd, v) for q, qd, v in zip(qs, qds, vs)]
+
+    # whether stages() computes each stage only when asked for (so that stopping after one saves the rest)
+    stops_early = False
+
+    def stages(self, q: np.ndarray, qd: np.ndarray, v: np.ndarray, ends: tuple[int, ...]) -> Iterator[Trajectory]:
+        """The prediction from ``(q, qd)`` under ``v`` in stages: for each ``end`` of ``ends`` (increasing,
+        the last ``steps``), the trajectory of samples ``0 .. end``, a prefix of :meth:`predict`'s bit for
+        bit, so that a caller who has its answer from a prefix stops there (``Governor.evaluate_early``).
+        This default predicts the whole horizon at once and yields its prefixes (:attr:`stops_early` is
+        ``False``); a predictor that integrates stage by stage says so."""
+        check_stage_ends(ends, self.steps)
+        whole = self.predict(q, qd, v)
+        for end in ends:
+            yield whole if end == self.steps else whole.prefix(end)
 
     def stream(self, capacity: int) -> PredictionStream:
         """A :class:`PredictionStream` of up to ``capacity`` rows: rows are submitted one by one and

@@ -24,8 +24,8 @@ from cerg_gym.prediction import chain_kernel
 from cerg_gym.controllers import ControllerLaw, GovernedLaw
 from cerg_gym.errors import ConfigError, InputError, ModelError
 from cerg_gym.prediction.base import (
-    CHECK_POSITION_TOL, CHECK_RTOL, CHECK_STATES,
-    BlockPoints, Extremes, PointIndex, PredictionStream, Predictor, RebuiltWhenUnpickled, Trajectory, checked_rows,
+    CHECK_POSITION_TOL, CHECK_RTOL, CHECK_STATES, BlockPoints, Extremes, PointIndex, PredictionStream, Predictor,
+    RebuiltWhenUnpickled, Trajectory, check_stage_ends, checked_rows,
 )
 from cerg_gym.robot import PointRef, RobotModel
 
@@ -196,6 +196,25 @@ class ChainPredictor(RebuiltWhenUnpickled, Predictor):
         rows, extremes = self._buffers(1)
         chain_kernel.rollout_batch(self._params, q[None], qd[None], v[None], self.dt, rows, extremes)
         return self._trajectory(rows[0], extremes[0])
+
+    stops_early = True
+
+    def stages(self, q: np.ndarray, qd: np.ndarray, v: np.ndarray, ends: tuple[int, ...]) -> Iterator[Trajectory]:
+        """:meth:`Predictor.stages`: each stage integrated from the last sample of the one before, again (the
+        kernel carries only ``q``, ``qd`` between samples: :meth:`predict`'s rows bit for bit)."""
+        n, check = self.robot.n, self.robot.check_q
+        q, qd, v = check(q, "q"), check(qd, "qd"), check(v, "v")
+        check_stage_ends(ends, self.steps)
+        rows, running = (buffer[0] for buffer in self._buffers(1))
+        running[0], running[1] = np.inf, -np.inf  # the extremes so far (a diverged stage's NaN propagates)
+        stage_ends, start, start_q, start_qd = np.empty((1, 2, 3 * n)), 0, q[None], qd[None]
+        for end in ends:
+            chain_kernel.rollout_batch(self._params, start_q, start_qd, v[None], self.dt, rows[None, start : end + 1],
+                                       stage_ends)
+            np.minimum(running[0], stage_ends[0, 0], out=running[0])
+            np.maximum(running[1], stage_ends[0, 1], out=running[1])
+            yield self._trajectory(rows[: end + 1], running.copy())
+            start, start_q, start_qd = end, rows[None, end, :n].copy(), rows[None, end, n : 2 * n].copy()
 
     def predict_batch(self, qs: np.ndarray, qds: np.ndarray, vs: np.ndarray) -> list[Trajectory]:
         """One trajectory per row of ``qs``, ``qds`` [rad, rad/s] and ``vs`` [rad], shapes (B, n), B >= 1,

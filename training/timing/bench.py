@@ -13,7 +13,8 @@ For each Panda task at its default settings (``safety_spec.governor_config()``):
   finish), medians over the same ticks.
 * ``predictor_max_abs_diff``: the largest ``|q_fast - q_reference|`` [rad] over the trajectories of the
   recorded states (same model, dt and steps); the speed, torque and point differences are listed too.
-* ``throughput``: env steps, bare and CERG-wrapped, on the same recorded actions in the same run, beside the
+* ``throughput``: env steps, bare and CERG-wrapped, making the same motion (the bare env steps the references
+  the wrapped env applied to the recorded actions) in the same run, beside the
   physics each contains (its mj_steps stepped again alone on a copy of its data, from the recorded states
   and controls): ``physics_us_per_env_step``, ``bare_us_per_env_step``, ``env_overhead_ratio`` (their ratio);
   the native plant's mj_steps evaluate its sensors, which are its measurement, so ``dynamics_us_per_env_step``
@@ -59,6 +60,7 @@ from cerg_gym.training.timing.throughput import env_throughput, training_rate
 from cerg_gym.training.timing.ticks import (
     prediction_time,
     predictor_difference,
+    evaluation_counts,
     record_episode,
     tick_profile,
     time_ticks,
@@ -69,7 +71,8 @@ TARGETS = {
     "speedup": 10.0,
     "predictor_max_abs_diff": 1e-8,
     "wrapped_throughput_ratio": 0.5,
-    "tick_fast_median_us": 500.0,
+    "tick_fast_median_us": 250.0,
+    "ppo_early_stop_speedup": 2.0,
     "batch_8_two_threads_over_one": 1.6,
     "env_overhead_ratio": 2.0,
     "wrapped_over_budget": 1.0,
@@ -87,6 +90,7 @@ def bench_task(env_id: str, quick: bool = False) -> dict:
     config = env.governor.config
     env.close()
     fast = Governor(spec.robot, spec.law, spec.hard, spec.soft, config)
+    whole = Governor(spec.robot, spec.law, spec.hard, spec.soft, replace(config, early_stop=False))
     reference = Governor(spec.robot, spec.law, spec.hard, spec.soft, replace(config, predictor="reference"))
     rollout = Governor(spec.robot, spec.law, spec.hard, spec.soft, replace(config, predictor="rollout"))
     reference_records = records[:: 6 if quick else 3]
@@ -101,9 +105,13 @@ def bench_task(env_id: str, quick: bool = False) -> dict:
     result.update(time_ticks({
         "tick_reference": (reference, reference_records, 1 if quick else 3),
         "tick_fast": (fast, records, 3 if quick else 7),
+        "tick_whole_horizon": (whole, records, 3 if quick else 7),
         "tick_rollout": (rollout, records, 1 if quick else 3),
     }))
+    result["early_stop_speedup"] = round(result["tick_whole_horizon"]["median_us"] / result["tick_fast"]["median_us"], 2)
     result["tick_fast_profile"] = tick_profile(fast, records, 1 if quick else 3)
+    result["evaluations"] = evaluation_counts(fast, records)
+    result["evaluations_whole_horizon"] = evaluation_counts(whole, records)
     result["machine_speed_after_us"] = prediction_time(fast.predictor, q, qd, v)
     result["speedup"] = round(result["tick_reference"]["median_us"] / result["tick_fast"]["median_us"], 2)
     result["speedup_cpu"] = round(result["tick_reference"]["cpu_median_us"] / result["tick_fast"]["cpu_median_us"], 2)
@@ -115,7 +123,11 @@ def bench_task(env_id: str, quick: bool = False) -> dict:
     result["wrapped_throughput_ratio"] = result["throughput"]["wrapped_throughput_ratio"]
     result["env_overhead_ratio"] = result["throughput"]["env_overhead_ratio"]
     result["wrapped_over_budget"] = result["throughput"]["wrapped_over_budget"]
-    result["train_steps_per_s"] = training_rate(env_id, {"ppo": 256, "sac": 150} if quick else {"ppo": 1024, "sac": 400})
+    train_steps = {"ppo": 256, "sac": 150} if quick else {"ppo": 1024, "sac": 400}
+    result["train_steps_per_s"] = training_rate(env_id, train_steps)
+    result["train_steps_per_s_whole_horizon"] = training_rate(env_id, {"ppo": train_steps["ppo"]}, early_stop=False)
+    result["ppo_early_stop_speedup"] = round(result["train_steps_per_s"]["ppo_train_steps_per_s"]
+                                             / result["train_steps_per_s_whole_horizon"]["ppo_train_steps_per_s"], 2)
     result["batch_scaling"] = batch_scaling(spec, config, records, 10 if quick else 30, 1 if quick else 5)
     return result
 
@@ -128,6 +140,7 @@ def _targets(tasks: dict) -> dict:
             "predictor_max_abs_diff": (task["predictor_max_abs_diff"], "<="),
             "wrapped_throughput_ratio": (task["wrapped_throughput_ratio"], ">="),
             "tick_fast_median_us": (task["tick_fast"]["median_us"], "<="),
+            "ppo_early_stop_speedup": (task["ppo_early_stop_speedup"], ">="),
             "batch_8_two_threads_over_one": (task["batch_scaling"]["batch_8_two_threads_over_one"], ">="),
             "env_overhead_ratio": (task["env_overhead_ratio"], "<="),
             "wrapped_over_budget": (task["wrapped_over_budget"], "<="),

@@ -17,8 +17,18 @@ def format_table(report: dict) -> str:
         ("tick fast median / p95, CPU time [us]", lambda t: f"{t['tick_fast']['cpu_median_us']:.0f} / {t['tick_fast']['cpu_p95_us']:.0f}"),
         ("yardstick: one fast prediction before / after [us]",
          lambda t: f"{t['machine_speed_before_us']:.0f} / {t['machine_speed_after_us']:.0f}"),
-        ("fast tick: begin / predict / margins / finish [us]", lambda t: " / ".join(
-            f"{t['tick_fast_profile'][f'{part}_us']:.0f}" for part in ("begin", "predict", "margins", "finish"))),
+        ("tick whole horizon (no early stop) median [us]", lambda t: f"{t['tick_whole_horizon']['median_us']:.0f}"),
+        ("tick whole horizon p95 [us]", lambda t: f"{t['tick_whole_horizon']['p95_us']:.0f}"),
+        ("early stop speedup (whole / fast median)", lambda t: f"{t['early_stop_speedup']:.2f}"),
+        ("fast tick: begin / evaluate / finish [us]", lambda t: " / ".join(
+            f"{t['tick_fast_profile'][f'{part}_us']:.0f}" for part in ("begin", "evaluate", "finish"))),
+        ("whole horizon: predict / margins [us]", lambda t: " / ".join(
+            f"{t['tick_fast_profile'][f'{part}_us']:.0f}" for part in ("predict", "margins"))),
+        ("evaluations per tick, fast / whole horizon", lambda t: f"{t['evaluations']['evaluations_per_tick']:.2f}"
+                                                               f" / {t['evaluations_whole_horizon']['evaluations_per_tick']:.2f}"),
+        ("samples per evaluation, fast / whole (stopped early)",
+         lambda t: f"{t['evaluations']['samples_per_evaluation']:.0f} / {t['evaluations_whole_horizon']['samples_per_evaluation']:.0f}"
+                   f" ({100 * t['evaluations']['stopped_early_fraction']:.0f} %)"),
         ("speedup (wall / CPU)", lambda t: f"{t['speedup']:.1f} / {t['speedup_cpu']:.1f}"),
         ("predictor max |dq| [rad]", lambda t: f"{t['predictor_max_abs_diff']:.1e}"),
         ("physics per env step, bare / wrapped [us]", lambda t: f"{t['throughput']['physics_us_per_env_step']:.0f}"
@@ -42,6 +52,8 @@ def format_table(report: dict) -> str:
         ("train steps/s PPO / SAC (torch threads)", lambda t: f"{t['train_steps_per_s']['ppo_train_steps_per_s']:.0f}"
                                                           f" / {t['train_steps_per_s']['sac_train_steps_per_s']:.0f}"
                                                           f" ({t['train_steps_per_s']['torch_threads']})"),
+        ("PPO steps/s whole horizon (early stop speedup)",
+         lambda t: f"{t['train_steps_per_s_whole_horizon']['ppo_train_steps_per_s']:.0f} ({t['ppo_early_stop_speedup']:.2f})"),
         ("batch ticks/s 1 / 2 / 8, 1 thread", lambda t: " / ".join(f"{t['batch_scaling'][f'batch_{c}_threads_1']:.0f}" for c in (1, 2, 8))),
         ("batch ticks/s 1 / 2 / 8, 2 threads", lambda t: " / ".join(f"{t['batch_scaling'][f'batch_{c}_threads_2']:.0f}" for c in (1, 2, 8))),
         ("batch 8: 2 threads / 1", lambda t: f"{t['batch_scaling']['batch_8_two_threads_over_one']:.2f}"),

@@ -96,9 +96,10 @@ class _TimedTicks:
 
 
 def env_throughput(env_id: str, actions, repeats: int, tick_us: float) -> dict:
-    """Env steps, bare and CERG-wrapped, on the same actions, beside the physics each contains.
+    """Env steps, bare and CERG-wrapped, making the same motion, beside the physics each contains.
 
-    Per repeat, each env replays ``actions`` (timed per step, the wrapped env's governor ticks timed within
+    The wrapped env steps ``actions``, the bare env the references ``v`` the wrapped env applied to them.
+    Per repeat, each env replays its inputs (timed per step, the wrapped env's governor ticks timed within
     it), then the physics it fed MuJoCo is stepped alone on a copy of its data (:class:`_PhysicsTape`): the
     bare env's physics, and the wrapped env's (its filtered references make other physics). Medians over
     the repeats; ``env_overhead_ratio`` is the median of each repeat's bare step over its physics, and
@@ -112,10 +113,22 @@ def env_throughput(env_id: str, actions, repeats: int, tick_us: float) -> dict:
     step_us: dict[str, list[float]] = {"bare": [], "cerg": []}
     physics_us: dict[str, list[float]] = {"bare": [], "cerg": []}
     dynamics_us: dict[str, list[float]] = {"bare": [], "cerg": []}
+    # the bare env steps the references the wrapped env applied, so that both make the same motion: the
+    # raw actions unfiltered would make other physics (the bounded-damping law overshoots the push's
+    # references into the tower, whose contacts cost the step several times its free-motion physics)
+    envs["cerg"].reset(seed=0)
+    applied = []
+    for action in actions:
+        _, _, terminated, truncated, info = envs["cerg"].step(action)
+        applied.append(np.array(info["cerg"]["v"]))
+        if terminated or truncated:
+            envs["cerg"].reset()
+    inputs = {"bare": applied, "cerg": actions}
+
     def replay(env, tape=None) -> float:
         env.reset(seed=0)
         began = time.perf_counter()
-        for action in actions:
+        for action in inputs["cerg" if env is envs["cerg"] else "bare"]:
             if tape is not None:
                 tape.begin_step()
             _, _, terminated, truncated, _ = env.step(action)
@@ -182,10 +195,13 @@ def env_throughput(env_id: str, actions, repeats: int, tick_us: float) -> dict:
     }
 
 
-def training_rate(env_id: str, steps: dict[str, int]) -> dict:
+def training_rate(env_id: str, steps: dict[str, int], early_stop: bool = True) -> dict:
     """SB3 training steps per second on the CERG-wrapped task as ``cerg-gym train`` builds it (observation
     with the reference, actions in [-1, 1], one env, torch on its default thread count): ``steps[algo]``
-    steps of each algorithm, timed whole (rollouts, the filter and the gradient updates)."""
+    steps of each algorithm, timed whole (rollouts, the filter and the gradient updates). ``early_stop``:
+    the governor's ``GovernorConfig.early_stop`` (``False``: every prediction over its whole horizon)."""
+    from dataclasses import replace
+
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -195,6 +211,8 @@ def training_rate(env_id: str, steps: dict[str, int]) -> dict:
     rates = {"torch_threads": threads}
     for algo, count in steps.items():
         env = DummyVecEnv([EnvFactory(env_id, "cerg", seed=0)])
+        governor = env.envs[0].get_wrapper_attr("governor")
+        governor.config = replace(governor.config, early_stop=early_stop)
         kwargs = {"n_steps": 256, "batch_size": 64} if algo == "ppo" else {"learning_starts": 100}
         model = {"ppo": PPO, "sac": SAC}[algo]("MlpPolicy", env, seed=0, verbose=0, **kwargs)
         began = time.perf_counter()

@@ -84,11 +84,12 @@ def prediction_time(predictor, q, qd, v, calls: int = 50) -> float:
 
 
 def tick_profile(governor, records, repeats: int) -> dict:
-    """Where a fast tick's time goes, median µs over the recorded ticks: ``begin`` (input checks and the
-    navigation field), ``predict`` (the kernel call and its trajectory), ``margins``
-    (``evaluate_trajectory``: energy, fused margins) and ``finish``, on each tick's first candidate (its
-    held ``v`` when ``v`` does not move)."""
-    parts: dict[str, list[float]] = {"begin": [], "predict": [], "margins": [], "finish": []}
+    """Where a tick's time goes, median µs over the recorded ticks, on each tick's first candidate (its held
+    ``v`` when ``v`` does not move): ``begin`` (input checks and the navigation field), ``evaluate``
+    (``Governor.evaluate``: the prediction, stopped early where energy decides, and the margins) and
+    ``finish``; and, on the whole horizon, ``predict`` (the kernel call and its trajectory) and ``margins``
+    (``evaluate_trajectory``: energy, fused margins)."""
+    parts: dict[str, list[float]] = {"begin": [], "evaluate": [], "finish": [], "predict": [], "margins": []}
     for _ in range(repeats):
         for q, qd, r, v, last in records:
             governor._v, governor._last = v, last
@@ -97,15 +98,46 @@ def tick_profile(governor, records, repeats: int) -> dict:
             tick = governor.begin_tick(q, qd, r)
             candidate = tick.candidates[0] if tick.candidates else tick.v_old
             t1 = time.perf_counter()
-            trajectory = governor.predictor.predict(tick.q, tick.qd, candidate)
+            evaluation = governor.evaluate(tick.q, tick.qd, candidate)
             t2 = time.perf_counter()
-            evaluation = governor.evaluate_trajectory(tick.q, tick.qd, candidate, trajectory)
-            t3 = time.perf_counter()
             governor.finish_tick(tick, candidate if tick.candidates and evaluation.delta >= 0.0 else None, evaluation)
+            t3 = time.perf_counter()
+            trajectory = governor.predictor.predict(tick.q, tick.qd, candidate)
             t4 = time.perf_counter()
-            for name, seconds in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
+            governor.evaluate_trajectory(tick.q, tick.qd, candidate, trajectory)
+            t5 = time.perf_counter()
+            for name, seconds in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4)):
                 parts[name].append(seconds)
     return {f"{name}_us": round(float(np.median(values)) * 1e6, 1) for name, values in parts.items()}
+
+
+def evaluation_counts(governor, records) -> dict:
+    """How much a tick predicts, over one replay of ``records``: governor evaluations per tick (each
+    candidate and the held ``v``), samples predicted per evaluation (the whole horizon is ``steps + 1``;
+    fewer where the early stop decided) and the fraction of evaluations stopped early."""
+    samples: list[int] = []
+    evaluate = governor.evaluate
+
+    def counted(q, qd, v):
+        evaluation = evaluate(q, qd, v)
+        samples.append(int(evaluation.trajectory.q.shape[0]))
+        return evaluation
+
+    governor.evaluate = counted  # an instance attribute: Governor.step calls self.evaluate
+    try:
+        for q, qd, r, v, last in records:
+            governor._v, governor._last = v, last
+            governor._field_cache = None
+            governor.step(q, qd, r)
+    finally:
+        del governor.evaluate
+    whole = governor.predictor.steps + 1
+    return {
+        "evaluations_per_tick": round(len(samples) / len(records), 3),
+        "samples_per_evaluation": round(float(np.mean(samples)), 1),
+        "stopped_early_fraction": round(float(np.mean([count < whole for count in samples])), 3),
+        "whole_horizon_samples": whole,
+    }
 
 
 def predictor_difference(governor_fast, governor_reference, records) -> dict:
