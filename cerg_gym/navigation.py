@@ -14,7 +14,6 @@ from typing import Sequence
 import numpy as np
 
 from cerg_gym.constraints import Constraint, HalfSpace
-from cerg_gym.constraints.base import unit_rows
 from cerg_gym.robot import RobotModel
 
 
@@ -59,9 +58,21 @@ def sinking_direction(robot: RobotModel, surface: HalfSpace, v: np.ndarray) -> n
     """
     if robot.n < HOLDING_ORIENTATION_JOINTS:
         return surface.repulsion(robot, v)[0]
-    jacobian = np.vstack([robot.jacobian(v, surface.point), robot.frame_jacobian(v, surface.point.frame)[3:]])
-    direction = np.linalg.pinv(jacobian) @ np.concatenate([np.asarray(surface.normal), np.zeros(3)])
-    return -unit_rows(direction[None, :])[0]
+    point, frame = robot.point_and_frame_jacobians(v, surface.point)
+    jacobian = np.vstack([point, frame[3:]])
+    direction = minimum_norm_solution(jacobian, np.concatenate([np.asarray(surface.normal), np.zeros(3)]))
+    norm = math.sqrt(float(direction @ direction))
+    return -direction / norm if norm > 1e-12 else np.zeros(robot.n)  # unit_rows' zero for a zero step
+
+
+def minimum_norm_solution(jacobian: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """``pinv(J) target``, the smallest joint step that moves as ``target`` asks, for a wide ``J`` (k, n),
+    ``k <= n``: ``J' (J J')^-1 target`` by one solve where ``J J'`` is invertible (a fifth of the
+    pseudo-inverse's SVD), the pseudo-inverse itself where it is not (a singular configuration)."""
+    try:
+        return jacobian.T @ np.linalg.solve(jacobian @ jacobian.T, target)
+    except np.linalg.LinAlgError:
+        return np.linalg.pinv(jacobian) @ target
 
 
 def soft_repulsion(robot: RobotModel, surfaces: Sequence[HalfSpace], v: np.ndarray, delta_s: float,

@@ -22,6 +22,7 @@ from typing import Sequence
 import numpy as np
 import pinocchio as pin
 
+from cerg_gym.compiled import AVAILABLE as COMPILED, exact_jit
 from cerg_gym.errors import InputError, ModelError
 
 _WORLD_ALIGNED = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -39,6 +40,33 @@ class PointRef:
 
     frame: str
     offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@exact_jit
+def _place_compiled(poses, rows, offsets, out):  # pragma: no cover - compiled
+    """:func:`place_points`' loop, its operations in the numpy expression's order (no FMA: ``exact_jit``)."""
+    for i in range(rows.shape[0]):
+        pose = poses[rows[i]]
+        x, y, z = offsets[i, 0], offsets[i, 1], offsets[i, 2]
+        for axis in range(3):
+            out[i, axis] = ((pose[axis, 0] * x + pose[axis, 1] * y) + pose[axis, 2] * z) + pose[axis, 3]
+
+
+def place_points(poses: np.ndarray, rows: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """World positions (m, 3) of points at ``offsets`` (m, 3) in the frames of homogeneous ``poses``
+    (k, 4, 4), point ``i`` on ``poses[rows[i]]``: ``R o + t``, each coordinate formed in one order, so a
+    point's position is the same bit for bit whatever the other points (compiled where numba is)."""
+    if COMPILED:
+        out = np.empty((rows.shape[0], 3))
+        _place_compiled(poses, rows, offsets, out)
+        return out
+    poses = poses[rows]
+    return (poses[:, :3, 0] * offsets[:, None, 0] + poses[:, :3, 1] * offsets[:, None, 1]
+            + poses[:, :3, 2] * offsets[:, None, 2] + poses[:, :3, 3])
+
+
+# how many positions() results a RobotModel keeps (a tick's configurations: v_old, the candidates, q)
+POSITIONS_KEPT = 6
 
 
 @dataclass(frozen=True, eq=False)
@@ -103,6 +131,13 @@ class RobotModel:
         self._reaches: dict[PointRef, np.ndarray] = {}
         self._reach_tables: dict[tuple[PointRef, ...], np.ndarray] = {}
         self._layouts: dict[tuple[PointRef, ...], PointLayout] = {}
+        # id(points) -> (points, layout): a constraint passes its own tuple every tick, and hashing its
+        # points again (a dataclass hash each) cost more than the kinematics
+        self._layouts_by_id: dict[int, tuple[tuple[PointRef, ...], PointLayout]] = {}
+        # the last few positions() results (q's bytes, layout, positions), newest first: a tick places the
+        # same points at v_old (the field) that the last tick's margins placed at the v it applied, and the
+        # soft margins place theirs at the candidate the hard margins did
+        self._placed: list[tuple[bytes, PointLayout, np.ndarray]] = []
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -187,16 +222,30 @@ class RobotModel:
         rows: a point's position is equal bit for bit however the points are grouped.
         """
         layout = points if isinstance(points, PointLayout) else self.point_layout(points)
+        key = q.tobytes()
+        for known, known_layout, placed in self._placed:
+            if known_layout is layout and known == key:
+                return placed
         pin.forwardKinematics(self.model, self.data, q)
         placements = self.data.oMi
-        poses = np.array([placements[joint].homogeneous for joint in layout.joints])[layout.rows]  # (m, 4, 4)
-        local = layout.offsets
-        return (poses[:, :3, 0] * local[:, None, 0] + poses[:, :3, 1] * local[:, None, 1]
-                + poses[:, :3, 2] * local[:, None, 2] + poses[:, :3, 3])
+        poses = np.array([placements[joint].homogeneous for joint in layout.joints])  # (k, 4, 4)
+        placed = place_points(poses, layout.rows, layout.offsets)
+        placed.setflags(write=False)
+        self._placed = [(key, layout, placed)] + self._placed[: POSITIONS_KEPT - 1]
+        return placed
 
     def point_layout(self, points: Sequence[PointRef]) -> PointLayout:
-        """Where ``points`` sit on the kinematic tree (see :class:`PointLayout`), cached per tuple: pass it
-        to :meth:`positions` each tick to skip hashing the points."""
+        """Where ``points`` sit on the kinematic tree (see :class:`PointLayout`), cached per tuple (and per
+        tuple object: a constraint's own tuple is found without hashing its points)."""
+        known = self._layouts_by_id.get(id(points))
+        if known is not None and known[0] is points:
+            return known[1]
+        layout = self._layout(points)
+        if isinstance(points, tuple):
+            self._layouts_by_id[id(points)] = (points, layout)
+        return layout
+
+    def _layout(self, points: Sequence[PointRef]) -> PointLayout:
         key = tuple(points)
         if key not in self._layouts:
             parents, offsets = [], []
@@ -218,6 +267,14 @@ class RobotModel:
         lever = rotation @ np.asarray(point.offset, dtype=float)
         # velocity of a point rigidly attached to the frame: v + w x lever
         return frame_jac[:3] - pin.skew(lever) @ frame_jac[3:]
+
+    def point_and_frame_jacobians(self, q: np.ndarray, point: PointRef) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`jacobian` of ``point`` (3, n) and :meth:`frame_jacobian` of its frame (6, n) from one
+        Pinocchio call."""
+        fid = self.frame_id(point.frame)
+        frame_jac = pin.computeFrameJacobian(self.model, self.data, q, fid, _WORLD_ALIGNED).copy()
+        lever = self.data.oMf[fid].rotation @ np.asarray(point.offset, dtype=float)
+        return frame_jac[:3] - pin.skew(lever) @ frame_jac[3:], frame_jac
 
     def frame_pose(self, q: np.ndarray, frame: str) -> tuple[np.ndarray, np.ndarray]:
         """World rotation (3, 3) and position [m] (3,) of ``frame``."""

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
+from cerg_gym.compiled import AVAILABLE as COMPILED, exact_jit
 from cerg_gym.errors import ConfigError
 from cerg_gym.robot import PointRef, RobotModel
 
@@ -28,6 +29,17 @@ def unit_rows(rows: np.ndarray) -> np.ndarray:
     """``rows`` (..., k) scaled to unit norm along the last axis; zero rows stay zero."""
     norms = np.linalg.norm(rows, axis=-1, keepdims=True)
     return np.divide(rows, norms, out=np.zeros_like(rows), where=norms > 1e-12)
+
+
+@exact_jit
+def _energy_limits(offset, slope, knee, after, knees, limit, out):  # pragma: no cover - compiled
+    """:meth:`SublevelBound.energy_limits`, element by element, its numpy expression's operations."""
+    for j in range(offset.shape[0]):
+        root = (limit - offset[j]) / slope[j] if slope[j] > 0 else np.inf
+        if knees and root > knee[j]:
+            at_knee = offset[j] + slope[j] * knee[j]
+            root = knee[j] + ((limit - at_knee) / after[j] if after[j] > 0 else np.inf)
+        out[j] = 0.0 if offset[j] > limit else root * root
 
 
 @dataclass(frozen=True, eq=False)
@@ -61,7 +73,14 @@ class SublevelBound:
     def energy_limits(self, limit: float) -> np.ndarray:
         """Per component, the largest ``E`` [J] whose bound is ``<= limit``: ``((limit - offset) / slope)^2``
         (beyond a knee, ``(knee + (limit - bound at the knee) / slope_after)^2``), ``+inf`` for a component that
-        does not grow, 0 where the equilibrium itself exceeds ``limit``; shape (m,)."""
+        does not grow, 0 where the equilibrium itself exceeds ``limit``; shape (m,). Compiled where numba is
+        (read at every governor evaluation in contact), the same operations element by element."""
+        if COMPILED:
+            out = np.empty(self.offset.shape)
+            knee = self.knee if self.knee is not None else self.offset  # not read without knees
+            after = self.slope_after if self.slope_after is not None else self.offset
+            _energy_limits(self.offset, self.slope, knee, after, self.knee is not None, float(limit), out)
+            return out
         with np.errstate(divide="ignore", invalid="ignore"):
             root = np.where(self.slope > 0, (limit - self.offset) / self.slope, np.inf)
             if self.knee is not None:

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cerg_gym.compiled import exact_jit
+from cerg_gym.compiled import AVAILABLE as COMPILED, exact_jit
 from cerg_gym.constraints.base import CompiledTerm, SoftSurface, unit_rows
 from cerg_gym.constraints.plane import set_stiffness, spring_energy
 from cerg_gym.constraints.spheres import OutsideObject, set_spheres
@@ -124,6 +124,15 @@ def _reduce(constants, first, v, extremes, block, columns, positions_v, torque_o
             bound_slope[t + p] = constants[16 + m + p] / scale
 
 
+@exact_jit
+def _signed_distances(points, box, out):  # pragma: no cover - compiled
+    """:func:`box_signed_distance` of world points (m, 3) into ``out`` (m,), by :func:`box_parts` (the
+    operations of its numpy expression: the same numbers)."""
+    for i in range(points.shape[0]):
+        squared, largest = box_parts(points[i, 0], points[i, 1], points[i, 2], box)
+        out[i] = np.sqrt(squared) + (largest if largest < 0.0 else 0.0)
+
+
 def set_stiffness_spheres(constraint) -> None:
     """Check ``constraint.stiffness_spheres`` (``None``, or distinct indices of its spheres, at least one) and
     store it as a tuple."""
@@ -176,6 +185,7 @@ class SphereBox(OutsideObject, SoftSurface):
     _centre: np.ndarray = field(init=False, repr=False, compare=False)
     _half: np.ndarray = field(init=False, repr=False, compare=False)
     _axes: np.ndarray = field(init=False, repr=False, compare=False)
+    _box: np.ndarray = field(init=False, repr=False, compare=False)  # as box_parts reads it
     _radii: np.ndarray = field(init=False, repr=False, compare=False)
     _points: tuple[PointRef, ...] = field(init=False, repr=False, compare=False)
     _stiffness_layout: dict = field(default_factory=dict, init=False, repr=False, compare=False)
@@ -205,6 +215,7 @@ class SphereBox(OutsideObject, SoftSurface):
         object.__setattr__(self, "_centre", centre)
         object.__setattr__(self, "_half", half)
         object.__setattr__(self, "_axes", axes)
+        object.__setattr__(self, "_box", np.concatenate([centre, axes.ravel(), half]))
 
     def stored_energy(self, robot: RobotModel, q: np.ndarray) -> float:
         """Energy [J] the box holds at ``q`` by its ``stiffness``: ``1/2 k max(max_i depth_i, 0)^2`` over every
@@ -221,7 +232,12 @@ class SphereBox(OutsideObject, SoftSurface):
         return spring_energy(self.stiffness, float(np.max(depths)))
 
     def signed_distance_of_points(self, points: np.ndarray) -> np.ndarray:
-        """Signed distance [m] of world points (..., 3) to the box (positive outside); shape (...)."""
+        """Signed distance [m] of world points (..., 3) to the box (positive outside); shape (...). Compiled
+        for a list of points (m, 3) where numba is (the field's steady state and ``S``, every tick)."""
+        if COMPILED and points.ndim == 2:
+            out = np.empty(points.shape[0])
+            _signed_distances(points, self._box, out)
+            return out
         return box_signed_distance(points, self._centre, self._axes, self._half)
 
     def outward_of_points(self, points: np.ndarray) -> np.ndarray:
@@ -229,6 +245,6 @@ class SphereBox(OutsideObject, SoftSurface):
         return box_outward(points, self._centre, self._axes, self._half)
 
     def compiled(self, robot, law):
-        constants = np.concatenate([self._centre, self._axes.ravel(), self._half, [self.scale], self._radii,
+        constants = np.concatenate([self._box, [self.scale], self._radii,
                                     law.point_offset_slopes(robot, self.points)])
         return CompiledTerm(_reduce, constants, self.points)
