@@ -3,7 +3,10 @@
 For each Panda task at its default settings (``safety_spec.governor_config()``):
 
 * ``tick_*``: governor tick median and p95 [µs] with the reference predictor and with the fast default
-  one (and the MuJoCo rollout, for comparison), on the same recorded ticks of a scripted episode: each
+  one (and the MuJoCo rollout, for comparison), and the fast one predicting every horizon whole
+  (``tick_whole_horizon``: ``GovernorConfig.early_stop`` off; ``early_stop_speedup`` is its median over the
+  fast one's), on the same recorded ticks of a scripted episode (every k-th of one whole episode, about 60
+  with ``--quick``, 150 without: free motion and contact as the task has them): each
   tick is replayed from the recorded governor state, so every predictor filters exactly the same
   inputs; the predictors' passes alternate, so that load changes weigh on each alike. ``speedup`` is
   reference median / fast median, at equal horizon and step.
@@ -11,9 +14,11 @@ For each Panda task at its default settings (``safety_spec.governor_config()``):
   tick measurements, a yardstick of how fast the machine ran meanwhile.
 * ``tick_fast_profile``: where a fast tick's time goes (input checks and field, prediction, margins,
   finish), medians over the same ticks.
+* ``evaluations`` (``evaluations_whole_horizon``): governor evaluations per tick, samples predicted per
+  evaluation and the fraction stopped early, over one replay of the same ticks.
 * ``predictor_max_abs_diff``: the largest ``|q_fast - q_reference|`` [rad] over the trajectories of the
   recorded states (same model, dt and steps); the speed, torque and point differences are listed too.
-* ``throughput``: env steps, bare and CERG-wrapped, making the same motion (the bare env steps the references
+* ``throughput``: env steps (the episode's first 300, or 1000), bare and CERG-wrapped, making the same motion (the bare env steps the references
   the wrapped env applied to the recorded actions) in the same run, beside the
   physics each contains (its mj_steps stepped again alone on a copy of its data, from the recorded states
   and controls): ``physics_us_per_env_step``, ``bare_us_per_env_step``, ``env_overhead_ratio`` (their ratio);
@@ -28,7 +33,8 @@ For each Panda task at its default settings (``safety_spec.governor_config()``):
   dynamics alone in the budget; ``wrapped_throughput_ratio`` = wrapped steps per
   second / bare.
 * ``train_steps_per_s``: SB3 PPO and SAC training steps per second on the wrapped env as ``cerg-gym train``
-  builds it, with its torch thread count.
+  builds it, with its torch thread count; ``train_steps_per_s_whole_horizon`` PPO's with the early stop off,
+  and ``ppo_early_stop_speedup`` their ratio.
 * ``batch_scaling``: member ticks per second of a :class:`~cerg_gym.batch.BatchGovernor` of 1, 2 and 8
   envs on 1 and 2 threads, the two filtering the same inputs tick by tick in alternating order;
   ``batch_8_two_threads_over_one`` is the median of the per-tick ratios. Two threads can only scale
@@ -84,8 +90,10 @@ def bench_task(env_id: str, quick: bool = False) -> dict:
     """Every measurement of one task (see the module docstring)."""
     from cerg_gym.governor import Governor
 
-    episode_steps = 60 if quick else 150
-    env, records, actions = record_episode(env_id, episode_steps)
+    # the ticks of one whole scripted episode, free motion and contact as a user's task has them (its first
+    # ticks alone are free motion, where the early stop seldom applies), every stride-th replayed
+    env, episode, actions = record_episode(env_id)
+    records = episode[:: max(1, len(episode) // (60 if quick else 150))]
     spec = env.unwrapped.safety_spec
     config = env.governor.config
     env.close()
@@ -118,7 +126,7 @@ def bench_task(env_id: str, quick: bool = False) -> dict:
     difference = predictor_difference(fast, reference, records[:: 30 if quick else 10])
     result["predictor_max_abs_diff"] = difference["q_rad"]
     result["predictor_differences"] = difference
-    result["throughput"] = env_throughput(env_id, actions[: 60 if quick else 150], 2 if quick else 5,
+    result["throughput"] = env_throughput(env_id, actions[: 300 if quick else 1000], 2 if quick else 5,
                                        result["tick_fast"]["median_us"])
     result["wrapped_throughput_ratio"] = result["throughput"]["wrapped_throughput_ratio"]
     result["env_overhead_ratio"] = result["throughput"]["env_overhead_ratio"]

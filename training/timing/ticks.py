@@ -11,9 +11,10 @@ import numpy as np
 
 
 # ---------------------------------------------------------------------------------------------- recording
-def record_episode(env_id: str, steps: int, seed: int = 0):
-    """Run the task's scripted policy through the CERG wrapper; return the env, per-tick records
-    ``(q, qd, r, v, last evaluation)`` and the actions."""
+def record_episode(env_id: str, steps: int | None = None, seed: int = 0):
+    """Run the task's scripted policy through the CERG wrapper for ``steps`` ticks (``None``: one whole
+    episode, to its end or its time limit); return the env, per-tick records ``(q, qd, r, v, last
+    evaluation)`` and the actions."""
     import cerg_gym
     from cerg_gym.envs.policies import scripted_policy
 
@@ -23,13 +24,15 @@ def record_episode(env_id: str, steps: int, seed: int = 0):
     obs, _ = env.reset(seed=seed)
     governor = env.governor
     records, actions = [], []
-    for _ in range(steps):
+    while steps is None or len(records) < steps:
         action = np.asarray(policy(obs), dtype=float)
         q, qd = base.measured_state()
         records.append((q, qd, action, governor.v, governor._last))
         actions.append(action)
         obs, _, terminated, truncated, _ = env.step(action)
         if terminated or truncated:
+            if steps is None:
+                break
             obs, _ = env.reset()
     return env, records, actions
 
