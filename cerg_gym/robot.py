@@ -131,12 +131,10 @@ class RobotModel:
         self._reaches: dict[PointRef, np.ndarray] = {}
         self._reach_tables: dict[tuple[PointRef, ...], np.ndarray] = {}
         self._layouts: dict[tuple[PointRef, ...], PointLayout] = {}
-        # id(points) -> (points, layout): a constraint passes its own tuple every tick, and hashing its
-        # points again (a dataclass hash each) cost more than the kinematics
+        # id(points) -> (points, layout): hashing a constraint's points each tick cost more than the kinematics
         self._layouts_by_id: dict[int, tuple[tuple[PointRef, ...], PointLayout]] = {}
-        # the last few positions() results (q's bytes, layout, positions), newest first: a tick places the
-        # same points at v_old (the field) that the last tick's margins placed at the v it applied, and the
-        # soft margins place theirs at the candidate the hard margins did
+        # the last positions() (q's bytes, layout, positions), newest first: the field places at v_old what
+        # the last tick's margins placed at the v it applied, the soft margins at the hard margins' candidate
         self._placed: list[tuple[bytes, PointLayout, np.ndarray]] = []
 
     # ------------------------------------------------------------------ construction

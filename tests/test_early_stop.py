@@ -8,10 +8,16 @@ import numpy as np
 import pytest
 
 import cerg_gym
+import cerg_gym.constraints.base as base_module
+import cerg_gym.constraints.box as box_module
+import cerg_gym.robot as robot_module
 from cerg_gym import GovernorConfig
+from cerg_gym.compiled import AVAILABLE as COMPILED
+from cerg_gym.constraints import SphereBox, SublevelBound
 from cerg_gym.errors import ConfigError, InputError
 from cerg_gym.governor import Governor
 from cerg_gym.prediction import ReferencePredictor
+from cerg_gym.robot import PointRef, place_points
 from cerg_gym.wrapper import load_env_plugins
 
 TASKS = ("cerg_gym/PandaWallSlide-v0", "cerg_gym/PandaWipe-v0", "cerg_gym/PandaPush-v0", "cerg_gym/TwoLinkWall-v0")
@@ -141,3 +147,50 @@ def test_erg_and_surfaceless_governors_never_stop_early(wall):
         governor = Governor(spec.robot, spec.law, spec.hard, spec.soft, spec.governor_config(mode=mode))
         assert governor.evaluate_early(q0, np.zeros(7), q0) is None
         assert len(governor.evaluate(q0, np.zeros(7), q0).trajectory.q) == governor.predictor.steps + 1
+
+
+# ---------------------------------------------------------------------------------------------- the tick's compiled helpers
+@pytest.mark.skipif(not COMPILED, reason="the compiled forms need numba")
+def test_the_tick_helpers_compiled_are_their_numpy_expressions_bit_for_bit(monkeypatch):
+    """Points placed, energy limits (with and without knees) and a turned box's signed distances: the compiled
+    forms against the numpy expressions they replace, on random inputs (NaN where a slope is one)."""
+    rng = np.random.default_rng(3)
+    compiled = []
+    for _ in range(300):
+        poses, rows, offsets = rng.normal(size=(5, 4, 4)), rng.integers(0, 5, 30), rng.normal(size=(30, 3))
+        m = 9
+        offset, slope = rng.normal(size=m), np.abs(rng.normal(size=m)) * rng.integers(0, 2, m)
+        knee = np.where(rng.random(m) < 0.5, np.inf, np.abs(rng.normal(size=m)))
+        after = np.minimum(slope, np.abs(rng.normal(size=m))) * rng.integers(0, 2, m)
+        bounds = (SublevelBound(offset, slope), SublevelBound(offset, slope, knee, after))
+        limit = float(rng.normal())
+        compiled.append((poses, rows, offsets, bounds, limit, rng.normal(size=(40, 3))))
+    box = SphereBox(((PointRef("x"), 0.1),), centre=(0.3, 0.1, 0.2), half_extents=(0.2, 0.05, 0.3),
+                    axes=((0.6, 0.8, 0.0), (-0.8, 0.6, 0.0), (0.0, 0.0, 1.0)))
+
+    def evaluate():
+        return [(place_points(poses, rows, offsets), [b.energy_limits(limit) for b in bounds],
+                 box.signed_distance_of_points(points)) for poses, rows, offsets, bounds, limit, points in compiled]
+
+    fast = evaluate()
+    for module in (robot_module, base_module, box_module):
+        monkeypatch.setattr(module, "COMPILED", False)
+    slow = evaluate()
+    for (placed, limits, distances), (placed_np, limits_np, distances_np) in zip(fast, slow):
+        np.testing.assert_array_equal(placed, placed_np)
+        for ours, theirs in zip(limits, limits_np):
+            np.testing.assert_array_equal(ours, theirs)
+        np.testing.assert_array_equal(distances, distances_np)
+
+
+def test_positions_are_kept_per_configuration_and_layout(wall):
+    """A kept result is the one a new forward kinematics gives, read-only; another q or layout is placed anew."""
+    spec, (q0, _) = wall
+    robot = spec.robot
+    points = spec.points
+    first = robot.positions(q0, points)
+    assert robot.positions(q0.copy(), points) is first and not first.flags.writeable
+    moved = q0 + 0.1
+    fresh = type(robot)(robot.model.copy(), tau_max=robot.tau_max, qd_max=robot.qd_max)
+    np.testing.assert_array_equal(robot.positions(moved, points), fresh.positions(moved, points))
+    assert robot.positions(moved, points[:3]).shape == (3, 3)
