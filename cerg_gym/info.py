@@ -49,8 +49,8 @@ class CergInfo(TypedDict):
 
     v: np.ndarray  # the applied reference [rad], shape (n,)
     delta: float  # the composed margin [rad/s]
-    delta_hard: float
-    delta_soft: float
+    delta_hard: float  # over the whole horizon, or over the samples predicted where the early stop decided
+    delta_soft: float  # (then upper bounds of the whole horizon's; delta is exact either way)
     delta_energy: float
     binding: str  # the term that sets delta
     energy: float  # V(x, v) [J] from the measured state

@@ -31,7 +31,9 @@ class Evaluation:
             less where the hard limits' bound over ``{V <= E}`` at ``v`` breaks first; ``inf`` without a
             soft surface.
         contact_energy_binding: ``"E_max"`` or the hard component that sets ``contact_energy_limit``.
-        trajectory: the prediction the margins were computed on.
+        trajectory: the prediction the margins were computed on: its first samples alone where the early
+            stop decided (``Governor.evaluate_early``: energy set ``delta``), and then ``delta_hard`` and
+            ``delta_soft`` are those samples' margins, upper bounds of the whole horizon's.
     """
 
     delta: float
