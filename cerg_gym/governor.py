@@ -54,8 +54,8 @@ from cerg_gym.prediction import Predictor, Trajectory
 from cerg_gym.robot import RobotModel
 from cerg_gym.tick import Evaluation, GovernorResult, Tick
 
-__all__ = ["EARLY_STOP_SAMPLES", "Evaluation", "Governor", "GovernorResult", "MIN_STEP_SCALE", "RECOVERY_FRACTIONS", "Tick",
-           "check_governed", "governed_constraints"]
+__all__ = ["EARLY_STOP_SAMPLES", "Evaluation", "Governor", "GovernorResult", "MIN_STEP_SCALE", "RECOVERY_FRACTIONS",
+           "Tick", "check_governed", "governed_constraints"]
 
 
 # how far towards the measured configuration a recovering governor tries to move v, in order
@@ -64,7 +64,8 @@ RECOVERY_FRACTIONS = (0.25, 0.5, 1.0)
 # the whole horizon. One ask, after the first step: each ask costs the margins over the samples so far (about
 # 100 us, as much as 130 samples' prediction), and energy decides at once or not at all. Measured over 600
 # scripted ticks per Panda task: 87 / 86 / 61 % of the evaluations (wall slide / wipe / push) decided after
-# the first step, after 25 samples no more, and asks after 50, 100 and 200 samples added 1 to 5 of 600-762.
+# the first step; an ask after 25 samples instead decided none more, asks after 50, 100 and 200 samples 1 to 5
+# more of 600-762.
 EARLY_STOP_SAMPLES = (1,)
 # the smallest step scale (begin_tick): held ticks shrink it no further, so that one certified step after
 # any run of holds restores it within 24 ticks
