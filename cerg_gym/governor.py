@@ -60,12 +60,9 @@ __all__ = ["EARLY_STOP_SAMPLES", "Evaluation", "Governor", "GovernorResult", "MI
 
 # how far towards the measured configuration a recovering governor tries to move v, in order
 RECOVERY_FRACTIONS = (0.25, 0.5, 1.0)
-# the samples after which an early-stopping evaluation (Governor.evaluate) asks whether energy decides, before
-# the whole horizon. One ask, after the first step: each ask costs the margins over the samples so far (about
-# 100 us, as much as 130 samples' prediction), and energy decides at once or not at all. Measured over 600
-# scripted ticks per Panda task: 87 / 86 / 61 % of the evaluations (wall slide / wipe / push) decided after
-# the first step; an ask after 25 samples instead decided none more, asks after 50, 100 and 200 samples 1 to 5
-# more of 600-762.
+# where the early stop (Governor.evaluate_early) asks whether energy decides: once, after the first step. An ask
+# costs the margins so far (about 100 us, 130 samples' prediction); over 600 scripted ticks per Panda task 87 /
+# 86 / 61 % decided there, an ask at 25 samples none more, asks at 50, 100, 200 samples 1-5 more of 600-762.
 EARLY_STOP_SAMPLES = (1,)
 # the smallest step scale (begin_tick): held ticks shrink it no further, so that one certified step after
 # any run of holds restores it within 24 ticks
@@ -142,10 +139,7 @@ class Governor:
         if missing:
             raise ConfigError(f"the predictor does not record the constrained points {sorted(map(str, missing))}")
         self.predictor = predictor
-        # the early stop's stages (evaluate, under config.early_stop): none without a surface in the margin
-        self._stage_ends: tuple[int, ...] = ()
-        if self.active_soft and predictor.stops_early:
-            self._stage_ends = tuple(k for k in EARLY_STOP_SAMPLES if k < predictor.steps) + (predictor.steps,)
+        self._stages: tuple[Predictor, tuple[int, ...]] | None = None  # the early stop's, of the predictor
         self._hard_margin: MarginBackend = backends.margin(robot, law, self.hard_constraints)
         self._soft_margin: MarginBackend = backends.margin(robot, law, self.active_soft)
         self._hard_labels = tuple(label for c in self.hard_constraints for label in c.labels(robot))
@@ -192,29 +186,40 @@ class Governor:
         return self.evaluate_trajectory(q, qd, v, trajectory)
 
     def evaluate_early(self, q: np.ndarray, qd: np.ndarray, v: np.ndarray) -> Evaluation | None:
-        """:meth:`evaluate` where energy decides ``Delta`` on the prediction's first
-        :data:`EARLY_STOP_SAMPLES` samples, else ``None`` (and ``None`` without ``config.early_stop``, a
-        surface in the margin or a predictor that stops early: ``Predictor.stops_early``).
-
-        ``Delta_E`` needs no prediction, and once the smallest margin over the samples so far,
-        ``min(Delta_h, Delta_s)`` of the prefix, is below it, no later sample can raise it, so ``Delta =
-        max(min(Delta_h, Delta_s), Delta_E) = Delta_E`` exactly (docs/equations.md, E17b). ``Delta``,
-        ``binding`` and every energy term are then the whole horizon's; ``delta_hard`` and ``delta_soft`` are
-        the prefix's (upper bounds of the whole horizon's) and ``trajectory`` is the prefix.
-        """
+        """:meth:`evaluate` where energy decides ``Delta`` on the prediction's first :data:`EARLY_STOP_SAMPLES`
+        samples (``stopped_early``), else ``None`` (always without ``config.early_stop``, a surface in the
+        margin or a predictor that stops early, ``Predictor.stops_early``). ``Delta_E`` needs no prediction,
+        and once the prefix's ``min(Delta_h, Delta_s)`` is below it no later sample can raise it: ``Delta =
+        Delta_E`` exactly (docs/equations.md, E17b), and every term but the prefix's ``delta_hard``,
+        ``delta_soft`` and ``trajectory`` is the whole horizon's."""
         return self._early(q, qd, v)[0]
 
     def _early(self, q, qd, v) -> tuple[Evaluation | None, Iterator[Trajectory] | None]:
         """The early stop's evaluation, or ``None`` and the prediction's remaining stage (``None`` when it
         was not staged)."""
-        if not (self.config.early_stop and len(self._stage_ends) > 1):
+        ends, last = self._stage_ends(), self._last
+        # no ask after a tick whose whole horizon set Delta by a hard or soft margin (free motion, where energy
+        # seldom decides and a failed ask costs about 100 us): asking changes no Delta, only what is predicted
+        if not (self.config.early_stop and len(ends) > 1
+                and (last is None or last.stopped_early or last.binding.startswith("energy"))):
             return None, None
-        stages = self.predictor.stages(q, qd, v, self._stage_ends)
-        for _ in self._stage_ends[:-1]:  # the prefixes: the whole horizon is the caller's
+        stages = self.predictor.stages(q, qd, v, ends)
+        for _ in ends[:-1]:  # the prefixes: the whole horizon is the caller's
             evaluation, decided = self._evaluate(q, qd, v, next(stages), closed=False)
             if decided:
                 return evaluation, None
         return None, stages
+
+    def _stage_ends(self) -> tuple[int, ...]:
+        """The early stop's stages for the current predictor (a public attribute, which a caller may replace):
+        none without a surface in the margin or with a predictor that does not stop early."""
+        predictor = self.predictor
+        if self._stages is None or self._stages[0] is not predictor:
+            ends = ()
+            if self.active_soft and predictor.stops_early:
+                ends = tuple(k for k in EARLY_STOP_SAMPLES if k < predictor.steps) + (predictor.steps,)
+            self._stages = (predictor, ends)
+        return self._stages[1]
 
     def evaluate_trajectory(self, q: np.ndarray, qd: np.ndarray, v: np.ndarray, trajectory: Trajectory) -> Evaluation:
         """:meth:`evaluate` on a prediction already made from ``(q, qd)`` under ``v`` (by this governor's
@@ -254,7 +259,7 @@ class Governor:
         else:
             binding = "energy" if limit_binding == "E_max" else f"energy:{limit_binding}"
         evaluation = Evaluation(delta, hard.value, soft.value, delta_energy, binding, energy, stored, limit,
-                                limit_binding, trajectory)
+                                limit_binding, trajectory, stopped_early=not closed)
         # on a prefix, a later sample or the closure may still lower min(Delta_h, Delta_s), but not raise it
         return evaluation, closed or min(hard.value, soft.value) < delta_energy
 

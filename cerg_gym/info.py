@@ -49,8 +49,8 @@ class CergInfo(TypedDict):
 
     v: np.ndarray  # the applied reference [rad], shape (n,)
     delta: float  # the composed margin [rad/s]
-    delta_hard: float  # over the whole horizon, or over the samples predicted where the early stop decided
-    delta_soft: float  # (then upper bounds of the whole horizon's; delta is exact either way)
+    delta_hard: float  # over the whole horizon, or its first samples' where stopped_early (an upper bound)
+    delta_soft: float
     delta_energy: float
     binding: str  # the term that sets delta
     energy: float  # V(x, v) [J] from the measured state
@@ -63,6 +63,7 @@ class CergInfo(TypedDict):
     correction: float  # |v - r| [rad]
     clipped: bool  # r was clipped to the joint range first
     nonfinite_action: bool  # the action was NaN/inf and v was held (CERGWrapper(nonfinite="hold"))
+    stopped_early: bool  # the early stop decided: delta_hard, delta_soft are the first samples' (upper bounds)
 
 
 class EpisodeSafetyInfo(TypedDict):

@@ -65,14 +65,26 @@ def sinking_direction(robot: RobotModel, surface: HalfSpace, v: np.ndarray) -> n
     return -direction / norm if norm > 1e-12 else np.zeros(robot.n)  # unit_rows' zero for a zero step
 
 
+# the smallest squared Cholesky pivot of J J', relative to its largest, below which minimum_norm_solution takes
+# the pseudo-inverse: the solve squares J's condition number, so at 1e-12 (J's at 1e6) its direction is still
+# pinv's to about 1e-10 (measured on random 6x7 Jacobians: 2e-14 at 1e2, 4e-10 at 1e6, 0.37 at rank 5)
+WELL_CONDITIONED = 1e-12
+
+
 def minimum_norm_solution(jacobian: np.ndarray, target: np.ndarray) -> np.ndarray:
     """``pinv(J) target``, the smallest joint step that moves as ``target`` asks, for a wide ``J`` (k, n),
-    ``k <= n``: ``J' (J J')^-1 target`` by one solve where ``J J'`` is invertible (a fifth of the
-    pseudo-inverse's SVD), the pseudo-inverse itself where it is not (a singular configuration)."""
+    ``k <= n``: ``J' (J J')^-1 target`` by a Cholesky factor where ``J J'`` is well conditioned (a fifth of
+    the pseudo-inverse's SVD; equal to it to rounding, not bit for bit), the pseudo-inverse itself where it
+    is not (near a singular configuration, where pinv's cut-off keeps the direction meaningful)."""
+    gram = jacobian @ jacobian.T
     try:
-        return jacobian.T @ np.linalg.solve(jacobian @ jacobian.T, target)
+        factor = np.linalg.cholesky(gram)
     except np.linalg.LinAlgError:
         return np.linalg.pinv(jacobian) @ target
+    pivots = np.diagonal(factor) ** 2
+    if not pivots.min() >= WELL_CONDITIONED * pivots.max():
+        return np.linalg.pinv(jacobian) @ target
+    return jacobian.T @ np.linalg.solve(gram, target)
 
 
 def soft_repulsion(robot: RobotModel, surfaces: Sequence[HalfSpace], v: np.ndarray, delta_s: float,

@@ -8,8 +8,8 @@ governor describe one robot.
 It also holds the *configuration-independent* bounds the terminal closure of a finite prediction
 horizon needs (docs/design.md §3): bounds on the diagonal of ``M(q)^-1``, Lipschitz constants of point
 positions and of ``g(q)``, and a global bound on ``|g(q)|``. The Lipschitz bounds follow from the
-kinematic chain alone (a revolute joint moves a point at most as far as the point is from its axis),
-so they hold for every configuration, not just sampled ones.
+kinematic chain alone (a revolute joint moves a point at most as far as the point is from its axis), so
+they hold for every configuration, not just sampled ones.
 """
 
 from __future__ import annotations
@@ -65,8 +65,8 @@ def place_points(poses: np.ndarray, rows: np.ndarray, offsets: np.ndarray) -> np
             + poses[:, :3, 2] * offsets[:, None, 2] + poses[:, :3, 3])
 
 
-# how many positions() results a RobotModel keeps (a tick's configurations: v_old, the candidates, q)
-POSITIONS_KEPT = 6
+# positions() results a RobotModel keeps (v_old, candidates, q), point tuples it finds by identity
+POSITIONS_KEPT, LAYOUTS_BY_ID_KEPT = 6, 256
 
 
 @dataclass(frozen=True, eq=False)
@@ -131,10 +131,8 @@ class RobotModel:
         self._reaches: dict[PointRef, np.ndarray] = {}
         self._reach_tables: dict[tuple[PointRef, ...], np.ndarray] = {}
         self._layouts: dict[tuple[PointRef, ...], PointLayout] = {}
-        # id(points) -> (points, layout): hashing a constraint's points each tick cost more than the kinematics
-        self._layouts_by_id: dict[int, tuple[tuple[PointRef, ...], PointLayout]] = {}
-        # the last positions() (q's bytes, layout, positions), newest first: the field places at v_old what
-        # the last tick's margins placed at the v it applied, the soft margins at the hard margins' candidate
+        self._layouts_by_id: dict[int, tuple] = {}  # id(points) -> (points, layout): hashing them cost more
+        # the last positions() (q's bytes, layout, positions), newest first: one point set at one q, again
         self._placed: list[tuple[bytes, PointLayout, np.ndarray]] = []
 
     # ------------------------------------------------------------------ construction
@@ -240,6 +238,8 @@ class RobotModel:
             return known[1]
         layout = self._layout(points)
         if isinstance(points, tuple):
+            if len(self._layouts_by_id) >= LAYOUTS_BY_ID_KEPT:
+                self._layouts_by_id.clear()  # a caller making a new tuple every call
             self._layouts_by_id[id(points)] = (points, layout)
         return layout
 

@@ -32,8 +32,10 @@ class Evaluation:
             soft surface.
         contact_energy_binding: ``"E_max"`` or the hard component that sets ``contact_energy_limit``.
         trajectory: the prediction the margins were computed on: its first samples alone where the early
-            stop decided (``Governor.evaluate_early``: energy set ``delta``), and then ``delta_hard`` and
-            ``delta_soft`` are those samples' margins, upper bounds of the whole horizon's.
+            stop decided (``stopped_early``).
+        stopped_early: the early stop decided (``Governor.evaluate_early``: energy set ``delta``, exactly);
+            ``delta_hard``, ``delta_soft`` and ``trajectory`` are then the first samples' (the margins upper
+            bounds of the whole horizon's).
     """
 
     delta: float
@@ -46,6 +48,7 @@ class Evaluation:
     contact_energy_limit: float
     contact_energy_binding: str
     trajectory: Trajectory
+    stopped_early: bool = False
 
 
 @dataclass(frozen=True)
@@ -79,7 +82,7 @@ class GovernorResult:
             delta_energy=ev.delta_energy, binding=ev.binding, energy=ev.energy, surface_energy=ev.surface_energy,
             contact_energy_limit=ev.contact_energy_limit, contact_energy_binding=ev.contact_energy_binding,
             feasible=self.feasible, held=self.held, recovering=self.recovering, correction=self.correction,
-            clipped=self.clipped, nonfinite_action=bool(nonfinite_action),
+            clipped=self.clipped, nonfinite_action=bool(nonfinite_action), stopped_early=ev.stopped_early,
         )
 
 

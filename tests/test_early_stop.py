@@ -194,3 +194,43 @@ def test_positions_are_kept_per_configuration_and_layout(wall):
     fresh = type(robot)(robot.model.copy(), tau_max=robot.tau_max, qd_max=robot.qd_max)
     np.testing.assert_array_equal(robot.positions(moved, points), fresh.positions(moved, points))
     assert robot.positions(moved, points[:3]).shape == (3, 3)
+
+
+def test_the_sinking_direction_solve_is_the_pseudo_inverse_to_rounding_and_falls_back_to_it():
+    """``minimum_norm_solution`` against ``pinv``: equal to rounding on well-conditioned wide Jacobians, and the
+    pseudo-inverse itself on a rank-deficient one (where the solve of ``J J'`` would amplify rounding)."""
+    from cerg_gym.navigation import minimum_norm_solution
+
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        jacobian, target = rng.normal(size=(6, 7)), rng.normal(size=6)
+        expected = np.linalg.pinv(jacobian) @ target
+        np.testing.assert_allclose(minimum_norm_solution(jacobian, target), expected, rtol=0,
+                                   atol=1e-10 * np.linalg.norm(expected))
+    rank_five = rng.normal(size=(6, 5)) @ rng.normal(size=(5, 7))
+    target = rng.normal(size=6)
+    np.testing.assert_array_equal(minimum_norm_solution(rank_five, target), np.linalg.pinv(rank_five) @ target)
+
+
+def test_no_ask_after_a_free_motion_tick_and_the_info_says_where_it_stopped():
+    """After a tick whose whole horizon a hard or soft margin set, the early stop does not ask (energy seldom
+    decides in free motion); ``info["cerg"]["stopped_early"]`` says where it did."""
+    from cerg_gym.envs.policies import scripted_policy
+
+    load_env_plugins()
+    env = cerg_gym.make("cerg_gym/PandaWallSlide-v0", filter="cerg", **RAW)
+    governor = env.governor
+    policy = scripted_policy(env)
+    obs, _ = env.reset(seed=0)
+    seen = set()
+    for _ in range(300):
+        last = governor._last
+        q, qd = env.unwrapped.measured_state()
+        free = not last.stopped_early and not last.binding.startswith("energy")
+        if free:
+            assert governor.evaluate_early(q, qd, governor.v) is None
+        obs, _, _, _, info = env.step(np.asarray(policy(obs), dtype=float))
+        assert info["cerg"]["stopped_early"] == governor._last.stopped_early
+        seen.add((free, info["cerg"]["stopped_early"]))
+    env.close()
+    assert (True, False) in seen and (False, True) in seen, seen

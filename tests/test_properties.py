@@ -12,7 +12,7 @@ handed to every governor, so an example costs one or a few predictions; the refe
 from __future__ import annotations
 
 import math
-from dataclasses import fields
+from dataclasses import fields, replace
 from functools import lru_cache
 
 import numpy as np
@@ -23,7 +23,7 @@ from hypothesis import strategies as st
 from cerg_gym import ConfigError, GovernorConfig, HalfSpace, JointRange, JointSpeed, JointTorque, RobotModel
 from cerg_gym.config import MODES, PREDICTORS
 from cerg_gym.backends import make_predictor
-from cerg_gym.governor import Governor
+from cerg_gym.governor import Evaluation, Governor
 from cerg_gym.prediction import ReferencePredictor
 from cerg_gym.envs.two_link import TOOL, URDF_PATH, WALL_X, two_link_law
 
@@ -274,3 +274,28 @@ def test_governor_config_accepts_values_inside_its_bounds(config):
 def test_governor_config_rejects_bools_as_numbers(name):
     with pytest.raises(ConfigError, match=name):
         GovernorConfig(**{name: True})
+
+
+# ---------------------------------------------------------------------------------------------- the early stop
+@settings(max_examples=150, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
+@given(config=configs(modes=("cerg",)), state=states, fraction=st.floats(0.0, 0.99))
+def test_the_early_stop_changes_no_margin_but_the_prefix_ones(config, state, fraction):
+    """On random configs (a robustness margin, with and without the closure, every gain) and states: the early
+    stop's evaluation is the whole horizon's in every term but the prefix's ``delta_hard``, ``delta_soft``
+    and samples, which bound the whole horizon's from above; where it stopped, energy set ``Delta``."""
+    config = replace(config, predictor="auto", margin=fraction * config.delta_h)
+    q, qd, offset = (np.array(x) for x in state)
+    v = np.clip(q + offset, ROBOT.q_lower, ROBOT.q_upper)
+    whole = governor(config).evaluate(q, qd, v)
+    early = governor(replace(config, early_stop=True)).evaluate(q, qd, v)
+    for field in fields(Evaluation):
+        if field.name not in ("delta_hard", "delta_soft", "trajectory", "stopped_early"):
+            ours, theirs = getattr(early, field.name), getattr(whole, field.name)
+            assert ours == theirs or (ours != ours and theirs != theirs), (field.name, ours, theirs)
+    assert not whole.stopped_early
+    if early.stopped_early:
+        assert early.delta == early.delta_energy and early.binding.startswith("energy")
+        assert early.delta_hard >= whole.delta_hard and early.delta_soft >= whole.delta_soft
+        assert len(early.trajectory.q) < len(whole.trajectory.q)
+    else:
+        assert (early.delta_hard, early.delta_soft) == (whole.delta_hard, whole.delta_soft)

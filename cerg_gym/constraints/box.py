@@ -129,7 +129,11 @@ def _signed_distances(points, box, out):  # pragma: no cover - compiled
     """:func:`box_signed_distance` of world points (m, 3) into ``out`` (m,), by :func:`box_parts` (the
     operations of its numpy expression: the same numbers)."""
     for i in range(points.shape[0]):
-        squared, largest = box_parts(points[i, 0], points[i, 1], points[i, 2], box)
+        x, y, z = points[i, 0], points[i, 1], points[i, 2]
+        if np.isnan(x + y + z):  # numpy's NaN (box_parts' comparisons would read it as 0)
+            out[i] = np.nan
+            continue
+        squared, largest = box_parts(x, y, z, box)
         out[i] = np.sqrt(squared) + (largest if largest < 0.0 else 0.0)
 
 

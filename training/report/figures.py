@@ -68,9 +68,15 @@ def plot_panda(results: dict, runs: list[Run], out_dir: Path) -> list[str]:
             fig, axes = plt.subplots(3, 1, figsize=(8, 5.5), sharex=True)
             t = np.arange(len(record.cerg)) * PANDA_CONTROL_DT
             applied = np.array([c["delta"] for c in record.cerg])
-            for ax, (key, label) in zip(axes, (("delta_hard", "Δ_h (hard)"), ("delta_soft", "Δ_s (soft)"),
+            # where the early stop decided, Delta_h and Delta_s are the first step's alone (upper bounds of the
+            # horizon's, which was not predicted): not drawn
+            stopped = np.array([bool(c.get("stopped_early", False)) for c in record.cerg])
+            for ax, (key, label) in zip(axes, (("delta_hard", "Δ_h (hard; blank where energy decided at once)"),
+                                               ("delta_soft", "Δ_s (soft; blank where energy decided at once)"),
                                                ("delta_energy", "Δ_E (energy)"))):
-                values = np.array([c[key] for c in record.cerg])
+                values = np.array([c[key] for c in record.cerg], dtype=float)
+                if key != "delta_energy":
+                    values[stopped] = np.nan
                 shown = np.isfinite(values)
                 ax.plot(t[shown], np.clip(values[shown], -1.0, 10.0), color="C0", lw=1, label=label)
                 ax.plot(t, np.clip(applied, -1.0, 10.0), color="0.6", lw=0.7, label="Δ = max(min(Δ_h, Δ_s), Δ_E)")
