@@ -46,10 +46,11 @@ def test_what_the_board_gave_back_is_counted_by_its_declared_stiffness():
     assert measured["max_hard_value"] < 0
 
 
-@pytest.mark.parametrize("name", ["wall-slide-certificate-three-phase", "wall-slide-certificate-sweep"])
+@pytest.mark.parametrize("name", ["wall-slide-certificate-three-phase", "wall-slide-certificate-sweep",
+                                  "wall-slide-certificate-jump"])
 def test_what_the_wall_gives_back_past_the_ball_stays_a_fraction_of_a_percent(name):
-    """The adversary's certificate breaches on the wall slide under the bounded damping: ``V`` up to 1.00043
-    times the ``E_c`` that certified ``v`` (measured), the guarantees kept. This keeps the breach of the
+    """The adversary's certificate breaches on the wall slide under the bounded damping: ``V`` up to 1.00063
+    times the ``E_c`` that certified ``v`` (measured, the largest of 2200 episodes), the guarantees kept. This keeps the breach of the
     premise from growing unseen (1.005 is a measured allowance for these recipes, not a bound); a replay that
     no longer passes 1 no longer tests it: then the recipe, the law or the wall's declaration has changed."""
     case = next(c for c in CASES if c["name"] == name)
