@@ -21,6 +21,8 @@ from cerg_gym.robot import PointRef, place_points
 from cerg_gym.wrapper import load_env_plugins
 
 TASKS = ("cerg_gym/PandaWallSlide-v0", "cerg_gym/PandaWipe-v0", "cerg_gym/PandaPush-v0", "cerg_gym/TwoLinkWall-v0")
+# the wipe's and the push's 500 ticks in two wrappers take 11 s of make test's 6 minutes: in test-slow
+SLOW_TASKS = ("cerg_gym/PandaWipe-v0", "cerg_gym/PandaPush-v0")
 RAW = dict(observe_reference=False, normalize_actions=False)
 
 
@@ -93,7 +95,8 @@ def test_early_stop_is_a_validated_switch():
         GovernorConfig(early_stop=1)
 
 
-@pytest.mark.parametrize("env_id", TASKS)
+@pytest.mark.parametrize("env_id", [pytest.param(task, marks=pytest.mark.slow) if task in SLOW_TASKS else task
+                                    for task in TASKS])
 def test_the_early_stop_filters_every_task_as_the_whole_horizon(env_id):
     """The task's scripted policy through two CERG wrappers, one with the early stop and one predicting every
     horizon whole: the same v, Delta, binding and energy terms at every tick, bit for bit, while the early stop
