@@ -170,23 +170,29 @@ class BatchGovernor:
         queue = [(i, v) for i, _ in pending for v in (*ticks[i].candidates[1:], ticks[i].v_old)]
         evaluations = [self.governors[i].evaluate_early(ticks[i].q, ticks[i].qd, v) for i, v in queue]
         whole = [k for k, evaluation in enumerate(evaluations) if evaluation is None]
+        trajectories = {}
         if whole:
-            trajectories = self.predictor.predict_batch(
+            predicted = self.predictor.predict_batch(
                 np.array([ticks[queue[k][0]].q for k in whole]), np.array([ticks[queue[k][0]].qd for k in whole]),
                 np.array([queue[k][1] for k in whole]),
             )
-            for k, trajectory in zip(whole, trajectories):
+            trajectories = dict(zip(whole, predicted))
+
+        def evaluation(k: int) -> Evaluation:  # a whole horizon's margins only when its member reads them
+            if evaluations[k] is None:
                 i, v = queue[k]
-                evaluations[k] = self.governors[i].evaluate_trajectory(ticks[i].q, ticks[i].qd, v, trajectory)
+                evaluations[k] = self.governors[i].evaluate_trajectory(ticks[i].q, ticks[i].qd, v, trajectories[k])
+            return evaluations[k]
+
         position = 0
         for i, first_evaluation in pending:
             governor, tick = self.governors[i], ticks[i]
 
             def evaluate(k, _, first=first_evaluation, at=position):
-                return first if k == 0 else evaluations[at + k - 1]
+                return first if k == 0 else evaluation(at + k - 1)
 
-            held = evaluations[position + len(tick.candidates) - 1]
-            results[i] = governor.run_tick(tick, evaluate, lambda held=held: held)
+            held = position + len(tick.candidates) - 1
+            results[i] = governor.run_tick(tick, evaluate, lambda held=held: evaluation(held))
             position += len(tick.candidates)
 
     def close(self) -> None:
